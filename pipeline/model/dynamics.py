@@ -1,0 +1,310 @@
+"""Rigid-body dynamics of the arm on its rail, built once with pinocchio.
+
+World frame (SI, metres): the rail runs along world +z (the ejection direction), world +y is
+the table normal (vertical), world x = y cross z... completes a right-handed frame, so the
+table plane is x-z. At the start of a test the movable base frame coincides with the world
+frame.
+
+One pinocchio model serves every state. Its generalized coordinates are
+``[x, z, yaw, q_1, ..., q_n]``: the base origin's world x and z (m), its rotation about world
++y (rad), then the joint variables (rad). A *state* is a choice of which coordinates move:
+
+- rail phase: ``z`` plus the free joints (x and yaw held by the rail),
+- flight phase: ``x, z, yaw`` plus the free joints,
+
+and locked joints keep zero velocity. Sub-blocks of the full mass matrix give each state's
+dynamics, so nothing is rebuilt per state.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Iterable, Sequence
+
+import numpy as np
+import pinocchio as pin
+
+from pipeline.model.data import Manipulator
+
+N_BASE = 3  # x, z, yaw
+IX, IZ, IYAW = 0, 1, 2
+
+
+@dataclass(frozen=True)
+class ArmModel:
+    """A manipulator and its pinocchio model (read once; no per-run data here)."""
+
+    arm: Manipulator
+    model: pin.Model
+
+    @property
+    def nv(self) -> int:
+        return self.model.nv
+
+    def joint_index(self, joint: int) -> int:
+        """Velocity index of 1-based joint number ``joint``."""
+        return N_BASE + joint - 1
+
+    def body_frame(self, body: int) -> int:
+        """Pinocchio frame id of body ``body`` (0 = base, i = link i)."""
+        return self.model.getFrameId(self.arm.bodies[body].name)
+
+
+def build(arm: Manipulator) -> ArmModel:
+    """Build the pinocchio model: PX, PZ, RY for the base, then the arm's revolute joints in
+    modified DH form, each body's inertia attached in its own DH frame. No gravity (the air
+    table carries the weight)."""
+    model = pin.Model()
+    model.name = arm.name
+    model.gravity = pin.Motion.Zero()
+    parent = 0
+    for name, jm in (("base_x", pin.JointModelPX()), ("base_z", pin.JointModelPZ()),
+                     ("base_yaw", pin.JointModelRY())):
+        parent = model.addJoint(parent, jm, pin.SE3.Identity(), name)
+    _add_body(model, parent, arm.bodies[0])
+    for joint, body in zip(arm.joints, arm.bodies[1:]):
+        placement = (pin.SE3(_rot_x(joint.alpha_prev), np.array([joint.a_prev, 0.0, 0.0]))
+                     * pin.SE3(_rot_z(joint.offset), np.array([0.0, 0.0, joint.d])))
+        parent = model.addJoint(parent, pin.JointModelRZ(), placement, joint.name,
+                                np.array([1e6]), np.array([1e6]),
+                                np.array([joint.lower]), np.array([joint.upper]))
+        _add_body(model, parent, body)
+    return ArmModel(arm, model)
+
+
+def _add_body(model: pin.Model, joint_id: int, body) -> None:
+    inertia = pin.Inertia(body.mass, body.centroid, body.inertia)
+    model.appendBodyToJoint(joint_id, inertia, pin.SE3.Identity())
+    model.addFrame(pin.Frame(body.name, joint_id, pin.SE3.Identity(), pin.FrameType.BODY))
+
+
+def _rot_x(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+
+
+def _rot_z(a: float) -> np.ndarray:
+    c, s = math.cos(a), math.sin(a)
+    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+# --------------------------------------------------------------------------------------------
+# configurations and index sets
+
+
+def configuration(q_joints: Sequence[float], base: Sequence[float] = (0.0, 0.0, 0.0)) -> np.ndarray:
+    """Full coordinate vector ``[x, z, yaw, q...]`` (m, m, rad, rad)."""
+    return np.concatenate([np.asarray(base, float), np.asarray(q_joints, float)])
+
+
+def rail_dofs(am: ArmModel, free: Iterable[int]) -> list[int]:
+    """Velocity indices moving in the rail phase: base z, then the free joints (1-based)."""
+    return [IZ] + [am.joint_index(j) for j in sorted(free)]
+
+
+def flight_dofs(am: ArmModel, free: Iterable[int]) -> list[int]:
+    """Velocity indices moving in free planar flight: x, z, yaw, then the free joints."""
+    return [IX, IZ, IYAW] + [am.joint_index(j) for j in sorted(free)]
+
+
+# --------------------------------------------------------------------------------------------
+# mass matrix and effective mass
+
+
+def mass_matrix(am: ArmModel, q: np.ndarray, data: pin.Data | None = None) -> np.ndarray:
+    """Full joint-space inertia matrix (nv x nv, SI) at coordinates ``q``."""
+    data = data or am.model.createData()
+    M = pin.crba(am.model, data, q)
+    return np.triu(M) + np.triu(M, 1).T
+
+
+def effective_mass(am: ArmModel, q_joints: Sequence[float], free: Iterable[int]) -> float:
+    """Equivalent mass along the rail (kg) with joints ``free`` free and the rest locked:
+    the Schur complement m = M_zz - h_F^T H_FF^-1 h_F of the rail-phase inertia matrix."""
+    return float(effective_masses(am, np.atleast_2d(q_joints), free)[0])
+
+
+def effective_masses(am: ArmModel, Q: np.ndarray, free: Iterable[int]) -> np.ndarray:
+    """Batched :func:`effective_mass`: ``Q`` has shape (N, n_joints) in rad; returns (N,) kg."""
+    Q = np.atleast_2d(np.asarray(Q, float))
+    idx = [am.joint_index(j) for j in sorted(free)]
+    data = am.model.createData()
+    q = np.zeros(am.nv)
+    n = len(Q)
+    mzz = np.empty(n)
+    h = np.empty((n, len(idx)))
+    H = np.empty((n, len(idx), len(idx)))
+    for k in range(n):
+        q[N_BASE:] = Q[k]
+        M = pin.crba(am.model, data, q)  # upper triangle is filled
+        mzz[k] = M[IZ, IZ]
+        h[k] = M[IZ, idx]
+        sub = M[np.ix_(idx, idx)]
+        H[k] = np.triu(sub) + np.triu(sub, 1).T
+    if not idx:
+        return mzz
+    x = np.linalg.solve(H, h[..., None])[..., 0]
+    return mzz - np.einsum("ni,ni->n", h, x)
+
+
+def named_effective_masses(am: ArmModel, q_joints: Sequence[float]) -> dict[str, float]:
+    """Effective mass (kg) for every named joint set of the arm (space, plane, ...)."""
+    return {name: effective_mass(am, q_joints, free) for name, free in am.arm.joint_sets.items()}
+
+
+# --------------------------------------------------------------------------------------------
+# constrained dynamics with locked (stuck) joints
+
+
+def accelerations(M: np.ndarray, nle: np.ndarray, tau: np.ndarray, moving: list[int],
+                  held: list[int]) -> tuple[np.ndarray, np.ndarray]:
+    """Solve M a = tau - nle + constraint on the ``moving`` indices, with the ``held`` indices'
+    acceleration zero. Returns (accelerations of ``moving``, torque the ``held`` coordinates
+    need to stay at rest). All SI; the held torque is what friction or the rail must supply."""
+    Mff = M[np.ix_(moving, moving)]
+    rhs = tau[moving] - nle[moving]
+    a = np.linalg.solve(Mff, rhs)
+    need = M[np.ix_(held, moving)] @ a + nle[held] - tau[held]
+    return a, need
+
+
+def stuck_at_start(am: ArmModel, q_joints: Sequence[float], free: Iterable[int], force: float,
+                   static: float) -> tuple[int, ...]:
+    """Joints of ``free`` that static friction ``static`` (N m) holds at rest when the rail
+    force ``force`` (N) first acts on the arm at rest: start with all of them held, release the
+    one whose holding torque most exceeds the limit, repeat. Returns the held joints."""
+    held = sorted(free)
+    q = configuration(q_joints)
+    M = mass_matrix(am, q)
+    tau = np.zeros(am.nv)
+    tau[IZ] = force
+    zero = np.zeros(am.nv)
+    while held:
+        moving = rail_dofs(am, [j for j in free if j not in held])
+        _, need = accelerations(M, zero, tau, moving, [am.joint_index(j) for j in held])
+        excess = np.abs(need) - static
+        worst = int(np.argmax(excess))
+        if excess[worst] <= 0:
+            break
+        held.pop(worst)
+    return tuple(held)
+
+
+# --------------------------------------------------------------------------------------------
+# poses in the table plane, centroidal quantities
+
+
+def planar_heading(R: np.ndarray, axis: np.ndarray) -> float:
+    """Heading (rad) of body axis ``axis`` under rotation ``R``: the angle about world +y from
+    world +z to the axis' projection on the table plane."""
+    u = R @ axis
+    return math.atan2(u[0], u[2])
+
+
+def reference_axes(am: ArmModel, q_joints: Sequence[float]) -> list[np.ndarray]:
+    """For each body, the first of its frame axes (z, x, y) that lies in the table plane at the
+    attitude ``q_joints``; its heading is the body's planar angle."""
+    data = am.model.createData()
+    pin.framesForwardKinematics(am.model, data, configuration(q_joints))
+    axes = []
+    for b in range(len(am.arm.bodies)):
+        R = data.oMf[am.body_frame(b)].rotation
+        for col in (2, 0, 1):
+            if abs(R[1, col]) < 1e-6:
+                axes.append(np.eye(3)[col])
+                break
+        else:
+            axes.append(np.eye(3)[2])
+    return axes
+
+
+def body_poses(am: ArmModel, q: np.ndarray, axes: list[np.ndarray],
+               data: pin.Data | None = None) -> np.ndarray:
+    """Planar pose of every body at full coordinates ``q``: shape (n_bodies, 3) holding the
+    body frame origin's world x, z (m) and its heading (rad) from :func:`planar_heading`."""
+    data = data or am.model.createData()
+    pin.framesForwardKinematics(am.model, data, q)
+    out = np.empty((len(am.arm.bodies), 3))
+    for b in range(len(am.arm.bodies)):
+        oMf = data.oMf[am.body_frame(b)]
+        out[b] = oMf.translation[0], oMf.translation[2], planar_heading(oMf.rotation, axes[b])
+    return out
+
+
+def is_planar(am: ArmModel, q_joints: Sequence[float], tol: float = 1e-6) -> bool:
+    """True if every plane joint's axis is vertical (world y) at ``q_joints``."""
+    data = am.model.createData()
+    pin.forwardKinematics(am.model, data, configuration(q_joints))
+    for j in am.arm.plane_joints:
+        axis = data.oMi[am.joint_index(j) + 1].rotation[:, 2]
+        if abs(abs(axis[1]) - 1.0) > tol:
+            return False
+    return True
+
+
+@dataclass(frozen=True)
+class Centroidal:
+    """Whole-arm quantities at one state: centre of mass (world x, z; m), its velocity (m/s),
+    angular momentum about the centre of mass around world +y (kg m^2/s), and the locked-arm
+    inertia about the centre of mass around world +y (kg m^2)."""
+
+    com: np.ndarray
+    com_velocity: np.ndarray
+    angular_momentum: float
+    inertia: float
+
+
+def centroidal(am: ArmModel, q: np.ndarray, v: np.ndarray, data: pin.Data | None = None) -> Centroidal:
+    """Centre of mass, its velocity and the angular momentum about it (see :class:`Centroidal`)."""
+    data = data or am.model.createData()
+    pin.ccrba(am.model, data, q, v)
+    hg = data.hg
+    mass = data.Ig.mass
+    com = data.com[0]
+    return Centroidal(np.array([com[0], com[2]]), np.array([hg.linear[0], hg.linear[2]]) / mass,
+                      float(hg.angular[1]), float(data.Ig.inertia[1, 1]))
+
+
+def kinetic_energy(am: ArmModel, q: np.ndarray, v: np.ndarray) -> float:
+    """Kinetic energy (J) at coordinates ``q`` and velocities ``v``."""
+    return float(pin.computeKineticEnergy(am.model, am.model.createData(), q, v))
+
+
+# --------------------------------------------------------------------------------------------
+# export
+
+
+def to_urdf(arm: Manipulator) -> str:
+    """The arm (base + revolute joints, no rail) as URDF text, SI units, inertias about each
+    link's centroid in the link frame."""
+    lines = [f'<robot name="{_xml(arm.name)}">']
+    for b, body in enumerate(arm.bodies):
+        I = body.inertia
+        c = body.centroid
+        lines += [f'  <link name="{_xml(body.name)}">', "    <inertial>",
+                  f'      <origin xyz="{c[0]:.9g} {c[1]:.9g} {c[2]:.9g}" rpy="0 0 0"/>',
+                  f'      <mass value="{body.mass:.9g}"/>',
+                  f'      <inertia ixx="{I[0, 0]:.9g}" ixy="{I[0, 1]:.9g}" ixz="{I[0, 2]:.9g}" '
+                  f'iyy="{I[1, 1]:.9g}" iyz="{I[1, 2]:.9g}" izz="{I[2, 2]:.9g}"/>',
+                  "    </inertial>", "  </link>"]
+    for i, joint in enumerate(arm.joints):
+        M = (pin.SE3(_rot_x(joint.alpha_prev), np.array([joint.a_prev, 0.0, 0.0]))
+             * pin.SE3(_rot_z(joint.offset), np.array([0.0, 0.0, joint.d])))
+        rpy = pin.rpy.matrixToRpy(M.rotation)
+        t = M.translation
+        lines += [f'  <joint name="{_xml(joint.name)}" type="revolute">',
+                  f'    <parent link="{_xml(arm.bodies[i].name)}"/>',
+                  f'    <child link="{_xml(arm.bodies[i + 1].name)}"/>',
+                  f'    <origin xyz="{t[0]:.12g} {t[1]:.12g} {t[2]:.12g}" '
+                  f'rpy="{rpy[0]:.12g} {rpy[1]:.12g} {rpy[2]:.12g}"/>',
+                  '    <axis xyz="0 0 1"/>',
+                  f'    <limit lower="{joint.lower:.12g}" upper="{joint.upper:.12g}" effort="0" velocity="0"/>',
+                  "  </joint>"]
+    lines.append("</robot>")
+    return "\n".join(lines) + "\n"
+
+
+def _xml(text: str) -> str:
+    return (text.replace("&", "&amp;").replace('"', "&quot;").replace("<", "&lt;")
+            .replace(">", "&gt;"))
