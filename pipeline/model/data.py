@@ -188,13 +188,18 @@ class _Table:
 
     def check_keys(self, required: set[str], optional: set[str] = frozenset()) -> None:
         missing = sorted(required - self.data.keys())
-        if missing:
-            raise InputError(self.path, self.name(missing[0]), "missing key")
         unknown = sorted(self.data.keys() - required - optional)
         if unknown:
+            stem = unknown[0].split("_")[0]
+            same = [k for k in missing if k.split("_")[0] == stem]
+            if same:
+                raise InputError(self.path, self.name(unknown[0]),
+                                 f"unknown key: wrong unit? expected {same[0]}")
             allowed = ", ".join(sorted(required | optional))
             raise InputError(self.path, self.name(unknown[0]),
                              f"unknown key (expected one of: {allowed}; units go in the name)")
+        if missing:
+            raise InputError(self.path, self.name(missing[0]), "missing key")
 
     def number(self, key: str, *, positive: bool = False, nonnegative: bool = False) -> float:
         value = self.data[key]
