@@ -7,6 +7,9 @@ import math
 import numpy as np
 import pinocchio as pin
 import pytest
+from pathlib import Path
+
+from pipeline.model.data import load_manipulator
 
 from pipeline.model import dynamics as dy
 
@@ -55,7 +58,19 @@ def paper_inertia_matrix(arm, base, q):
     return H
 
 
-def test_mass_matrix_matches_paper_equations(arm, am):
+PLANAR3 = Path(__file__).parent / "data" / "planar3.toml"
+
+
+@pytest.fixture(params=["paper", "planar3"])
+def any_arm(request, arm, am):
+    if request.param == "paper":
+        return arm, am
+    small = load_manipulator(PLANAR3)
+    return small, dy.build(small)
+
+
+def test_mass_matrix_matches_paper_equations(any_arm):
+    arm, am = any_arm
     rng = np.random.default_rng(1)
     for _ in range(20):
         q = rng.uniform(-math.pi, math.pi, arm.n_joints)
@@ -70,14 +85,25 @@ def test_all_locked_is_total_mass(arm, am, attitudes):
         assert dy.effective_mass(am, att.q, []) == pytest.approx(arm.total_mass, rel=1e-12)
 
 
-def test_freeing_joints_never_raises_effective_mass(arm, am):
+def test_freeing_joints_never_raises_effective_mass(any_arm):
+    arm, am = any_arm
     rng = np.random.default_rng(2)
     Q = rng.uniform(-math.pi, math.pi, (200, arm.n_joints))
-    nested = [[], [4], [2, 4], [2, 4, 6], [1, 2, 4, 6], list(range(1, arm.n_joints + 1))]
+    order = list(range(arm.n_joints, 0, -1))
+    nested = [sorted(order[:k]) for k in range(arm.n_joints + 1)]
     masses = [dy.effective_masses(am, Q, s) for s in nested]
+    assert np.allclose(masses[0], arm.total_mass, rtol=1e-12)
     for fewer, more in zip(masses, masses[1:]):
         assert np.all(more <= fewer + 1e-9)
     assert np.all(masses[-1] > 0)
+
+
+def test_planar_test_arm_is_planar_and_nothing_assumes_seven_joints():
+    small = load_manipulator(PLANAR3)
+    am = dy.build(small)
+    assert small.n_joints == 3 and small.rigid_groups() == ((0,), (1,), (2,), (3,))
+    assert dy.is_planar(am, [0.3, -0.5, 0.2])
+    assert set(dy.named_effective_masses(am, [0.3, -0.5, 0.2])) == {"space", "plane", "joint4_locked", "joint4_only"}
 
 
 def test_effective_mass_is_kinetic_energy_identity(arm, am, attitudes):
