@@ -75,8 +75,6 @@ def resolve_attitude(arm, name: str | None, joints: str | None):
 def _cmd_model(args) -> int:
     from pipeline.model import dynamics
     from pipeline.model.data import load_manipulator
-    from pipeline.model.predict import predict
-    from pipeline import summary
 
     arm = load_manipulator(args.model)
     if args.B is not None:
@@ -85,6 +83,9 @@ def _cmd_model(args) -> int:
     am = dynamics.build(arm)
     if args.urdf is not None:
         args.urdf.write_text(dynamics.to_urdf(arm))
+    from pipeline import summary
+    from pipeline.model.predict import predict
+
     prediction = predict(am, attitude)
     if args.json:
         print(json.dumps(prediction.to_json(), indent=2))

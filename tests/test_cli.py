@@ -1,0 +1,50 @@
+"""The command line: one-line errors, exit codes, the JSON contract."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from pipeline.cli import main
+from pipeline.model.data import DEFAULT_MODEL
+
+
+def _error_line(capsys):
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "Traceback" not in err
+    return err
+
+
+def test_missing_model_file(capsys, tmp_path):
+    assert main(["model", "--model", str(tmp_path / "x.toml"), "--attitude", "attitude1"]) == 2
+    assert "x.toml: file not found" in _error_line(capsys)
+
+
+def test_broken_model_value(capsys, tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text(DEFAULT_MODEL.read_text().replace("mass_kg = 34.83", "mass_kg = 0"))
+    assert main(["model", "--model", str(bad), "--attitude", "attitude1"]) == 2
+    assert "body[2].mass_kg: expected a positive number, got 0" in _error_line(capsys)
+
+
+def test_unknown_attitude_and_bad_joints(capsys):
+    assert main(["model", "--attitude", "attitude9"]) == 2
+    assert "unknown attitude 'attitude9'" in _error_line(capsys)
+    assert main(["model", "--joints", "0,0,0,45,0,0,0"]) == 2
+    assert "joint 4 = 45.000 deg is outside its range" in _error_line(capsys)
+
+
+def test_bad_damping(capsys):
+    assert main(["model", "--attitude", "attitude1", "--B", "-1"]) == 2
+    assert "damping" in _error_line(capsys)
+
+
+def test_console_script_prints_no_traceback(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "pipeline.cli", "model", "--model",
+                           str(tmp_path / "none.toml"), "--attitude", "attitude1"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2
+    assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
