@@ -141,8 +141,10 @@ class Simulation:
     _data: object = field(default=None, repr=False, compare=False)
 
     def sample(self, times: np.ndarray) -> Samples:
-        """The motion at ``times`` (s, any order, any values): before 0 the initial rest,
-        within the simulated span the dense output, after it the rigid continuation."""
+        """The motion at ``times`` (s, any order, any values): up to 0 the initial rest,
+        within the simulated span the dense output, from its end on the rigid continuation.
+        At an event time the state after the event is returned (a joint that sticks there has
+        rate exactly zero)."""
         t = np.atleast_1d(np.asarray(times, float))
         nv = self.am.nv
         q = np.empty((len(t), nv))
@@ -152,8 +154,12 @@ class Simulation:
         q[before] = dynamics.configuration(self.q0)
         v[before] = 0.0
         done |= before
-        for seg in self.segments:
-            sel = ~done & (t <= seg.t1)
+        last = len(self.segments) - 1
+        for k, seg in enumerate(self.segments):
+            # right-continuous at events; the final segment keeps its end when the run stopped
+            # at t_max (the continuation after it is only an approximation)
+            inclusive = k == last and self.characteristics.stable_time is None
+            sel = ~done & ((t <= seg.t1) if inclusive else (t < seg.t1))
             if sel.any():
                 y = seg.dense(np.clip(t[sel], seg.t0, seg.t1))
                 y = y.reshape(2 * nv, -1).T
@@ -234,6 +240,7 @@ class _RHS:
     def __init__(self, am: ArmModel, data: pin.Data, mode: Mode):
         self.am, self.data, self.mode = am, data, mode
         self.nv = am.nv
+        self.held = _indices(am, mode)[1]
         self._key = None
         self._val = None
 
@@ -248,8 +255,7 @@ class _RHS:
     def __call__(self, t: float, y: np.ndarray) -> np.ndarray:
         a, _ = self.eval(t, y)
         v = y[self.nv:].copy()
-        moving, held, _ = _indices(self.am, self.mode)
-        v[held] = 0.0
+        v[self.held] = 0.0
         return np.concatenate([v, a])
 
     def events(self) -> tuple[list, list]:
@@ -280,7 +286,7 @@ class _RHS:
 # the simulation
 
 
-def simulate(am: ArmModel, q0, *, t_max: float = 5.0) -> Simulation:
+def simulate(am: ArmModel, q0, *, t_max: float = 10.0) -> Simulation:
     """Simulate the push and the free flight from the attitude ``q0`` (rad, n joints) with the
     arm's friction, until every joint has stuck after separation or ``t_max`` (s)."""
     arm = am.arm
