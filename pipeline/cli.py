@@ -42,6 +42,48 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--urdf", type=Path, default=None, metavar="FILE", help="also write the arm as URDF")
     m.set_defaults(func=_cmd_model)
 
+    r = sub.add_parser("render", help="synthetic test footage with exact ground truth")
+    _model_args(r)
+    r.add_argument("--fps", type=float, default=1000.0, help="capture rate (1/s), default 1000")
+    r.add_argument("--duration", type=float, default=None, metavar="S", help="clip length (s)")
+    r.add_argument("--seed", type=int, default=0, metavar="N", help="random seed (noise, texture)")
+    r.add_argument("--true-B", type=float, default=None, metavar="VALUE",
+                   help="joint damping (N m s/rad) to simulate with instead of the model file's")
+    r.add_argument("--layout", type=Path, default=None, metavar="FILE", help="marker layout file")
+    r.add_argument("--camera", type=Path, default=None, metavar="FILE", help="camera file")
+    r.add_argument("--images", action="store_true", help="write a folder of PNG frames, not a video")
+    r.add_argument("--noise", type=float, default=None, metavar="SIGMA", help="sensor noise (grey levels)")
+    r.add_argument("--occlude", action="append", default=[], metavar="ID:T0:T1",
+                   help="hide marker ID between T0 and T1 (s from the push); repeatable")
+    r.add_argument("--shake", type=float, default=0.0, metavar="PX", help="camera vibration amplitude (px)")
+    r.add_argument("--drop-frames", type=int, default=0, metavar="N", help="frames the recorder drops or repeats")
+    r.add_argument("--out", type=Path, required=True, metavar="PATH.mp4")
+    r.set_defaults(func=_cmd_render)
+
+    cam = sub.add_parser("camera", help="camera calibration from a ChArUco board, camera pose")
+    csub = cam.add_subparsers(dest="camera_command", required=True)
+    cc = csub.add_parser("calibrate", help="intrinsics and distortion from a board clip")
+    cc.add_argument("source", type=Path, metavar="BOARD_VIDEO_OR_IMAGE_FOLDER")
+    cc.add_argument("--board", type=Path, required=True, metavar="FILE", help="board file (markers/<board>.toml)")
+    cc.add_argument("--out", type=Path, required=True, metavar="FILE", help="camera file to write")
+    cc.add_argument("--max-views", type=int, default=32, metavar="N", help="views kept for the fit")
+    cc.set_defaults(func=_cmd_camera_calibrate)
+    cl = csub.add_parser("locate", help="world pose from the reference markers of a test clip")
+    cl.add_argument("video", type=Path, metavar="VIDEO")
+    cl.add_argument("--layout", type=Path, required=True, metavar="FILE")
+    cl.add_argument("--camera", type=Path, required=True, metavar="FILE")
+    cl.add_argument("--out", type=Path, default=None, metavar="FILE", help="default: update --camera")
+    cl.set_defaults(func=_cmd_camera_locate)
+
+    lay = sub.add_parser("layout", help="check a marker layout against footage")
+    lsub = lay.add_subparsers(dest="layout_command", required=True)
+    lc = lsub.add_parser("check", help="predicted vs detected markers on the first frame")
+    lc.add_argument("video", type=Path, metavar="VIDEO")
+    lc.add_argument("--layout", type=Path, required=True, metavar="FILE")
+    lc.add_argument("--camera", type=Path, required=True, metavar="FILE")
+    lc.add_argument("--out", type=Path, required=True, metavar="PNG", help="picture to write")
+    lc.set_defaults(func=_cmd_layout_check)
+
     b = sub.add_parser("bench", help="benchmarks that print measured figures")
     b.add_argument("stage", choices=["model", "render", "track"])
     b.set_defaults(func=_cmd_bench)
@@ -92,6 +134,49 @@ def _cmd_model(args) -> int:
     else:
         print(summary.prediction_table(prediction.to_json()))
     return 0
+
+
+def _cmd_render(args) -> int:
+    from pipeline import render, rig
+    from pipeline.model.data import load_manipulator
+    from pipeline.summary import table
+
+    attitude = resolve_attitude(load_manipulator(args.model), args.attitude, args.joints)
+    result = render.render(attitude, args.model, args.out, fps=args.fps, duration=args.duration,
+                           seed=args.seed, true_B=args.true_B,
+                           layout_path=args.layout or rig.DEFAULT_LAYOUT,
+                           camera_path=args.camera or rig.DEFAULT_CAMERA, images=args.images,
+                           noise=args.noise, occlusions=args.occlude, shake_px=args.shake,
+                           drop_frames=args.drop_frames)
+    print(table(["output", "path"], [["footage", result.video], ["sidecar", result.sidecar],
+                                     ["truth per frame", result.truth_csv], ["truth values", result.truth_json]],
+                title=f"rendered {result.frames} frames in {result.seconds:.1f} s ({result.fps:.1f} frames/s)"))
+    return 0
+
+
+def _cmd_camera_calibrate(args) -> int:
+    from pipeline.calibration import calibrate_camera
+
+    report = calibrate_camera(args.source, args.board, args.out, max_views=args.max_views)
+    print("\n".join(report.lines()))
+    return 0
+
+
+def _cmd_camera_locate(args) -> int:
+    from pipeline.calibration import locate_camera
+
+    out = args.out or args.camera
+    print(locate_camera(args.video, args.layout, args.camera, out).summary())
+    print(f"camera pose written to {out}")
+    return 0
+
+
+def _cmd_layout_check(args) -> int:
+    from pipeline.layoutcheck import check_layout
+
+    check = check_layout(args.video, args.layout, args.camera, args.out)
+    print("\n".join(check.lines()))
+    return 0 if check.ok else 1
 
 
 def _cmd_bench(args) -> int:

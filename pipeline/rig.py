@@ -162,10 +162,141 @@ def write_camera(camera: Camera, path: str | Path, note: str = "") -> None:
     K, d = camera.K, camera.dist
     r, t = camera.rvec, camera.tvec / MM
     text = (f'units = "px; distortion dimensionless; rvec rad (Rodrigues, world->camera); tvec mm"\n'
-            f'note = "{note}"\n\n[intrinsics]\nfx_px = {K[0, 0]!r}\nfy_px = {K[1, 1]!r}\n'
-            f'cx_px = {K[0, 2]!r}\ncy_px = {K[1, 2]!r}\nwidth_px = {camera.size[0]}\n'
+            f'note = "{note}"\n\n[intrinsics]\nfx_px = {float(K[0, 0])!r}\nfy_px = {float(K[1, 1])!r}\n'
+            f'cx_px = {float(K[0, 2])!r}\ncy_px = {float(K[1, 2])!r}\nwidth_px = {camera.size[0]}\n'
             f'height_px = {camera.size[1]}\n\n[distortion]\n'
             + "".join(f"{k} = {float(v)!r}\n" for k, v in zip(("k1", "k2", "p1", "p2", "k3"), d))
             + f"\n[pose]\nrvec_rad = [{', '.join(repr(float(v)) for v in r)}]\n"
             f"tvec_mm = [{', '.join(repr(float(v)) for v in t)}]\n")
     Path(path).write_text(text)
+
+
+def square_corners(centre: tuple[float, float], angle: float, side: float) -> np.ndarray:
+    """Corners (4, 2) of a marker square of side ``side`` (m) centred at ``centre`` (u, w) (m)
+    and turned by ``angle`` (rad), in ArUco order (the marker image's top-left, top-right,
+    bottom-right, bottom-left): the marker image's x axis runs along R(angle) @ [1, 0] and its
+    y axis along R(angle) @ [0, 1], R(a) = [[cos a, sin a], [-sin a, cos a]]. The frame is the
+    group's planar frame for body markers and the world (x, z) for references."""
+    c, s = math.cos(angle), math.sin(angle)
+    R = np.array([[c, s], [-s, c]])
+    unit = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]]) * (side / 2)
+    return np.asarray(centre, float) + unit @ R.T
+
+
+# --------------------------------------------------------------------------------------------
+# footage sidecar
+
+
+@dataclass(frozen=True)
+class Sidecar:
+    """What a clip's sidecar ``<clip>.toml`` says (SI; file paths resolved to absolute).
+
+    - ``video``: the clip (an .mp4 file, or a folder of numbered PNG frames);
+    - ``capture_fps``: frames per second of capture; ``frames``: frame count of the clip;
+    - ``start_time``: time of frame 0 (s) relative to the start of the push (negative: the clip
+      starts at rest); frame i was captured at start_time + i / capture_fps unless the recorder
+      dropped or repeated frames;
+    - ``layout``, ``camera``, ``model``: the rig files the clip was made with;
+    - ``attitude``: attitude name (None for a --joints attitude); ``joints``: q0 (rad, n);
+    - ``true_damping``: joint damping B (N m s/rad) simulated with, if it differs from the model
+      file's, else None;
+    - ``render``: the render settings (seed and degradations), as written, for the record.
+    """
+
+    video: Path
+    capture_fps: float
+    frames: int
+    start_time: float
+    layout: Path
+    camera: Path
+    model: Path
+    attitude: str | None
+    joints: tuple[float, ...]
+    true_damping: float | None = None
+    render: dict | None = None
+    source: str = ""
+
+
+SIDECAR_UNITS = ("paths relative to this file's folder; capture_fps 1/s; times s from the start "
+                 "of the push; angles deg")
+
+
+def _toml_value(v) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        return repr(float(v))
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    raise TypeError(f"cannot write {v!r} to TOML")
+
+
+def write_sidecar(sidecar: Sidecar, path: str | Path) -> None:
+    """Write ``sidecar`` to ``path`` in the format :func:`load_sidecar` reads; file paths are
+    written relative to the sidecar's folder."""
+    import os
+
+    path = Path(path)
+    folder = path.resolve().parent
+
+    def rel(p: Path) -> str:
+        return Path(os.path.relpath(Path(p).resolve(), folder)).as_posix()
+
+    lines = [f"units = {_toml_value(SIDECAR_UNITS)}",
+             f"video = {_toml_value(rel(sidecar.video))}",
+             f"capture_fps = {_toml_value(float(sidecar.capture_fps))}",
+             f"frames = {int(sidecar.frames)}",
+             f"start_time_s = {_toml_value(float(sidecar.start_time))}",
+             f"layout = {_toml_value(rel(sidecar.layout))}",
+             f"camera = {_toml_value(rel(sidecar.camera))}",
+             f"model = {_toml_value(rel(sidecar.model))}"]
+    if sidecar.attitude is not None:
+        lines.append(f"attitude = {_toml_value(sidecar.attitude)}")
+    lines.append(f"joints_deg = {_toml_value([round(math.degrees(q), 9) for q in sidecar.joints])}")
+    lines.append("")
+    lines.append("[truth]  # parameters simulated with where they differ from the model file")
+    if sidecar.true_damping is not None:
+        lines.append(f"damping_Nms_rad = {_toml_value(float(sidecar.true_damping))}")
+    if sidecar.render:
+        lines += ["", "[render]  # how the clip was made (for the record; not needed to track it)"]
+        lines += [f"{k} = {_toml_value(v)}" for k, v in sidecar.render.items()]
+    path.write_text("\n".join(lines) + "\n")
+
+
+def load_sidecar(path: str | Path) -> Sidecar:
+    """Read a clip's sidecar (see :class:`Sidecar`); every path in it is taken relative to the
+    sidecar's folder and must exist."""
+    path = Path(path)
+    top = _Table(path, "", _read_toml(path))
+    top.check_keys({"video", "capture_fps", "frames", "start_time_s", "layout", "camera", "model",
+                    "joints_deg"}, {"units", "attitude", "truth", "render", "note"})
+    folder = path.resolve().parent
+
+    def file(key: str) -> Path:
+        p = folder / top.string(key)
+        if not p.exists():
+            raise InputError(path, key, f"{top.string(key)!r} not found (paths are relative to the sidecar's folder)")
+        return p.resolve()
+
+    frames = top.data["frames"]
+    if not isinstance(frames, int) or isinstance(frames, bool) or frames < 1:
+        raise InputError(path, "frames", f"expected a positive whole number, got {frames!r}")
+    joints = top.data["joints_deg"]
+    if (not isinstance(joints, list) or not joints
+            or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in joints)):
+        raise InputError(path, "joints_deg", f"expected a list of numbers, got {joints!r}")
+    attitude = top.string("attitude") if "attitude" in top.data else None
+    damping = None
+    if "truth" in top.data:
+        tr = top.sub("truth")
+        tr.check_keys(set(), {"damping_Nms_rad"})
+        if "damping_Nms_rad" in tr.data:
+            damping = tr.number("damping_Nms_rad", nonnegative=True)
+    render = dict(top.sub("render").data) if "render" in top.data else None
+    return Sidecar(file("video"), top.number("capture_fps", positive=True), frames,
+                   top.number("start_time_s"), file("layout"), file("camera"), file("model"),
+                   attitude, tuple(float(v) * DEG for v in joints), damping, render, str(path))

@@ -22,7 +22,10 @@ class Characteristics:
     - ``joint_change_at_stable``: joint number -> q(t_s) - q(0) (rad), None if not reached;
     - ``stable_velocity``: speed of the arm's centre of mass once it moves as one body (m/s);
     - ``angular_velocity``: the whole arm's rotation rate about world +y once it moves as one
-      body (rad/s), from angular momentum about the centre of mass.
+      body (rad/s): its angular momentum about the centre of mass (conserved in flight) over
+      the locked arm's inertia about the centre of mass at the stable configuration; where the
+      stable instant is not reached (within the simulated time, or within a clip), at the last
+      configuration there is.
     """
 
     ejection_time: float
