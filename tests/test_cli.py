@@ -48,3 +48,24 @@ def test_console_script_prints_no_traceback(tmp_path):
                           capture_output=True, text=True)
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
+
+
+def test_model_json_contract(capsys, tmp_path):
+    urdf = tmp_path / "arm.urdf"
+    assert main(["model", "--attitude", "attitude4", "--json", "--urdf", str(urdf)]) == 0
+    d = json.loads(capsys.readouterr().out)
+    assert set(d) == {"attitude", "joints_deg", "effective_mass_kg", "theory", "simulation"}
+    assert d["attitude"] == "attitude4" and len(d["joints_deg"]) == 7
+    assert set(d["effective_mass_kg"]) == {"space", "plane", "joint4_locked", "joint4_only"}
+    keys = {"ejection_time_s", "ejection_velocity_mm_s", "joint_change_at_separation_deg",
+            "stable_time_s", "joint_change_at_stable_deg", "stable_velocity_mm_s", "angular_velocity_deg_s"}
+    for part in ("theory", "simulation"):
+        assert set(d[part]) == keys
+        assert set(d[part]["joint_change_at_separation_deg"]) == {"2", "4", "6"}
+    assert urdf.read_text().startswith("<robot")
+
+
+def test_model_table_with_joints_and_damping(capsys):
+    assert main(["model", "--joints", "0,-78.439,180,-20.184,0,67.171,0", "--B", "6.0"]) == 0
+    out = capsys.readouterr().out
+    assert "joint 4 locked (2, 6 free; paper: 'Joint 4 free')" in out and "simulation" in out
