@@ -1,0 +1,383 @@
+"""Marker corners in an image: OpenCV's ArUco detector, then a template (ECC) fit.
+
+Corners are (4, 2) float pixel coordinates (pixel centres at integers, OpenCV's convention)
+in the marker's own order: top-left, top-right, bottom-right, bottom-left of the printed
+pattern. The detector finds and identifies markers; ``refine_ecc`` moves the four corners
+to the homography that best maps the known pattern onto the image (cv2.findTransformECC,
+MOTION_HOMOGRAPHY), which is an order of magnitude more precise than corner refinement alone
+(see ``bench_corners``). Searching windows predicted from the previous frames keeps the cost
+per frame small; a marker missing from its window is looked for over the whole frame.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+Corners = dict[int, np.ndarray]  # marker id -> (4, 2) px
+
+
+def detector(dictionary: str, refine: str = "contour") -> cv2.aruco.ArucoDetector:
+    """An ArUco detector for ``dictionary`` (e.g. "DICT_4X4_50") with corner refinement
+    ``refine``: "none", "subpix" (tuned window) or "contour"."""
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = {"none": cv2.aruco.CORNER_REFINE_NONE,
+                                     "subpix": cv2.aruco.CORNER_REFINE_SUBPIX,
+                                     "contour": cv2.aruco.CORNER_REFINE_CONTOUR}[refine]
+    params.cornerRefinementWinSize = 3
+    params.cornerRefinementMaxIterations = 50
+    params.cornerRefinementMinAccuracy = 0.005
+    params.minMarkerPerimeterRate = 0.01
+    params.adaptiveThreshWinSizeMin = 5
+    params.adaptiveThreshWinSizeMax = 25
+    params.adaptiveThreshWinSizeStep = 10
+    d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
+    return cv2.aruco.ArucoDetector(d, params)
+
+
+def detect(gray: np.ndarray, det: cv2.aruco.ArucoDetector, offset=(0, 0)) -> Corners:
+    """Every marker the detector finds in ``gray`` (H, W) uint8: id -> (4, 2) px, shifted by
+    ``offset`` (x, y) px (the window's top-left corner in the frame)."""
+    corners, ids, _ = det.detectMarkers(gray)
+    if ids is None:
+        return {}
+    off = np.asarray(offset, float)
+    return {int(i): c.reshape(4, 2).astype(float) + off for i, c in zip(ids.ravel(), corners)}
+
+
+def window(corners: np.ndarray, shape: tuple[int, int], grow: float) -> tuple[int, int, int, int]:
+    """Search window (x0, y0, x1, y1) px around ``corners`` (4, 2), grown on every side by
+    ``grow`` times the marker's size, clipped to the image ``shape`` (H, W)."""
+    lo, hi = corners.min(axis=0), corners.max(axis=0)
+    pad = grow * float(np.max(hi - lo)) + 4
+    x0, y0 = np.floor(lo - pad).astype(int)
+    x1, y1 = np.ceil(hi + pad).astype(int) + 1
+    return max(x0, 0), max(y0, 0), min(x1, shape[1]), min(y1, shape[0])
+
+
+# --------------------------------------------------------------------------------------------
+# template (ECC) refinement
+
+
+@dataclass(frozen=True)
+class Template:
+    """The printed pattern of one marker as a float32 image with a white margin, and where its
+    four corners lie in that image (px, pixel-centre convention)."""
+
+    image: np.ndarray
+    corners: np.ndarray
+
+
+@dataclass
+class Templates:
+    """Templates of one dictionary, made on demand at ``px_per_cell`` pixels per bit cell."""
+
+    dictionary: str
+    px_per_cell: int = 4
+    # into the printed one-cell quiet border, not up to its edge (whose surround is unknown):
+    # 0.75 cell fits best on synthetic frames (bench_corners: 0.01 px; 0.5 cell 0.04, 1 cell 0.05)
+    margin_cells: float = 0.75
+    _cache: dict = field(default_factory=dict)
+
+    def get(self, marker_id: int) -> Template:
+        if marker_id not in self._cache:
+            d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
+            cells = d.markerSize + 2
+            side = cells * self.px_per_cell
+            img = cv2.aruco.generateImageMarker(d, marker_id, side, borderBits=1)
+            m = int(round(self.margin_cells * self.px_per_cell))
+            img = cv2.copyMakeBorder(img, m, m, m, m, cv2.BORDER_CONSTANT, value=255)
+            c = np.array([[0, 0], [side, 0], [side, side], [0, side]], float) + m - 0.5
+            self._cache[marker_id] = Template(img.astype(np.float32), c)
+        return self._cache[marker_id]
+
+
+ECC_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-4)
+MIN_CORRELATION = 0.85  # below it the pattern is not (wholly) there: occluded or lost
+
+
+def refine_ecc(gray: np.ndarray, corners: np.ndarray, template: Template,
+               max_move: float = 2.0) -> np.ndarray | None:
+    """Corners (4, 2) px of the homography that best maps ``template`` onto ``gray`` near the
+    first guess ``corners`` (4, 2) px; None if the fit fails, moves a corner by more than
+    ``max_move`` px, leaves the image, or matches the pattern worse than MIN_CORRELATION."""
+    h, w = gray.shape
+    if corners.min() < 2 or corners[:, 0].max() > w - 3 or corners[:, 1].max() > h - 3:
+        return None
+    x0, y0, x1, y1 = window(corners, gray.shape, 0.35)
+    crop = gray[y0:y1, x0:x1].astype(np.float32)
+    guess = (corners - (x0, y0)).astype(np.float32)
+    H = cv2.getPerspectiveTransform(template.corners.astype(np.float32), guess).astype(np.float32)
+    try:
+        rho, H = cv2.findTransformECC(template.image, crop, H, cv2.MOTION_HOMOGRAPHY, ECC_CRITERIA, None, 1)
+    except cv2.error:
+        return None
+    out = cv2.perspectiveTransform(template.corners.reshape(-1, 1, 2), H.astype(float)).reshape(4, 2) + (x0, y0)
+    if not (rho >= MIN_CORRELATION and np.all(np.isfinite(out)) and np.max(np.abs(out - corners)) <= max_move):
+        return None
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# per-frame search
+
+
+# --------------------------------------------------------------------------------------------
+# batched template fit (the tracking hot path)
+
+_SQUARE = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+
+
+@dataclass(frozen=True)
+class Pattern:
+    """A marker's template prepared for the inverse-compositional fit: sample points ``xy``
+    (P, 2) in the marker's normalised square (black square corners at (+-1, +-1), ArUco order
+    as :data:`_SQUARE`), the smoothed pattern there ``values`` (P,) (zero mean, unit norm),
+    and its steepest-descent images ``sd`` (P, 8) (gradient times the warp Jacobian at the
+    identity, for the 8 homography parameters)."""
+
+    values: np.ndarray
+    xy: np.ndarray
+    sd: np.ndarray
+
+
+def pattern(dictionary: str, marker_id: int, samples_per_cell: int = 4, margin_cells: float = 0.75,
+            smooth_cells: float = 0.1) -> Pattern:
+    """Template of marker ``marker_id``: its printed pattern (bits, black border, and
+    ``margin_cells`` of the white quiet border) smoothed by a Gaussian of ``smooth_cells``
+    (cells), sampled ``samples_per_cell`` times per cell and axis."""
+    d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
+    cells = d.markerSize + 2
+    fine = 32  # fine pixels per cell
+    img = cv2.aruco.generateImageMarker(d, marker_id, cells * fine, borderBits=1).astype(np.float32) / 255.0
+    pad = fine * 2
+    img = cv2.copyMakeBorder(img, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=1.0)
+    img = cv2.GaussianBlur(img, (0, 0), smooth_cells * fine)
+    gx = cv2.Sobel(img, cv2.CV_32F, 1, 0, ksize=3, scale=1 / 8)
+    gy = cv2.Sobel(img, cv2.CV_32F, 0, 1, ksize=3, scale=1 / 8)
+    s = samples_per_cell
+    n_margin = int(round(margin_cells * s))
+    k = np.arange(-n_margin, cells * s + n_margin) + 0.5  # sample centres, in samples from the edge
+    u = k / (cells * s) * 2.0 - 1.0  # normalised coordinate
+    X, Y = np.meshgrid(u, u)
+    xy = np.column_stack([X.ravel(), Y.ravel()])
+    # normalised -> fine pixel centre coordinates
+    to_fine = lambda c: (c + 1.0) / 2.0 * cells * fine + pad - 0.5
+    mx = to_fine(xy[:, 0]).astype(np.float32).reshape(-1, 1)
+    my = to_fine(xy[:, 1]).astype(np.float32).reshape(-1, 1)
+    T = cv2.remap(img, mx, my, cv2.INTER_LINEAR).ravel().astype(float)
+    per = cells * fine / 2.0  # fine pixels per normalised unit
+    Tx = cv2.remap(gx, mx, my, cv2.INTER_LINEAR).ravel().astype(float) * per
+    Ty = cv2.remap(gy, mx, my, cv2.INTER_LINEAR).ravel().astype(float) * per
+    mean, norm = T.mean(), np.linalg.norm(T - T.mean())
+    T, Tx, Ty = (T - mean) / norm, Tx / norm, Ty / norm
+    # keep the samples that carry position (pattern gradient) and a quarter of the flat ones
+    # (they only fix gain and offset): about half the samples, the same information
+    grad = np.hypot(Tx, Ty)
+    keep = (grad > 0.02 * grad.max()) | (np.arange(len(T)) % 4 == 0)
+    T, Tx, Ty, xy = T[keep], Tx[keep], Ty[keep], xy[keep]
+    x, y = xy[:, 0], xy[:, 1]
+    r = Tx * x + Ty * y
+    sd = np.column_stack([Tx * x, Tx * y, Tx, Ty * x, Ty * y, Ty, -r * x, -r * y])
+    return Pattern(T, xy, sd)
+
+
+def _homographies(corners: np.ndarray) -> np.ndarray:
+    """Homographies (M, 3, 3) (H[2, 2] = 1) from the normalised square to image corners
+    (M, 4, 2), all at once (the 8 x 8 linear systems of the four correspondences)."""
+    M = len(corners)
+    u, v = corners[..., 0], corners[..., 1]
+    x, y = _SQUARE[:, 0], _SQUARE[:, 1]
+    A = np.zeros((M, 8, 8))
+    A[:, 0:4, 0], A[:, 0:4, 1], A[:, 0:4, 2] = x, y, 1.0
+    A[:, 0:4, 6], A[:, 0:4, 7] = -u * x, -u * y
+    A[:, 4:8, 3], A[:, 4:8, 4], A[:, 4:8, 5] = x, y, 1.0
+    A[:, 4:8, 6], A[:, 4:8, 7] = -v * x, -v * y
+    h = np.linalg.solve(A, np.concatenate([u, v], axis=1)[..., None])[..., 0]
+    return np.concatenate([h, np.ones((M, 1))], axis=1).reshape(M, 3, 3)
+
+
+def _warp(H: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Image coordinates (u, v), each (M, P), of template points (x, y) (M, P) under
+    homographies H (M, 3, 3)."""
+    h = H.astype(x.dtype)[:, :, :, None]
+    den = h[:, 2, 0] * x + h[:, 2, 1] * y + h[:, 2, 2]
+    return (h[:, 0, 0] * x + h[:, 0, 1] * y + h[:, 0, 2]) / den, (h[:, 1, 0] * x + h[:, 1, 1] * y + h[:, 1, 2]) / den
+
+
+_INTERP = cv2.INTER_LINEAR
+
+
+def _sample(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Bilinear samples (M, P) of float32 ``img`` at image coordinates (u, v) (M, P)."""
+    return cv2.remap(img, u.astype(np.float32, copy=False), v.astype(np.float32, copy=False), _INTERP,
+                     borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class Stack:
+    """Templates of M markers stacked for :func:`fit_batch`, with the fixed blocks of the
+    normal equations: T (M, P), x, y (M, P), Jt (M, 10, P) = [sd, T, 1] transposed, S_ss
+    (M, 8, 8), S_sT and S_s1 (M, 8)."""
+
+    T: np.ndarray
+    x: np.ndarray
+    y: np.ndarray
+    Jt: np.ndarray
+    S_ss: np.ndarray
+    S_sT: np.ndarray
+    S_s1: np.ndarray
+
+    def take(self, rows) -> "Stack":
+        return Stack(*(a[rows] for a in (self.T, self.x, self.y, self.Jt, self.S_ss, self.S_sT, self.S_s1)))
+
+
+def stack(patterns: list[Pattern]) -> Stack:
+    """Stack patterns for :func:`fit_batch`."""
+    # patterns keep different numbers of samples: pad each to the longest by repeating its
+    # first samples (a slight reweighting, no bias)
+    P = max(len(p.values) for p in patterns)
+    take = [np.resize(np.arange(len(p.values)), P) for p in patterns]
+    T = np.stack([p.values[k] for p, k in zip(patterns, take)])
+    sd = np.stack([p.sd[k] for p, k in zip(patterns, take)])
+    T -= T.mean(axis=1, keepdims=True)  # zero mean, unit norm over the samples kept
+    norm = np.linalg.norm(T, axis=1, keepdims=True)
+    T, sd = (T / norm).astype(np.float32), (sd / norm[..., None]).astype(np.float32)
+    xy = np.stack([p.xy[k] for p, k in zip(patterns, take)]).astype(np.float32)
+    Jt = np.ascontiguousarray(np.concatenate([sd, T[..., None], np.ones_like(T)[..., None]], axis=2).transpose(0, 2, 1))
+    S_ss = np.einsum("mpi,mpj->mij", sd, sd)
+    return Stack(T, np.ascontiguousarray(xy[..., 0]), np.ascontiguousarray(xy[..., 1]), Jt, S_ss,
+                 np.einsum("mpi,mp->mi", sd, T), sd.sum(axis=1))
+
+
+_SQX, _SQY = _SQUARE[None, :, 0], _SQUARE[None, :, 1]
+
+
+def fit_batch(img: np.ndarray, corners: np.ndarray, st: Stack, iterations: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """Refine the corners (M, 4, 2) px of M markers at once by inverse-compositional
+    Gauss-Newton: the homography of each marker's template (``st``, see :func:`stack`) onto
+    the grey image ``img`` (H, W), with a gain and offset per marker. From a prediction a
+    tenth of a pixel off, two iterations reach the noise floor (~0.003 px; bench_corners).
+    Returns the corners (M, 4, 2) and each marker's correlation with its pattern (M,)
+    (1 = perfect; low: occluded or lost)."""
+    M, P = st.T.shape
+    if M == 0:
+        return corners, np.zeros(0)
+    H = _homographies(corners)
+    T = st.T
+    I = _sample(img, *_warp(H, st.x, st.y))
+    o = I.mean(axis=1)
+    g = (I @ T.T).diagonal().copy() if M == 1 else np.einsum("mp,mp->m", I, T)  # T has zero mean
+    A = np.zeros((M, 10, 10))
+    A[:, 8, 8] = np.sum(T * T, axis=1)
+    A[:, 8, 9] = A[:, 9, 8] = T.sum(axis=1)
+    A[:, 9, 9] = P
+    D = np.zeros((M, 3, 3))
+    for _ in range(iterations):
+        r = T * g[:, None]
+        r += o[:, None]
+        r -= I
+        A[:, :8, :8] = g[:, None, None] ** 2 * st.S_ss
+        A[:, :8, 8] = A[:, 8, :8] = g[:, None] * st.S_sT
+        A[:, :8, 9] = A[:, 9, :8] = g[:, None] * st.S_s1
+        b = np.matmul(st.Jt, r[..., None])[..., 0]
+        b[:, :8] *= g[:, None]
+        step = -np.linalg.solve(A, b[..., None])[..., 0]
+        D[:, 0, :] = step[:, 0:3]
+        D[:, 1, :] = step[:, 3:6]
+        D[:, 2, :2] = step[:, 6:8]
+        D[:, 0, 0] += 1.0
+        D[:, 1, 1] += 1.0
+        D[:, 2, 2] = 1.0
+        H = np.matmul(H, np.linalg.inv(D))
+        g = g + step[:, 8]
+        o = o + step[:, 9]
+        I = _sample(img, *_warp(H, st.x, st.y))
+    Ic = I - I.mean(axis=1, keepdims=True)
+    rho = np.einsum("mp,mp->m", Ic, T) / np.maximum(np.sqrt(np.einsum("mp,mp->m", Ic, Ic)), 1e-12)
+    sq = np.broadcast_to(_SQUARE, (M, 4, 2))
+    return np.stack(_warp(H, sq[..., 0], sq[..., 1]), axis=-1), rho
+
+
+@dataclass
+class Finder:
+    """Finds the expected markers in successive frames.
+
+    ``find(gray, predicted)``: markers with a prediction (id -> (4, 2) px, from the previous
+    frames) are fitted together by :func:`fit_batch` straight from it; one that fails (low
+    correlation: occluded, or lost) is looked for by the detector in a window around its
+    prediction. The whole frame is searched in the first frame, every ``full_every`` frames
+    while a marker seen before is lost (so it is re-acquired soon), and every ``idle_every``
+    frames otherwise (markers of the layout not in view yet). Detections are refined by the
+    same template fit (or kept as they are with ``templates`` False).
+    """
+
+    det: cv2.aruco.ArucoDetector
+    dictionary: str
+    expected: frozenset[int]
+    templates: bool = True
+    grow: float = 0.6
+    full_every: int = 8
+    idle_every: int = 100
+    max_move: float = 2.0
+    _since_full: int = 10**9
+    _seen: set = field(default_factory=set)
+    _patterns: dict = field(default_factory=dict)
+    _stacks: dict = field(default_factory=dict)
+
+    def _stack(self, ids: tuple[int, ...]) -> Stack:
+        if ids not in self._stacks:
+            for i in ids:
+                if i not in self._patterns:
+                    self._patterns[i] = pattern(self.dictionary, i)
+            if len(self._stacks) > 64:
+                self._stacks.clear()
+            self._stacks[ids] = stack([self._patterns[i] for i in ids])
+        return self._stacks[ids]
+
+    def _fit(self, gray: np.ndarray, guesses: Corners) -> Corners:
+        ids = tuple(sorted(guesses))
+        if not ids:
+            return {}
+        C = np.stack([guesses[i] for i in ids])
+        h, w = gray.shape
+        inside = (C.min(axis=(1, 2)) >= 3) & (C[:, :, 0].max(axis=1) <= w - 4) & (C[:, :, 1].max(axis=1) <= h - 4)
+        ids = tuple(i for i, ok in zip(ids, inside) if ok)
+        if not ids:
+            return {}
+        C = C[inside]
+        out, rho = fit_batch(gray, C, self._stack(ids))
+        moved = np.max(np.abs(out - C), axis=(1, 2))
+        ok = (rho >= MIN_CORRELATION) & (moved <= self.max_move) & np.all(np.isfinite(out), axis=(1, 2))
+        return {i: out[k] for k, i in enumerate(ids) if ok[k]}
+
+    def find(self, gray: np.ndarray, predicted: Corners) -> tuple[Corners, set[int]]:
+        """(corners of the expected markers found, unexpected ids seen) in frame ``gray``."""
+        unknown: set[int] = set()
+        found = self._fit(gray, predicted) if self.templates else {}
+        fresh: Corners = {}
+        for mid, c in predicted.items():
+            if mid in found:
+                continue
+            x0, y0, x1, y1 = window(c, gray.shape, self.grow)
+            got = detect(gray[y0:y1, x0:x1], self.det, (x0, y0))
+            if mid in got:
+                fresh[mid] = got[mid]
+        self._since_full += 1
+        lost = self._seen - found.keys() - fresh.keys()
+        if self._since_full >= (self.full_every if lost else self.idle_every):
+            self._since_full = 0
+            for mid, c in detect(gray, self.det).items():
+                if mid in self.expected:
+                    if mid not in found:
+                        fresh.setdefault(mid, c)
+                else:
+                    unknown.add(mid)
+        if fresh:
+            found.update(self._fit(gray, fresh) if self.templates else fresh)
+        self._seen |= found.keys()
+        return found, unknown
+
+

@@ -1,0 +1,324 @@
+"""Events and values from sampled signals by local least-squares fits (never frame
+differences). Pure functions of arrays: times ``t`` (F,) s and a signal ``y`` (F,) in SI.
+
+A local fit is a polynomial in tau = t - tc over a window of half-width ``half`` (s); with a
+``kink`` it also carries one-sided terms min(tau, 0)^2 and min(tau, 0)^3, so jumps of the
+second and third derivatives at tc do not bias it: at separation the spring force reaches
+zero (a jump of the jerk) and the rail lets go of the base's x and yaw, whose coupling to z
+through the mass matrix makes the base's acceleration jump.
+Uncertainties are standard uncertainties from the fit's covariance, with the noise level
+estimated from its residuals.
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import optimize
+
+
+@dataclass(frozen=True)
+class LocalFit:
+    """A fitted local polynomial: coefficients (k,), their covariance (k, k), centre tc (s),
+    residual rms (signal units), degree, whether it carries the kink term, frames used."""
+
+    coef: np.ndarray
+    cov: np.ndarray
+    tc: float
+    sigma: float
+    degree: int
+    kink: bool
+    n: int
+
+    def basis(self, t: float, deriv: int = 0) -> np.ndarray:
+        """Row (k,) mapping coefficients to the ``deriv``-th derivative at time ``t``."""
+        tau = t - self.tc
+        row = [(math.factorial(p) / math.factorial(p - deriv)) * tau ** (p - deriv) if p >= deriv else 0.0
+               for p in range(self.degree + 1)]
+        if self.kink:
+            m = min(tau, 0.0)
+            neg = 1.0 if tau < 0 else 0.0
+            row.append([m**2, 2 * m, 2.0 * neg, 0.0][deriv] if deriv <= 3 else 0.0)
+            row.append([m**3, 3 * m**2, 6 * m, 6.0 * neg][deriv] if deriv <= 3 else 0.0)
+        return np.array(row)
+
+    def at(self, t: float, deriv: int = 0) -> tuple[float, float]:
+        """(value, standard uncertainty) of the ``deriv``-th derivative at ``t``."""
+        g = self.basis(t, deriv)
+        return float(g @ self.coef), float(math.sqrt(max(g @ self.cov @ g, 0.0)))
+
+
+def noise_level(y: np.ndarray) -> float:
+    """Robust white-noise standard deviation of a smooth signal ``y`` (F,) from its third
+    differences (median absolute deviation)."""
+    d = np.diff(y[np.isfinite(y)], 3)
+    if len(d) < 5:
+        return math.nan
+    return float(1.4826 * np.median(np.abs(d - np.median(d))) / math.sqrt(20.0))
+
+
+def local_fit(t: np.ndarray, y: np.ndarray, tc: float, half: float, degree: int = 3,
+              kink: bool = False) -> LocalFit:
+    """Least-squares polynomial (plus the kink term) to the finite samples within ``half`` of
+    ``tc``; raises ValueError if too few samples."""
+    sel = (np.abs(t - tc) <= half) & np.isfinite(y)
+    tau = t[sel] - tc
+    cols = [tau**p for p in range(degree + 1)]
+    if kink:
+        cols += [np.minimum(tau, 0.0) ** 2, np.minimum(tau, 0.0) ** 3]
+    A = np.column_stack(cols)
+    k = A.shape[1]
+    if len(tau) < k + 3:
+        raise ValueError(f"only {len(tau)} samples in the window around t = {tc:.4f} s")
+    scale = np.maximum(np.abs(A).max(axis=0), 1e-300)
+    coef, *_ = np.linalg.lstsq(A / scale, y[sel], rcond=None)
+    coef = coef / scale
+    res = y[sel] - A @ coef
+    sigma = float(np.sqrt(np.sum(res**2) / (len(tau) - k)))
+    cov = sigma**2 * np.linalg.pinv(A.T @ A)
+    return LocalFit(coef, cov, tc, sigma, degree, kink, len(tau))
+
+
+def smooth(t: np.ndarray, y: np.ndarray, half_frames: int, deriv: int = 0, degree: int = 3) -> np.ndarray:
+    """Savitzky-Golay value or derivative (F,) of ``y`` (F,) sampled evenly at ``t``; NaN
+    stays NaN (short runs of finite samples are left NaN)."""
+    from scipy.signal import savgol_filter
+
+    out = np.full(len(y), np.nan)
+    win = 2 * half_frames + 1
+    dt = float(t[1] - t[0]) if len(t) > 1 else 1.0
+    ok = np.isfinite(y)
+    m = np.concatenate([[False], ok, [False]]).astype(int)
+    starts, ends = np.flatnonzero(np.diff(m) == 1), np.flatnonzero(np.diff(m) == -1)
+    for a, b in zip(starts, ends):
+        if b - a >= win:
+            out[a:b] = savgol_filter(y[a:b], win, degree, deriv=deriv, delta=dt, mode="interp")
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# events
+
+
+@dataclass(frozen=True)
+class Start:
+    """Start of the push: the instant t0 (s), the signal's rest value s0 (m), their
+    uncertainties, and the spring-mass rate omega (rad/s) of the fit."""
+
+    t0: float
+    t0_unc: float
+    s0: float
+    s0_unc: float
+    omega: float
+
+
+#: Travel window of the start fit, as fractions of the stroke: from well clear of the first
+#: sub-pixel motion (video codecs hold a static picture until a change is large enough) up to
+#: where the effective mass has changed little.
+START_WINDOW = (0.012, 0.6)
+
+
+def motion_start(t: np.ndarray, z: np.ndarray, stroke: float, window=START_WINDOW) -> Start:
+    """When a spring push of stroke ``stroke`` (m) starts moving a body at rest: fit
+    z = s0 + stroke (1 - cos(omega tau)) + c tau^4 (tau = t - t0 >= 0; the spring-mass
+    motion, with a quartic term for the slowly changing effective mass) to the samples whose
+    travel from the rest value lies within ``window`` (fractions of the stroke), by least
+    squares over (t0, s0, omega, c). The rest value comes from the fit, not from the frames
+    before the push, so a small offset the first motion leaves is absorbed.
+
+    Raises ValueError if the signal never travels that far.
+    """
+    ok = np.isfinite(z)
+    first = np.flatnonzero(ok)[0]
+    rest = float(np.median(z[first:first + 5]))
+    s = z - rest
+    lo, hi = window[0] * stroke, window[1] * stroke
+    i1 = np.flatnonzero(ok & (s >= lo))
+    i2 = np.flatnonzero(ok & (s >= hi))
+    if len(i2) == 0 or len(i1) == 0:
+        raise ValueError(f"the base never travels {hi * 1e3:.1f} mm (no push in the clip)")
+    i1, i2 = int(i1[0]), int(i2[0])
+    sel = np.zeros(len(z), bool)
+    sel[i1:i2 + 1] = True
+    sel &= ok
+    if sel.sum() < 8:
+        raise ValueError("too few frames during the push to find its start")
+    tt, zz = t[sel], z[sel]
+    # first guess from the two window edges: omega tau = acos(1 - s/l)
+    a1, a2 = math.acos(1 - s[i1] / stroke), math.acos(1 - s[i2] / stroke)
+    r = a2 / a1
+    t0 = (r * t[i1] - t[i2]) / (r - 1)
+    w0 = a2 / (t[i2] - t0)
+
+    def resid(p):
+        tau = np.maximum(tt - p[0], 0.0)
+        return p[1] + stroke * (1 - np.cos(p[2] * tau)) + p[3] * tau**4 - zz
+
+    fit = optimize.least_squares(resid, [t0, rest, w0, 0.0], x_scale=[1e-3, 1e-4, 0.1, 1.0], method="lm")
+    p = fit.x
+    J = fit.jac
+    sigma2 = float(np.sum(fit.fun**2) / max(len(tt) - 4, 1))
+    cov = sigma2 * np.linalg.pinv(J.T @ J)
+    return Start(float(p[0]), float(math.sqrt(cov[0, 0])), float(p[1]), float(math.sqrt(cov[1, 1])), float(p[2]))
+
+
+@dataclass(frozen=True)
+class Crossing:
+    """The instant (s) a signal reaches a level, its rate there, and their uncertainties."""
+
+    t: float
+    t_unc: float
+    rate: float
+    rate_unc: float
+    fit: LocalFit
+
+
+def crossing(t: np.ndarray, y: np.ndarray, level: float, half: float, level_unc: float = 0.0,
+             kink: bool = True) -> Crossing:
+    """First instant ``y`` reaches ``level`` (rising), refined by a local fit (with the kink
+    term at the first sample past the level) solved for the level; ``level_unc`` is the
+    uncertainty of the level itself (e.g. of the rest value it is measured from)."""
+    above = np.flatnonzero(np.isfinite(y) & (y >= level))
+    if len(above) == 0:
+        raise ValueError(f"the signal never reaches {level}")
+    i = above[0]
+    f = local_fit(t, y, t[i], half, 3, kink)
+    tc = t[i] - 0.5 * (t[1] - t[0])
+    for _ in range(20):
+        val, _ = f.at(tc)
+        rate, _ = f.at(tc, 1)
+        step = (val - level) / rate
+        tc -= step
+        if abs(step) < 1e-10:
+            break
+    rate, _ = f.at(tc, 1)
+    _, val_unc = f.at(tc)
+    t_unc = math.hypot(val_unc, level_unc) / abs(rate)
+    acc, _ = f.at(tc, 2)
+    # the rate is taken at the crossing instant, which is itself uncertain
+    g = f.basis(tc, 1) - f.basis(tc, 0) * acc / rate
+    rate_unc = math.sqrt(max(g @ f.cov @ g, 0.0) + (acc * level_unc / rate) ** 2)
+    return Crossing(float(tc), float(t_unc), float(rate), float(rate_unc), f)
+
+
+def rest_value(t: np.ndarray, y: np.ndarray, t0: float, half: float) -> tuple[float, float]:
+    """Value of ``y`` at the instant t0 it starts moving from rest: fit
+    y = c + a tau_+^2 + b tau_+^3 over t0 - half .. t0 + half; (value, uncertainty)."""
+    sel = np.isfinite(y) & (t >= t0 - half) & (t <= t0 + half)
+    tau = np.maximum(t[sel] - t0, 0.0)
+    A = np.column_stack([np.ones_like(tau), tau**2, tau**3])
+    c, *_ = np.linalg.lstsq(A, y[sel], rcond=None)
+    dof = max(sel.sum() - 3, 1)
+    sigma2 = float(np.sum((y[sel] - A @ c) ** 2) / dof)
+    cov = sigma2 * np.linalg.pinv(A.T @ A)
+    return float(c[0]), float(math.sqrt(cov[0, 0]))
+
+
+def stick_time(t: np.ndarray, y: np.ndarray, t_from: float, rate_floor: float,
+               half: float) -> tuple[float, float] | None:
+    """Last instant after ``t_from`` at which a sliding signal ``y`` comes to rest for good:
+    the last sample whose smoothed rate exceeds ``rate_floor`` (units/s) gives a first guess,
+    then y = c - a (ts - t)_+^2 - b (ts - t)_+^3 is fitted over ts - half .. ts + half with ts
+    scanned finely. Returns (ts, uncertainty) or None if ``y`` never moves after ``t_from``
+    or is still moving at the end (less than ``half`` of rest left)."""
+    dt = float(t[1] - t[0])
+    hf = max(3, int(round(0.4 * half / dt)))
+    rate = smooth(t, y, hf, deriv=1, degree=2)
+    after = np.flatnonzero((t > t_from) & np.isfinite(rate) & (np.abs(rate) > rate_floor))
+    if len(after) == 0:
+        return None
+    guess = float(t[after[-1]])
+    if guess > t[np.isfinite(y)][-1] - half:
+        return None
+
+    def sse(ts):
+        sel = np.isfinite(y) & (np.abs(t - ts) <= half)
+        m = np.maximum(ts - t[sel], 0.0)
+        A = np.column_stack([np.ones_like(m), m**2, m**3])
+        c, *_ = np.linalg.lstsq(A, y[sel], rcond=None)
+        return float(np.sum((y[sel] - A @ c) ** 2)), int(sel.sum())
+
+    grid = np.arange(guess - 0.5 * half, guess + 0.5 * half, dt / 4)
+    vals = np.array([sse(g)[0] for g in grid])
+    k = int(np.argmin(vals))
+    r = optimize.minimize_scalar(lambda x: sse(x)[0], bounds=(grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]),
+                                 method="bounded", options={"xatol": 1e-7})
+    ts = float(r.x)
+    s_min, n = sse(ts)
+    sigma2 = s_min / max(n - 4, 1)
+    # 1-sigma interval: where the SSE rises by sigma^2 (parabola through nearby points)
+    h = 2 * dt
+    curv = (sse(ts + h)[0] - 2 * s_min + sse(ts - h)[0]) / h**2
+    unc = math.sqrt(2 * sigma2 / curv) if curv > 0 else dt
+    return ts, unc
+
+
+def slope(t: np.ndarray, ys: list[np.ndarray]) -> tuple[float, float]:
+    """Common rate (units/s) of several signals ``ys`` (each (F,)) sampled at ``t``, each with
+    its own offset, by least squares; (rate, uncertainty)."""
+    rows, rhs = [], []
+    for k, y in enumerate(ys):
+        ok = np.isfinite(y)
+        block = np.zeros((ok.sum(), 1 + len(ys)))
+        block[:, 0] = t[ok] - t[ok].mean()
+        block[:, 1 + k] = 1.0
+        rows.append(block)
+        rhs.append(y[ok])
+    A, b = np.vstack(rows), np.concatenate(rhs)
+    c, *_ = np.linalg.lstsq(A, b, rcond=None)
+    dof = max(len(b) - A.shape[1], 1)
+    sigma2 = float(np.sum((b - A @ c) ** 2) / dof)
+    cov = sigma2 * np.linalg.pinv(A.T @ A)
+    return float(c[0]), float(math.sqrt(cov[0, 0]))
+
+
+
+def frame_schedule(s: np.ndarray, change: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Capture index (F,) of each video frame and a flag (F,) for repeated frames.
+
+    A repeated frame (the recorder wrote the previous picture again in place of a capture)
+    differs from the one before it by far less than frames do: ``change`` (F,) is the mean
+    absolute grey difference to the previous frame (NaN for the first); a frame changing less
+    than a quarter of the median, in which the base visibly did not move, is a repeat.
+    A lost capture shows as a step of the smoothly moving signal ``s`` (F,) (the base travel)
+    well above its neighbours' (median of 7 on either side): by more than 0.6 of it and by 4
+    times the steps' own scatter about it, where the motion is fast (steps above 4 times that
+    scatter). At rest or in slow motion a lost capture cannot be seen and frames are taken as
+    they come (it then shifts the times of everything before and after it alike).
+    """
+    F = len(s)
+    d = np.full(F, np.nan)
+    d[1:] = np.diff(s)
+    still = np.zeros(F, bool)
+    if change is not None and np.isfinite(change).sum() > 10:
+        still = np.isfinite(change) & (change < 0.25 * np.nanmedian(change))
+    ref0 = _neighbour_median(d, 7)
+    # a still picture is a repeat only where the base visibly did not move (compressed video
+    # can change little between frames of slow motion)
+    repeat = still & (np.abs(d) < 0.3 * np.abs(ref0))
+    d[repeat] = np.nan
+    after_repeat = np.zeros(F, bool)
+    after_repeat[1:] = repeat[:-1]
+    d[after_repeat] = np.nan  # it spans two captures by construction
+    ref = _neighbour_median(d, 7)
+    dev = d - ref
+    ok = np.isfinite(dev)
+    if ok.sum() < 10:
+        return np.arange(F), repeat
+    scatter = 1.4826 * float(np.median(np.abs(dev[ok] - np.median(dev[ok]))))
+    fast = ok & (np.abs(ref) > 4 * scatter)
+    lost = fast & (dev * np.sign(ref) > np.maximum(0.6 * np.abs(ref), 4 * scatter))
+    return np.arange(F) + np.cumsum(lost), repeat
+
+
+def _neighbour_median(d: np.ndarray, k: int) -> np.ndarray:
+    """Median of the ``k`` samples on either side of each sample (itself left out), (F,)."""
+    pad = np.concatenate([np.full(k, np.nan), d, np.full(k, np.nan)])
+    windows = np.lib.stride_tricks.sliding_window_view(pad, 2 * k + 1).copy()
+    windows[:, k] = np.nan
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows at the ends
+        return np.nanmedian(windows, axis=1)

@@ -1,0 +1,170 @@
+"""From group poses over time to signals, events and the measured characteristics.
+
+Array core: :func:`analyse` takes frame times (F,) s and group poses (F, G, 3) (m, m, rad)
+and returns a :class:`Measurement` (SI). Windows of the local fits are in seconds, so they
+cover the same stretch of motion at any capture rate.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from pipeline.model.dynamics import ArmModel
+from pipeline.model.results import Characteristics
+from pipeline.track import events as ev
+from pipeline.track import joints as jt
+from pipeline.track.poses import unwrap_headings
+
+#: Half-widths of the local fits (s): at separation, at the start, for smoothing rates.
+HALF_SEPARATION = 0.100  # base travel (bench: model bias < 0.25 %, noise 0.1-0.3 %)
+HALF_JOINTS = 0.050
+HALF_REST = 0.060
+HALF_SMOOTH = 0.015
+HALF_STICK = 0.080
+#: Rest left after the last stick for the clip to count as having reached the stable state (s).
+STABLE_CONFIRM = 0.080
+
+
+@dataclass(frozen=True)
+class Measurement:
+    """Everything measured from one clip (SI).
+
+    ``characteristics`` in the shared schema and ``uncertainty`` beside it (same keys as
+    Characteristics' fields; joint dicts by joint number); ``t0`` the push start (s, frame
+    time); ``signals``: arrays (F,) keyed by name (travel m, velocity m/s, joint changes rad,
+    rates rad/s); ``initial_sidecar`` / ``initial_measured`` plane joint angles (rad) with
+    ``initial_measured_unc``; ``extra``: the secondary estimates (angular velocity both
+    ways, ...).
+    """
+
+    characteristics: Characteristics
+    uncertainty: dict
+    t0: float
+    signals: dict
+    joints: tuple[int, ...]
+    initial_sidecar: np.ndarray | None
+    initial_measured: np.ndarray
+    initial_measured_unc: np.ndarray
+    extra: dict = field(default_factory=dict)
+
+
+def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | None) -> Measurement:
+    """Measure a clip from its group poses (F, G, 3) at times ``t`` (F,) s; ``q0`` (n,) rad
+    the attitude the sidecar states (None: measured from the frames at rest).
+
+    Raises ValueError if the base never moves by the spring stroke (no ejection in the clip).
+    """
+    stroke = am.arm.esd.compression
+    dt = float(t[1] - t[0])
+    base = poses[:, 0]
+    start = ev.motion_start(t, base[:, 1], stroke)
+    t0 = start.t0
+    travel = base[:, 1] - start.s0
+    sep = ev.crossing(t, travel, stroke, max(HALF_SEPARATION, 12 * dt), start.s0_unc)
+    t_r = sep.t
+
+    headings = np.column_stack([unwrap_headings(poses[:, g, 2]) for g in range(poses.shape[1])])
+    rel = np.diff(headings, axis=1)
+    half_rest = max(HALF_REST, 20 * dt)
+    rest = np.array([ev.rest_value(t, rel[:, k], t0, half_rest) for k in range(rel.shape[1])])
+    rest_pose = np.array([[ev.rest_value(t, poses[:, g, c], t0, half_rest)[0] for c in range(3)]
+                          for g in range(poses.shape[1])])
+    rest_pose[:, 2] = jt.wrap(rest_pose[:, 2])
+
+    # the attitude: the sidecar's, or the frames' own; plane joints always measured too
+    q_frames, _ = jt.attitude_from_poses(am, rest_pose, held_guess=q0)
+    q_att = np.asarray(q0, float) if q0 is not None else q_frames
+    groups = jt.groups_at(am, q_att)
+    measured_plane = jt.attitude_from_rest(groups, rest[:, 0], am)
+    changes = jt.joint_changes(headings, groups, rest[:, 0])
+
+    half = max(HALF_JOINTS, 12 * dt)
+    i_sep = int(np.flatnonzero(np.isfinite(travel) & (travel >= stroke))[0])
+    change_sep, change_sep_unc = {}, {}
+    for i, k in enumerate(groups.joints):
+        f = ev.local_fit(t, changes[:, i], t[i_sep], half, 3, kink=True)
+        value, unc = f.at(t_r)
+        rate, _ = f.at(t_r, 1)
+        change_sep[k] = value
+        change_sep_unc[k] = math.sqrt(unc**2 + rest[i, 1] ** 2 + (rate * sep.t_unc) ** 2)
+
+    # rates and stick instants
+    hf = max(3, int(round(HALF_SMOOTH / dt)))
+    rates = np.column_stack([ev.smooth(t, changes[:, i], hf, deriv=1) for i in range(changes.shape[1])])
+    velocity = ev.smooth(t, travel, hf, deriv=1)
+    sigma = np.array([ev.noise_level(changes[:, i]) for i in range(changes.shape[1])])
+    rate_noise = sigma * math.sqrt(3.0 / (hf * (hf + 1) * (2 * hf + 1))) / dt
+    sticks = {}
+    for i, k in enumerate(groups.joints):
+        floor = max(6 * rate_noise[i], math.radians(0.02))
+        s = ev.stick_time(t, changes[:, i], t_r, floor, max(HALF_STICK, 20 * dt))
+        if s is not None:
+            sticks[k] = s
+    t_end = float(t[np.isfinite(travel)][-1])
+    moving_at_end = [k for i, k in enumerate(groups.joints)
+                     if np.nanmax(np.abs(rates[t > t_end - STABLE_CONFIRM, i]), initial=0.0) > max(6 * rate_noise[i], math.radians(0.02))]
+    stable_time = stable_unc = None
+    change_stable = change_stable_unc = None
+    if sticks and not moving_at_end:
+        k_last = max(sticks, key=lambda k: sticks[k][0])
+        stable_time, stable_unc = sticks[k_last]
+        if stable_time < t_end - STABLE_CONFIRM:
+            change_stable, change_stable_unc = {}, {}
+            for i, k in enumerate(groups.joints):
+                late = (t >= stable_time + 0.01) & np.isfinite(changes[:, i])
+                change_stable[k] = float(np.mean(changes[late, i]))
+                change_stable_unc[k] = math.sqrt(sigma[i] ** 2 / max(late.sum(), 1) + rest[i, 1] ** 2)
+        else:
+            stable_time = stable_unc = None
+
+    # whole-arm motion after separation: angular momentum about the centre of mass
+    smooth_pose = np.stack([np.column_stack([ev.smooth(t, x, hf) for x in (poses[:, 0, 0], poses[:, 0, 1], headings[:, 0])]),
+                            np.column_stack([ev.smooth(t, x, hf, deriv=1) for x in (poses[:, 0, 0], poses[:, 0, 1], headings[:, 0])])])
+    smooth_changes = np.column_stack([ev.smooth(t, changes[:, i], hf) for i in range(changes.shape[1])])
+    Q = jt.coordinates(groups, smooth_pose[0], smooth_changes, am)
+    V = np.zeros_like(Q)
+    V[:, :3] = smooth_pose[1]
+    for i, k in enumerate(groups.joints):
+        V[:, am.joint_index(k)] = rates[:, i]
+    after = (t > t_r + 2 * hf * dt) & np.all(np.isfinite(Q), axis=1) & np.all(np.isfinite(V), axis=1)
+    L, vcom = jt.centroidal_series(am, Q[after], V[after])
+    n_eff = max(after.sum() / (2 * hf + 1), 1.0)
+    final = int(np.flatnonzero(after)[-1]) if stable_time is None else int(np.argmin(np.abs(t - stable_time - 0.01)))
+    inertia = jt.locked_inertia(am, Q[final])
+    w_momentum = float(np.mean(L)) / inertia
+    w_momentum_unc = float(np.std(L)) / math.sqrt(n_eff) / inertia
+    vc = np.mean(vcom, axis=0)
+    stable_velocity = float(np.hypot(*vc))
+    stable_velocity_unc = float(np.sqrt(np.sum(np.var(vcom, axis=0)) / n_eff))
+
+    w_slope = w_slope_unc = None
+    if stable_time is not None:
+        late = t >= stable_time + 0.01
+        w_slope, w_slope_unc = ev.slope(t[late], [headings[late, g] for g in range(headings.shape[1])])
+    if w_slope is not None:
+        w, w_unc = w_slope, w_slope_unc
+    else:
+        w, w_unc = w_momentum, w_momentum_unc
+
+    ch = Characteristics(ejection_time=t_r - t0, ejection_velocity=sep.rate,
+                         joint_change_at_separation=change_sep, stable_time=None if stable_time is None else stable_time - t0,
+                         joint_change_at_stable=change_stable, stable_velocity=stable_velocity, angular_velocity=w)
+    unc = dict(ejection_time=math.hypot(sep.t_unc, start.t0_unc), ejection_velocity=sep.rate_unc,
+               joint_change_at_separation=change_sep_unc,
+               stable_time=None if stable_time is None else math.hypot(stable_unc, start.t0_unc),
+               joint_change_at_stable=change_stable_unc, stable_velocity=stable_velocity_unc, angular_velocity=w_unc)
+    signals = {"travel": travel, "velocity": velocity}
+    for i, k in enumerate(groups.joints):
+        signals[f"joint{k}"] = q_att[k - 1] + changes[:, i]
+        signals[f"joint{k}_rate"] = rates[:, i]
+    extra = dict(angular_velocity_momentum=(w_momentum, w_momentum_unc),
+                 angular_velocity_slope=(w_slope, w_slope_unc), locked_inertia=inertia,
+                 push_start=(t0, start.t0_unc), separation=(t_r, sep.t_unc),
+                 stick_times={k: v for k, v in sticks.items()}, attitude_from_frames=q_frames)
+    return Measurement(ch, unc, t0, signals, groups.joints,
+                       None if q0 is None else np.asarray(q0, float)[[k - 1 for k in groups.joints]],
+                       measured_plane, rest[:, 1], extra)
+

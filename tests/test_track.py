@@ -1,0 +1,425 @@
+"""Track stage: frame sources, marker corners, rigid fits, events, joint angles, the whole
+clip against truth, and bad input.
+
+Tolerances on rendered clips are the issue's targets (twice them on the degraded clip); the
+figures behind them are printed by ``pipeline bench track`` (whole clips) and
+``python -m pipeline.track.benchmark corners`` (corner accuracy). Rendered clips are made
+once per session (about 20-50 s each); the committed sample is used when it is there.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from pipeline import rig, track
+from pipeline.errors import InputError, PipelineError
+from pipeline.model import dynamics
+from pipeline.track import detect, events, frames, joints, poses, synth
+from pipeline.track.benchmark import DEGRADED, SAMPLE, TARGETS
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+# --------------------------------------------------------------------------------------------
+# a small synthetic clip: the arm at attitude1 riding the rail rigidly (no joint motion)
+
+
+def _quads(camera, layout, base_pose, group_offsets, ids=None):
+    """Image corners of every marker for the group poses (reference markers included)."""
+    out = {}
+    for r in layout.references:
+        xz = rig.square_corners(r.position, r.angle, layout.side)
+        out[r.id] = camera.project(np.column_stack([xz[:, 0], np.full(4, layout.plane_height), xz[:, 1]]))
+    for m in layout.markers:
+        pose = group_offsets[m.body] + base_pose
+        xz = rig.planar_to_world(pose, rig.square_corners(m.position, m.angle, layout.side))
+        out[m.id] = camera.project(np.column_stack([xz[:, 0], np.full(4, layout.plane_height), xz[:, 1]]))
+    return {i: q for i, q in out.items() if ids is None or i in ids}
+
+
+def make_clip(folder: Path, am, attitude, *, fps=500.0, omega=5.8, duration=0.36, extra_ids=(),
+              drop_bodies=(), seed=0) -> dict:
+    """A folder of PNG frames: the arm at ``attitude`` pushed along the rail by the spring law
+    s = l (1 - cos(omega t)) until s = l, then coasting; 20 ms at rest first. Markers of the
+    ``drop_bodies`` groups are left out, markers ``extra_ids`` (not in the layout) are drawn
+    near the table's corner. Returns the truth (t0, t_r, v_r)."""
+    layout, camera = rig.load_layout(), rig.load_camera()
+    l = am.arm.esd.compression
+    g = joints.groups_at(am, attitude.q)
+    P = dynamics.body_poses(am, dynamics.configuration(attitude.q), g.axes)[list(g.first)]
+    offsets = {name: P[k] for k, name in enumerate(g.names)}
+    rng = np.random.default_rng(seed)
+    folder.mkdir(parents=True, exist_ok=True)
+    t0, t_r = 0.020, 0.5 * math.pi / omega + 0.020
+    n = int(round(duration * fps))
+    keep = {m.id for m in layout.markers if m.body not in drop_bodies} | {r.id for r in layout.references}
+    unseen = set()
+    for i in range(n):
+        t = i / fps
+        tau = max(t - t0, 0.0)
+        s = l * (1 - math.cos(omega * tau)) if t < t_r else l + l * omega * (t - t_r)
+        quads = _quads(camera, layout, np.array([0.0, s, 0.0]), offsets, keep)
+        quads = {k: q for k, q in quads.items() if q.min() > 5 and q[:, 0].max() < camera.size[0] - 6
+                 and q[:, 1].max() < camera.size[1] - 6}
+        if i == 0:
+            unseen = keep - quads.keys()
+        for j, e in enumerate(extra_ids):
+            quads[e] = np.array([[60, 480], [88, 480], [88, 508], [60, 508]], float) + [0, 40 * j]
+        img = synth.draw_markers((camera.size[1], camera.size[0]), quads, layout.dictionary, rng)
+        cv2.imwrite(str(folder / f"frame_{i:05d}.png"), img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    return dict(t0=t0, t_r=t_r, ejection_time=t_r - t0, v=l * omega, n=n, fps=fps, unseen=unseen)
+
+
+@pytest.fixture(scope="session")
+def synthetic(tmp_path_factory, am, attitudes):
+    folder = tmp_path_factory.mktemp("synthetic") / "clip"
+    truth = make_clip(folder, am, attitudes["attitude1"], extra_ids=(45,))  # 45: not in the layout
+    return folder, truth
+
+
+# --------------------------------------------------------------------------------------------
+# frame sources
+
+
+def test_folder_source_counts_frames(synthetic):
+    folder, truth = synthetic
+    src = frames.open_frames(folder)
+    assert src.claimed() == (None, truth["n"])
+    assert frames.decode_only(folder) == truth["n"]
+
+
+def test_unreadable_video_is_one_line_error(tmp_path):
+    bad = tmp_path / "clip.mp4"
+    bad.write_bytes(b"this is not a video" * 100)
+    with pytest.raises(InputError, match="clip.mp4") as e:
+        track.track(bad, fps=1000.0, progress=False)
+    assert "\n" not in str(e.value)
+
+
+def test_empty_folder_and_empty_file(tmp_path):
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(InputError, match="no image frames"):
+        track.track(tmp_path / "empty", fps=1000.0, progress=False)
+    (tmp_path / "zero.mp4").write_bytes(b"")
+    with pytest.raises(InputError, match="zero.mp4"):
+        track.track(tmp_path / "zero.mp4", fps=1000.0, progress=False)
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(InputError, match="not found"):
+        track.track(tmp_path / "nothing.mp4", fps=1000.0, progress=False)
+
+
+def test_no_sidecar_and_no_fps(synthetic):
+    folder, _ = synthetic
+    with pytest.raises(InputError, match="--fps"):
+        track.track(folder, progress=False)
+
+
+@pytest.mark.parametrize("fps", [0.0, -5.0, math.nan])
+def test_bad_fps(synthetic, fps):
+    with pytest.raises(InputError, match="--fps"):
+        track.track(synthetic[0], fps=fps, progress=False)
+
+
+# --------------------------------------------------------------------------------------------
+# corners
+
+
+def _random_quads(rng, n, shape):
+    quads, centres = {}, []
+    while len(quads) < n:
+        s, a = rng.uniform(25, 45), rng.uniform(0, 2 * math.pi)
+        c = rng.uniform(40, [shape[1] - 40, shape[0] - 40])
+        if any(np.hypot(*(c - d)) < 75 for d in centres):
+            continue
+        centres.append(c)
+        R = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+        quads[len(quads)] = (np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * s / 2) @ R.T + c + rng.normal(0, 0.4, (4, 2))
+    return quads
+
+
+def test_template_fit_corner_accuracy():
+    # benchmark corners: detector alone 0.3-0.5 px, template fit ~0.01-0.02 px rms on these frames
+    rng = np.random.default_rng(3)
+    quads = _random_quads(rng, 12, (480, 640))
+    img = synth.draw_markers((480, 640), quads, "DICT_4X4_50", rng, blur=0.8, noise=1.5)
+    found = detect.detect(img, detect.detector("DICT_4X4_50"))
+    assert set(found) == set(quads)
+    ids = sorted(quads)
+    st = detect.stack([detect.pattern("DICT_4X4_50", i) for i in ids])
+    out, rho = detect.fit_batch(img, np.stack([found[i] for i in ids]), st, iterations=6)
+    err = out - np.stack([quads[i] for i in ids])
+    assert np.sqrt(np.mean(err**2)) < 0.04
+    assert rho.min() > 0.95
+    raw = np.concatenate([(found[i] - quads[i]).ravel() for i in ids])
+    assert np.sqrt(np.mean(err**2)) < 0.25 * np.sqrt(np.mean(raw**2))
+
+
+def test_template_fit_flags_hidden_marker():
+    rng = np.random.default_rng(4)
+    quads = _random_quads(rng, 3, (240, 320))
+    img = synth.draw_markers((240, 320), quads, "DICT_4X4_50", rng)
+    x0, y0 = np.floor(quads[1].min(axis=0)).astype(int)
+    x1, y1 = np.ceil(quads[1].max(axis=0)).astype(int)
+    img[y0:y1, x0:x1] = 128  # covered by a grey card
+    ids = [0, 1, 2]
+    st = detect.stack([detect.pattern("DICT_4X4_50", i) for i in ids])
+    _, rho = detect.fit_batch(img, np.stack([quads[i] for i in ids]), st)
+    assert rho[0] > 0.95 and rho[2] > 0.95
+    assert rho[1] < detect.MIN_CORRELATION
+
+
+# --------------------------------------------------------------------------------------------
+# rigid fits and gaps
+
+
+def test_rigid_fit_recovers_pose_and_covariance():
+    rng = np.random.default_rng(0)
+    P = rng.normal(0, 0.3, (12, 2))
+    pose = np.array([0.3, -1.2, 2.5])
+    fits = [poses.fit_rigid(P, rig.planar_to_world(pose, P) + rng.normal(0, 1e-4, P.shape)) for _ in range(400)]
+    est = np.array([f[0] for f in fits])
+    predicted = np.mean([np.sqrt(np.diag(f[2])) for f in fits], axis=0)
+    assert np.allclose(est.mean(axis=0), pose, atol=2e-5)
+    # the covariance from the residual predicts the scatter (400 samples: ~4 % sampling error)
+    assert np.allclose(est.std(axis=0), predicted, rtol=0.15)
+    assert 0.9e-4 < np.mean([f[1] for f in fits]) < 1.1e-4
+    batch, _ = poses.fit_rigid_batch(P, rig.planar_to_world(pose, P)[None])
+    assert np.allclose(batch[0], pose)
+
+
+def test_fill_gaps_short_filled_long_reported():
+    t = np.linspace(0, 1, 101)
+    v = np.column_stack([t**2, np.sin(t)])
+    holed = v.copy()
+    holed[20:23] = np.nan
+    holed[50:70] = np.nan
+    filled, flag, long_gaps = poses.fill_gaps(holed, 5)
+    assert flag[20:23].all() and not flag[:20].any() and not flag[50:70].any()
+    assert np.allclose(filled[20:23], v[20:23], atol=1e-6)
+    assert long_gaps == [(50, 69)]
+    assert np.isnan(filled[50:70]).all()
+
+
+# --------------------------------------------------------------------------------------------
+# events on an analytic spring push
+
+
+def test_start_and_separation_on_spring_signal():
+    rng = np.random.default_rng(1)
+    fps, l, w, t0 = 1000.0, 0.086, 5.8, 0.0213
+    t = np.arange(-0.03, 0.55, 1 / fps)
+    tau = np.maximum(t - t0, 0)
+    t_sep = math.pi / 2 / w
+    s = np.where(tau < t_sep, l * (1 - np.cos(w * tau)), l + l * w * (tau - t_sep))
+    z = s + 0.5 + rng.normal(0, 4e-5, len(t))  # 0.04 mm noise, an offset rest position
+    st = events.motion_start(t, z, l)
+    assert abs(st.t0 - t0) < 3 * st.t0_unc + 1e-4
+    c = events.crossing(t, z - st.s0, l, 0.1, st.s0_unc)
+    assert abs(c.t - (t0 + t_sep)) < 2e-4
+    assert abs(c.rate / (l * w) - 1) < 0.002
+    assert abs(c.rate - l * w) < 4 * c.rate_unc
+
+
+def test_start_needs_a_push():
+    t = np.arange(0, 0.2, 1e-3)
+    with pytest.raises(ValueError, match="never travels"):
+        events.motion_start(t, np.zeros_like(t), 0.086)
+
+
+# --------------------------------------------------------------------------------------------
+# joint angles from relative headings
+
+
+def test_attitude_from_rest_headings(am, attitudes):
+    for att in attitudes.values():
+        g = joints.groups_at(am, att.q)
+        P = dynamics.body_poses(am, dynamics.configuration(att.q), g.axes)[list(g.first)]
+        q = joints.attitude_from_rest(g, np.diff(P[:, 2]), am)
+        assert np.allclose(q, np.array(att.q)[[k - 1 for k in g.joints]], atol=1e-9)
+        full, _ = joints.attitude_from_poses(am, P)
+        assert np.allclose(joints.wrap(full - np.array(att.q)), 0, atol=1e-6)
+
+
+def test_joint_changes_follow_the_axis_sign(am, attitudes):
+    for att in attitudes.values():
+        g = joints.groups_at(am, att.q)
+        dq = np.array([0.01, -0.02, 0.03])
+        q1 = np.array(att.q)
+        q1[[k - 1 for k in g.joints]] += dq
+        P0 = dynamics.body_poses(am, dynamics.configuration(att.q), g.axes)[list(g.first)]
+        P1 = dynamics.body_poses(am, dynamics.configuration(q1), g.axes)[list(g.first)]
+        got = joints.joint_changes(P1[None, :, 2], g, np.diff(P0[:, 2]))[0]
+        assert np.allclose(got, dq, atol=1e-12)
+
+
+# --------------------------------------------------------------------------------------------
+# whole synthetic clip: known push, arm rigid
+
+
+def _sidecar(folder: Path, truth: dict, attitude, **change) -> Path:
+    from pipeline.model.data import DEFAULT_MODEL
+
+    fields = dict(video=folder, capture_fps=truth["fps"], frames=truth["n"], start_time=0.0,
+                  layout=rig.DEFAULT_LAYOUT, camera=rig.DEFAULT_CAMERA, model=DEFAULT_MODEL,
+                  attitude=attitude.name, joints=attitude.q)
+    fields.update(change)
+    path = folder.parent / f"sidecar-{len(change)}-{abs(hash(tuple(sorted(change))))}.toml"
+    rig.write_sidecar(rig.Sidecar(**fields), path)
+    return path
+
+
+def test_synthetic_clip_measured(synthetic, tmp_path, attitudes):
+    folder, truth = synthetic
+    with warnings.catch_warnings(record=True) as log:
+        warnings.simplefilter("always")
+        r = track.track(folder, fps=truth["fps"], out_dir=tmp_path, progress=False)
+    # the one warning: the marker the layout does not know
+    assert [str(w.message) for w in log] == list(r.warnings)
+    assert len(log) == 1 and "[45]" in str(log[0].message) and "not in the layout" in str(log[0].message)
+    m = r.measured
+    # one frame is 2 ms here; the start fit is good to a fraction of it
+    assert abs(m["ejection_time_s"] - truth["ejection_time"]) < 0.5 / truth["fps"]
+    assert abs(m["ejection_velocity_mm_s"] / (truth["v"] * 1e3) - 1) < TARGETS["v_pct"] / 100
+    for j, v in m["joint_change_at_separation_deg"].items():
+        assert abs(v) < TARGETS["dq_deg"]
+    assert abs(m["angular_velocity_deg_s"]) < TARGETS["w_deg_s"]
+    assert set(json.loads((tmp_path / "measured.json").read_text())) == set(m)
+    tracks_csv = (tmp_path / "tracks.csv").read_text().splitlines()
+    assert tracks_csv[0] == ",".join(track.TRACK_COLUMNS)
+    assert len(tracks_csv) == 1 + 4 * truth["n"]
+    sig = (tmp_path / "signals.csv").read_text().splitlines()[0].split(",")
+    assert sig[:3] == ["t_s", "base_travel_mm", "base_velocity_mm_s"]
+    assert {"joint2_deg", "joint4_rate_deg_s", "joint6_deg"} <= set(sig)
+    for key in ("ejection_time_s", "ejection_velocity_mm_s", "joint_change_at_separation_deg",
+                "stable_time_s", "joint_change_at_stable_deg", "angular_velocity_deg_s"):
+        assert key in m and key + "_unc" in m
+    # no sidecar: the attitude is measured from the frames alone
+    q = np.radians(m["attitude_from_frames_deg"]) - np.array(attitudes["attitude1"].q)
+    assert np.allclose(np.degrees(joints.wrap(q)), 0, atol=0.02)
+    assert m["initial_joints_sidecar_deg"] is None
+
+
+def _tracked(*args, **kwargs):
+    """track() with its TrackWarnings recorded: (result, messages)."""
+    with warnings.catch_warnings(record=True) as log:
+        warnings.simplefilter("always")
+        r = track.track(*args, progress=False, **kwargs)
+    return r, [str(w.message) for w in log]
+
+
+def test_sidecar_attitude_and_frame_count(synthetic, attitudes):
+    folder, truth = synthetic
+    att = attitudes["attitude1"]
+    good = _sidecar(folder, truth, att)
+    r, said = _tracked(folder, sidecar=good)
+    assert len(said) == 1  # marker 45 only
+    for j, v in r.measured["initial_joints_measured_deg"].items():
+        assert abs(v - math.degrees(att.q[int(j) - 1])) < 0.02
+    assert r.measured["initial_joints_sidecar_deg"]["4"] == pytest.approx(math.degrees(att.q[3]))
+    _, said = _tracked(folder, sidecar=_sidecar(folder, truth, att, frames=truth["n"] + 7))
+    assert any("truncated" in w for w in said)
+    with pytest.raises(InputError, match="frames"):
+        _tracked(folder, sidecar=_sidecar(folder, truth, att, frames=truth["n"] - 7))
+    _, said = _tracked(folder, sidecar=good, fps=truth["fps"] * 2)
+    assert any("overrides" in w for w in said)
+
+
+def test_base_markers_never_found(tmp_path, am, attitudes):
+    folder = tmp_path / "clip"
+    make_clip(folder, am, attitudes["attitude1"], drop_bodies=("base",), duration=0.04)
+    with pytest.raises(InputError, match="base markers"):
+        track.track(folder, fps=500.0, progress=False)
+
+
+def test_no_push_in_clip(tmp_path, am, attitudes):
+    folder = tmp_path / "clip"
+    make_clip(folder, am, attitudes["attitude1"], duration=0.03)
+    with pytest.raises(PipelineError, match="never travels"):
+        track.track(folder, fps=500.0, progress=False)
+
+
+# --------------------------------------------------------------------------------------------
+# rendered clips against their truth (targets of the issue; bench: pipeline bench track)
+
+
+def _rendered(tmp_path_factory, name, **options):
+    from pipeline import render
+
+    out = tmp_path_factory.mktemp(name) / f"{name}.mp4"
+    render.render("attitude1", out_path=out, progress=False, **options)
+    return out
+
+
+@pytest.fixture(scope="session")
+def sample_clip(tmp_path_factory):
+    if SAMPLE.exists() and SAMPLE.with_suffix(".truth.json").exists():
+        return SAMPLE
+    return _rendered(tmp_path_factory, "sample", seed=0)
+
+
+@pytest.fixture(scope="session")
+def degraded_clip(tmp_path_factory):
+    # 120 ms of flight after separation is enough for the angular momentum (keeps the test short);
+    # the recorder also loses or repeats two frames
+    return _rendered(tmp_path_factory, "degraded", seed=21, duration=0.03 + 0.273 + 0.12, drop_frames=2, **DEGRADED)
+
+
+def _check_against_truth(video: Path, k: float, tmp_path: Path):
+    from pipeline.track.benchmark import truth_at_end
+
+    truth = json.loads(video.with_suffix(".truth.json").read_text())
+    r = track.track(video, out_dir=tmp_path, progress=False)
+    m = r.measured
+    fps = r.clip.fps
+    assert abs(m["ejection_time_s"] - truth["ejection_time_s"]) * fps <= k * TARGETS["t_frames"]
+    assert abs(m["ejection_velocity_mm_s"] / truth["ejection_velocity_mm_s"] - 1) <= k * TARGETS["v_pct"] / 100
+    for j, v in truth["joint_change_at_separation_deg"].items():
+        assert abs(m["joint_change_at_separation_deg"][j] - v) <= k * TARGETS["dq_deg"]
+    assert abs(m["angular_velocity_deg_s"] - math.degrees(truth_at_end(video))) <= k * TARGETS["w_deg_s"]
+    # the stated uncertainties are of the size of the errors, not far off
+    assert 0 < m["ejection_velocity_mm_s_unc"] < 0.005 * m["ejection_velocity_mm_s"]
+    for j in ("2", "4", "6"):
+        assert abs(m["initial_joints_measured_deg"][j] - m["initial_joints_sidecar_deg"][j]) < 0.05
+    assert abs(m["push_start_s"]) < 2.0 / fps  # the sidecar's clock starts at the push
+    return r
+
+
+def test_sample_clip_against_truth(sample_clip, tmp_path):
+    _check_against_truth(sample_clip, 1.0, tmp_path)
+
+
+def test_degraded_clip_against_truth(degraded_clip, tmp_path):
+    with pytest.warns(track.TrackWarning, match="recorder repeated"):
+        r = _check_against_truth(degraded_clip, 2.0, tmp_path)
+    tracks = r.tracks
+    # marker 12 (on the base) hidden for 50 ms: the base is still measured from the other three
+    base = tracks[tracks.body == "base"]
+    hidden = (base.t_s >= 0.245) & (base.t_s <= 0.285)
+    assert (base.markers[hidden] == 3).all()
+    assert base.x_mm.notna().all()
+
+
+def test_truncated_video_is_reported(sample_clip, tmp_path):
+    data = sample_clip.read_bytes()
+    cut = tmp_path / "cut.mp4"
+    cut.write_bytes(data[: len(data) * 2 // 3])
+    side = rig.load_sidecar(sample_clip.with_suffix(".toml"))
+    rig.write_sidecar(rig.Sidecar(cut, side.capture_fps, side.frames, side.start_time, side.layout,
+                                  side.camera, side.model, side.attitude, side.joints), cut.with_suffix(".toml"))
+    with warnings.catch_warnings(record=True) as log:
+        warnings.simplefilter("always")
+        try:
+            track.track(cut, progress=False)
+        except InputError as e:  # the container index may be lost with its tail: unreadable
+            assert "cut.mp4" in str(e) and "\n" not in str(e)
+            return
+    assert any("truncated" in str(w.message) for w in log)
