@@ -31,7 +31,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="pipeline", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="pipeline", description="High-speed footage of a manipulator ejection test -> a validated test record.")
     sub = p.add_subparsers(dest="command")
 
     m = sub.add_parser("model", help="theory and simulation predictions at one attitude")
@@ -41,6 +41,32 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--json", action="store_true", help="print the JSON contract instead of a table")
     m.add_argument("--urdf", type=Path, default=None, metavar="FILE", help="also write the arm as URDF")
     m.set_defaults(func=_cmd_model)
+
+    t = sub.add_parser("track", help="footage -> marker tracks, body poses, measured characteristics")
+    t.add_argument("video", type=Path, metavar="VIDEO_OR_IMAGE_FOLDER")
+    t.add_argument("--sidecar", type=Path, default=None, metavar="FILE", help="default: VIDEO's .toml beside it")
+    t.add_argument("--fps", type=float, default=None, metavar="F", help="capture rate (1/s) if there is no sidecar")
+    t.add_argument("--out", type=Path, default=None, metavar="DIR", help="output folder (default: VIDEO stem + '.track')")
+    t.set_defaults(func=_cmd_track)
+
+    ru = sub.add_parser("run", help="the main job: footage -> test report (track, model, compare)")
+    ru.add_argument("videos", nargs="+", type=Path, metavar="VIDEO")
+    ru.add_argument("--out", type=Path, default=None, metavar="DIR", help="parent of the report folders (default reports/)")
+    ru.add_argument("--force", action="store_true", help="replace existing report folders")
+    ru.add_argument("--fps", type=float, default=None, metavar="F", help="capture rate (1/s) for videos without a sidecar")
+    ru.add_argument("--model", type=Path, default=None, metavar="FILE", help="model file instead of the sidecar's")
+    ru.set_defaults(func=_cmd_run)
+
+    ca = sub.add_parser("calibrate", help="least-squares joint damping B over a campaign")
+    ca.add_argument("videos", nargs="+", type=Path, metavar="VIDEO")
+    ca.add_argument("--B0", type=float, default=4.8, help="first grid value (N m s/rad), default 4.8")
+    ca.add_argument("--dB", type=float, default=0.2, help="grid step (N m s/rad), default 0.2")
+    ca.add_argument("--steps", type=int, default=20, help="grid steps, default 20")
+    ca.add_argument("--out", type=Path, default=None, metavar="DIR", help="parent of the report folders (default reports/)")
+    ca.add_argument("--fps", type=float, default=None, metavar="F")
+    ca.add_argument("--model", type=Path, default=None, metavar="FILE")
+    ca.add_argument("--json", action="store_true", help="print the result as JSON")
+    ca.set_defaults(func=_cmd_calibrate)
 
     r = sub.add_parser("render", help="synthetic test footage with exact ground truth")
     _model_args(r)
@@ -133,6 +159,32 @@ def _cmd_model(args) -> int:
         print(json.dumps(prediction.to_json(), indent=2))
     else:
         print(summary.prediction_table(prediction.to_json()))
+    return 0
+
+
+def _cmd_track(args) -> int:
+    from pipeline import track
+
+    out = args.out or args.video.with_name(args.video.stem + ".track")
+    track.track(args.video, sidecar=args.sidecar, fps=args.fps, out_dir=out)
+    return 0
+
+
+def _cmd_run(args) -> int:
+    from pipeline import run
+
+    run.run(args.videos, out=args.out, force=args.force, fps=args.fps, model=args.model,
+            argv=["pipeline", *sys.argv[1:]])
+    return 0
+
+
+def _cmd_calibrate(args) -> int:
+    from pipeline import calibrate
+
+    result = calibrate.calibrate(args.videos, B0=args.B0, dB=args.dB, steps=args.steps, out=args.out,
+                                 fps=args.fps, model=args.model, progress=not args.json,
+                                 argv=["pipeline", *sys.argv[1:]])
+    print(json.dumps(result.to_json(), indent=2) if args.json else calibrate.summary(result))
     return 0
 
 

@@ -1,0 +1,489 @@
+"""The test record: Table III / IV style tables, figures, HTML (jinja2 templates in
+``pipeline/templates/``) and PDF (WeasyPrint, the same HTML).
+
+Everything here is a pure function of plain data: a prediction dictionary (the ``pipeline model
+--json`` contract), a measured dictionary (``measured.json``), tidy DataFrames of time series
+and tracks. SI inside; the tables are the edge, so their columns carry units in their names
+(``theory_mm_s``) or a ``unit`` column when one table mixes quantities.
+
+Uncertainty of the theory (Table IV's "within" check): the paper's semi-analytic theory drops
+terms a full multibody simulation keeps, so its own standard uncertainty is taken as the
+theory-vs-simulation difference |theory - simulation| (a one-sigma estimate of model-form
+error). The test's standard uncertainty is measured.json's ``..._unc``. A difference lies within
+the combined uncertainty if |test - theory| <= k sqrt(u_test^2 + u_theory^2), k = 2.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from pipeline.errors import InputError, PipelineError
+
+TEMPLATES = Path(__file__).resolve().parent / "templates"
+PAPER_FILE = TEMPLATES / "paper.toml"
+COVERAGE_K = 2.0
+REPORT_JOINTS = (2, 4)  # the joints the paper's Tables III/IV compare
+
+THEORY_UNCERTAINTY = ("theory standard uncertainty u_theory = |theory - simulation| (the paper's "
+                      "semi-analytic theory against the full multibody simulation, taken as the "
+                      "model's own error); test standard uncertainty u_test from measured.json; "
+                      f"within means |test - theory| <= k sqrt(u_test^2 + u_theory^2), k = {COVERAGE_K:g}")
+
+MASS_SETS = (
+    # key, our label, free joints, the paper's Table III column
+    ("space", "space (all joints free)", "1-7", "Space"),
+    ("plane", "plane (joints 2, 4, 6 free)", "2, 4, 6", "Plane"),
+    ("joint4_locked", "joint 4 locked (joints 2 and 6 free, joint 4 locked)", "2, 6", "Joint 4 free"),
+    ("joint4_only", "joint 4 only free (not in the paper)", "4", ""),
+)
+
+
+# --------------------------------------------------------------------------------------------
+# inputs
+
+
+def load_json(path: Path) -> dict:
+    import json
+
+    try:
+        return json.loads(Path(path).read_text())
+    except FileNotFoundError:
+        raise InputError(path, "", "file not found") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise InputError(path, "", f"not valid JSON ({exc})") from None
+
+
+def unc(measured: dict, key: str, joint: int | None = None) -> float:
+    """Standard uncertainty of ``measured[key]`` (edge units): ``key + '_unc'``; NaN if absent."""
+    u = measured.get(key + "_unc")
+    if joint is not None and isinstance(u, dict):
+        u = u.get(str(joint))
+    return float(u) if isinstance(u, (int, float)) and not isinstance(u, bool) else math.nan
+
+
+def check_measured(measured: dict, path) -> dict:
+    """Raise InputError unless ``measured`` has what Table IV needs (edge units)."""
+    for key in ("ejection_time_s", "ejection_velocity_mm_s", "joint_change_at_separation_deg"):
+        if key not in measured:
+            raise InputError(path, key, "missing key")
+    if not isinstance(measured["joint_change_at_separation_deg"], dict):
+        raise InputError(path, "joint_change_at_separation_deg", "expected a table joint -> deg")
+    return measured
+
+
+def measured_attitude_deg(measured: dict) -> dict[int, float]:
+    """The attitude tracking measured from the first frames: joint -> q (deg). Accepts a list of
+    all joints or a table {joint: deg} under the first key present."""
+    for key in ("attitude_from_frames_deg", "initial_joints_measured_deg", "initial_joints_deg",
+                "attitude_joints_deg", "joints_deg", "initial_attitude_deg"):
+        value = measured.get(key)
+        if isinstance(value, dict) and "joints_deg" in value:
+            value = value["joints_deg"]
+        if isinstance(value, list):
+            return {i + 1: float(v) for i, v in enumerate(value) if v is not None}
+        if isinstance(value, dict):
+            return {int(j): float(v) for j, v in value.items() if v is not None}
+    value = measured.get("initial_attitude")
+    if isinstance(value, dict):
+        return measured_attitude_deg({"joints_deg": value.get("joints_deg", value)})
+    return {}
+
+
+def paper_table_iv(path: Path = PAPER_FILE) -> dict:
+    with open(path, "rb") as fh:
+        return tomllib.load(fh)["table_iv"]
+
+
+def paper_table_iii() -> dict:
+    from pipeline.bench import PAPER_TABLE_III
+
+    return PAPER_TABLE_III
+
+
+# --------------------------------------------------------------------------------------------
+# tables (tidy DataFrames, edge units in the names)
+
+
+def metadata_table(meta: dict) -> pd.DataFrame:
+    return pd.DataFrame({"field": list(meta), "value": [str(v) for v in meta.values()]})
+
+
+def attitude_table(commanded_deg: list[float], measured_deg: dict[int, float]) -> pd.DataFrame:
+    """Joint angles from the sidecar beside those measured from the first frames."""
+    rows = []
+    for j, q in enumerate(commanded_deg, start=1):
+        m = measured_deg.get(j, math.nan)
+        d = (m - q + 180.0) % 360.0 - 180.0  # angles: -180 and 180 are the same attitude
+        rows.append({"joint": j, "sidecar_deg": q, "measured_deg": m, "difference_deg": d})
+    return pd.DataFrame(rows)
+
+
+def mass_table(pred: dict, paper: dict | None = None) -> pd.DataFrame:
+    rows = []
+    for key, label, free, column in MASS_SETS:
+        rows.append({"set": label, "free_joints": free, "paper_column": column,
+                     "effective_mass_kg": pred["effective_mass_kg"][key]})
+    return pd.DataFrame(rows)
+
+
+def _characteristic_rows(th: dict, si: dict) -> list[tuple[str, str, str, float, float]]:
+    """(key, label, unit, theory, simulation) in Table III order."""
+    rows = [("t", "ejection time t_r", "s", th["ejection_time_s"], si["ejection_time_s"]),
+            ("v", "ejection velocity", "mm/s", th["ejection_velocity_mm_s"], si["ejection_velocity_mm_s"]),
+            ("w", "angular velocity", "deg/s", th["angular_velocity_deg_s"], si["angular_velocity_deg_s"])]
+    for j in REPORT_JOINTS:
+        rows.append((f"j{j}", f"joint {j} change at t_r", "deg",
+                     _get(th["joint_change_at_separation_deg"], j), _get(si["joint_change_at_separation_deg"], j)))
+    rows += [("ts", "stable instant t_s", "s", _num(th.get("stable_time_s")), _num(si.get("stable_time_s"))),
+             ("vs", "stable velocity", "mm/s", _num(th.get("stable_velocity_mm_s")), _num(si.get("stable_velocity_mm_s")))]
+    return rows
+
+
+def table_iii(pred: dict, attitude: str | None = None) -> pd.DataFrame:
+    """Table III style: theory and simulation, their difference, and (where the attitude is one
+    of the paper's) the paper's theory and simulation as labelled references."""
+    paper = paper_table_iii().get(attitude or "")
+    out = []
+    for key, label, u, t, s in _characteristic_rows(pred["theory"], pred["simulation"]):
+        row = {"quantity": label, "unit": u, "theory": t, "simulation": s, "simulation_minus_theory": s - t}
+        ref = paper.get(key) if paper else None
+        if isinstance(ref, tuple):
+            pt, ps = ref  # PAPER_TABLE_III holds (theory, simulation)
+        elif isinstance(ref, (int, float)):
+            pt, ps = math.nan, ref  # the paper gives one angular velocity; shown as its simulation
+        else:
+            pt = ps = math.nan
+        row.update({"paper_theory": pt, "paper_simulation": ps,
+                    "theory_minus_paper": t - pt, "simulation_minus_paper": s - ps})
+        out.append(row)
+    return pd.DataFrame(out)
+
+
+def table_iv(pred: dict, measured: dict, k: float = COVERAGE_K) -> pd.DataFrame:
+    """Table IV style: theory / test / error for the ejection velocity (error in percent of the
+    theory, as the paper) and the joint 2 and 4 changes (error in degrees), with the combined
+    uncertainty check (see the module docstring)."""
+    th, si = pred["theory"], pred["simulation"]
+    items = [("ejection velocity", "mm/s", th["ejection_velocity_mm_s"], si["ejection_velocity_mm_s"],
+              measured["ejection_velocity_mm_s"], unc(measured, "ejection_velocity_mm_s"))]
+    for j in REPORT_JOINTS:
+        items.append((f"joint {j} change at t_r", "deg", _get(th["joint_change_at_separation_deg"], j),
+                      _get(si["joint_change_at_separation_deg"], j),
+                      _get(measured["joint_change_at_separation_deg"], j),
+                      unc(measured, "joint_change_at_separation_deg", j)))
+    rows = []
+    for label, u, t, s, m, um in items:
+        u_th = abs(t - s)
+        U = k * math.hypot(um, u_th)
+        diff = m - t
+        if u == "mm/s":
+            err, err_unit = 100.0 * abs(diff) / abs(t), "%"
+        else:
+            err, err_unit = abs(diff), "deg"
+        rows.append({"quantity": label, "unit": u, "theory": t, "test": m, "test_minus_theory": diff,
+                     "error": err, "error_unit": err_unit, "u_test": um, "u_theory": u_th,
+                     "U_combined_k2": U, "within_uncertainty": bool(abs(diff) <= U) if math.isfinite(U) else None})
+    return pd.DataFrame(rows)
+
+
+def paper_iv_rows(attitude: str | None) -> pd.DataFrame | None:
+    """The paper's Table IV column for ``attitude`` (reference only), or None."""
+    ref = paper_table_iv().get(attitude or "")
+    if not ref:
+        return None
+    rows = []
+    for key, label in (("ejection_velocity_mm_s", "ejection velocity"), ("joint2_change_deg", "joint 2 change at t_r"),
+                       ("joint4_change_deg", "joint 4 change at t_r")):
+        r = ref[key]
+        rows.append({"quantity": label, "paper_theory": r["theory"], "paper_test": r["test"],
+                     "paper_test_minus_theory": r["test"] - r["theory"], "note": r.get("note", "")})
+    return pd.DataFrame(rows)
+
+
+def campaign_table_iv(tests: list[dict]) -> pd.DataFrame:
+    """Table IV across attitudes: ``tests`` are {"attitude", "prediction", "measured"}; repeated
+    trials of one attitude give the mean and spread (sample standard deviation) of the test
+    values, and the paper's values beside ours as labelled references."""
+    paper = paper_table_iv()
+    groups: dict[str, list[dict]] = {}
+    for t in tests:
+        groups.setdefault(t["attitude"], []).append(t)
+    rows = []
+    for name, trials in groups.items():
+        pred = trials[0]["prediction"]
+        quantities = [("ejection velocity", "mm/s", "ejection_velocity_mm_s", None),
+                      ("joint 2 change at t_r", "deg", "joint_change_at_separation_deg", 2),
+                      ("joint 4 change at t_r", "deg", "joint_change_at_separation_deg", 4)]
+        pkeys = ("ejection_velocity_mm_s", "joint2_change_deg", "joint4_change_deg")
+        for (label, u, key, j), pkey in zip(quantities, pkeys):
+            get = (lambda d: d[key]) if j is None else (lambda d: _get(d[key], j))
+            theory = get(pred["theory"])
+            sim = get(pred["simulation"])
+            values = np.array([get(t["measured"]) for t in trials], float)
+            mean = float(values.mean())
+            spread = float(values.std(ddof=1)) if len(values) > 1 else math.nan
+            u_mean = math.sqrt(np.nanmean([(unc(t["measured"], key, j)) ** 2 for t in trials]) / len(values)
+                               + (spread ** 2 / len(values) if len(values) > 1 else 0.0))
+            U = COVERAGE_K * math.hypot(u_mean, abs(theory - sim))
+            err = 100 * abs(mean - theory) / abs(theory) if j is None else abs(mean - theory)
+            ref = paper.get(name, {}).get(pkey)
+            rows.append({"attitude": name, "quantity": label, "unit": u, "trials": len(values),
+                         "theory": theory, "test_mean": mean, "test_spread_sd": spread,
+                         "error": err, "error_unit": "%" if j is None else "deg",
+                         "U_combined_k2": U, "within_uncertainty": bool(abs(mean - theory) <= U) if math.isfinite(U) else None,
+                         "paper_theory": ref["theory"] if ref else math.nan,
+                         "paper_test": ref["test"] if ref else math.nan,
+                         "theory_minus_paper_theory": theory - ref["theory"] if ref else math.nan,
+                         "test_minus_paper_test": mean - ref["test"] if ref else math.nan})
+    return pd.DataFrame(rows)
+
+
+def campaign_table_iii(tests: list[dict]) -> pd.DataFrame:
+    """Our Table III per attitude beside the paper's (reference) values."""
+    seen, frames = set(), []
+    for t in tests:
+        if t["attitude"] in seen:
+            continue
+        seen.add(t["attitude"])
+        df = table_iii(t["prediction"], t["attitude"])
+        df.insert(0, "attitude", t["attitude"])
+        frames.append(df)
+    return pd.concat(frames, ignore_index=True)
+
+
+def _get(d: dict, j: int) -> float:
+    v = d.get(str(j), d.get(j)) if d else None
+    return math.nan if v is None else float(v)
+
+
+def _num(v) -> float:
+    return math.nan if v is None else float(v)
+
+
+# --------------------------------------------------------------------------------------------
+# figures (matplotlib, object API: no global state)
+
+
+SOURCE_STYLE = {"test": dict(color="0.35", ls="none", marker="o", ms=2, label="test (tracked)"),
+                "simulation": dict(color="tab:orange", ls="-", label="S (simulation)"),
+                "theory": dict(color="tab:blue", ls="--", label="T (theory)")}
+MAX_TEST_POINTS = 250
+
+
+def _figure(w=6.4, h=3.4):
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(w, h), dpi=110, layout="constrained")
+    return fig
+
+
+def _plot_sources(ax, series: pd.DataFrame, column: str, scale: float, label_suffix: str = ""):
+    for source, style in SOURCE_STYLE.items():
+        d = series[series["source"] == source]
+        if column not in d or d[column].isna().all():
+            continue
+        st = dict(style)
+        st["label"] = st["label"] + label_suffix
+        if source == "test" and len(d) > MAX_TEST_POINTS:
+            d = d.iloc[::int(math.ceil(len(d) / MAX_TEST_POINTS))]
+        ax.plot(d["t_s"], d[column] * scale, **st)
+
+
+def _mark_separation(ax, t_r: float | None):
+    if t_r is not None and math.isfinite(t_r):
+        ax.axvline(t_r, color="grey", lw=0.8, ls=":")
+        ax.annotate("t_r", (t_r, 1), xycoords=("data", "axes fraction"), va="top", ha="left",
+                    fontsize=8, color="grey")
+
+
+def fig_base_velocity(series: pd.DataFrame, t_r: float | None = None):
+    """Base velocity along the rail over time, theory / simulation / test (the paper's Fig. 8)."""
+    fig = _figure()
+    ax = fig.add_subplot()
+    _plot_sources(ax, series, "base_velocity_m_s", 1e3)
+    _mark_separation(ax, t_r)
+    ax.set(xlabel="time from push start (s)", ylabel="base velocity along rail (mm/s)",
+           title="Ejection velocity of the movable base (cf. paper Fig. 8)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def fig_joints(series: pd.DataFrame, t_r: float | None = None):
+    """Joint 2 and 4 angle changes over time (the paper's Fig. 10)."""
+    fig = _figure(6.4, 4.6)
+    axes = fig.subplots(2, 1, sharex=True)
+    for ax, j in zip(axes, REPORT_JOINTS):
+        _plot_sources(ax, series, f"joint{j}_change_rad", 180 / math.pi)
+        _mark_separation(ax, t_r)
+        ax.set_ylabel(f"joint {j} change (deg)")
+        ax.grid(alpha=0.3)
+    axes[0].set_title("Angle changes of joints 2 and 4 (cf. paper Fig. 10)")
+    axes[0].legend(fontsize=8)
+    axes[-1].set_xlabel("time from push start (s)")
+    return fig
+
+
+def fig_angular_velocity(series: pd.DataFrame, t_r: float | None = None):
+    """The arm's angular velocity about the table normal (the paper's Fig. 9): the movable base's
+    rotation rate and, once the arm moves as one body, the ejection angular velocity."""
+    fig = _figure()
+    ax = fig.add_subplot()
+    _plot_sources(ax, series, "base_angular_velocity_rad_s", 180 / math.pi, ", base")
+    d = series[series["source"] == "simulation"]
+    if "arm_angular_velocity_rad_s" in d and not d["arm_angular_velocity_rad_s"].isna().all():
+        ax.plot(d["t_s"], d["arm_angular_velocity_rad_s"] * 180 / math.pi, color="tab:red", lw=1,
+                label="S, whole arm L/I about its centre of mass")
+    d = series[series["source"] == "theory"]
+    if "arm_angular_velocity_rad_s" in d and not d["arm_angular_velocity_rad_s"].isna().all():
+        ax.plot(d["t_s"], d["arm_angular_velocity_rad_s"] * 180 / math.pi, color="tab:blue", ls="--", lw=1,
+                label="T, ejection angular velocity")
+    _mark_separation(ax, t_r)
+    ax.set(xlabel="time from push start (s)", ylabel="angular velocity about +y (deg/s)",
+           title="Angular velocity of the arm (cf. paper Fig. 9)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def fig_tracking_quality(quality: pd.DataFrame):
+    """Markers seen per body and the fit residual over time; ``quality`` has t_s, body,
+    markers_seen and optionally residual_mm or residual_px."""
+    fig = _figure(6.4, 4.6)
+    axes = fig.subplots(2, 1, sharex=True)
+    rcol = next((c for c in quality.columns if c.startswith("residual_")), None)
+    for body, d in quality.groupby("body", sort=False):
+        axes[0].step(d["t_s"], d["markers_seen"], where="mid", label=str(body), lw=1)
+        if rcol is not None and not d[rcol].isna().all():
+            axes[1].plot(d["t_s"], d[rcol], lw=0.8, label=str(body))
+    axes[0].set(ylabel="markers seen", title="Tracking quality per body")
+    axes[0].legend(fontsize=7, ncol=4)
+    unit = rcol.split("_", 1)[1] if rcol else "-"
+    axes[1].set(ylabel=f"rms fit residual ({unit})", xlabel="time from push start (s)")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    return fig
+
+
+def fig_image(image: np.ndarray, title: str):
+    """An (annotated) RGB or grey frame as a figure."""
+    h, w = image.shape[:2]
+    fig = _figure(6.4, 6.4 * h / w + 0.4)
+    ax = fig.add_subplot()
+    ax.imshow(image, cmap="gray" if image.ndim == 2 else None)
+    ax.set_axis_off()
+    ax.set_title(title, fontsize=9)
+    return fig
+
+
+def fig_calibration(curves: pd.DataFrame, estimates: dict[str, float], truth: float | None = None):
+    """J(B) of both objectives, each normalised by its minimum over the grid."""
+    fig = _figure()
+    ax = fig.add_subplot()
+    for col, label, style in (("J_velocity_mm2_s2", "ejection velocity at t_r (paper, Eq. 43)", "o-"),
+                              ("J_joints_deg2", "joint angles after t_r (time series)", "s-")):
+        y = curves[col].to_numpy(float)
+        ax.plot(curves["B_Nms_rad"], y / np.nanmax(y), style, ms=3, label=label)
+    for name, b in estimates.items():
+        ax.axvline(b, ls=":", lw=1, color="tab:green" if "joint" in name else "tab:purple")
+        ax.annotate(f"{name} {b:.3f}", (b, 0.98), xycoords=("data", "axes fraction"), rotation=90,
+                    fontsize=7, va="top", ha="right")
+    if truth is not None:
+        ax.axvline(truth, color="black", lw=1, label=f"true B {truth:g}")
+    ax.set(xlabel="joint damping B (N m s/rad)", ylabel="J(B) / max J", title="Damping calibration objectives")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    return fig
+
+
+def save_figure(fig, folder: Path, name: str) -> dict:
+    """Write ``name``.png and ``name``.svg; return {"name", "png", "svg", "data_uri"} for HTML."""
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    png = buf.getvalue()
+    (folder / f"{name}.png").write_bytes(png)
+    fig.savefig(folder / f"{name}.svg", format="svg")
+    return {"name": name, "png": f"{name}.png", "svg": f"{name}.svg",
+            "data_uri": "data:image/png;base64," + base64.b64encode(png).decode()}
+
+
+# --------------------------------------------------------------------------------------------
+# HTML and PDF
+
+
+@dataclass(frozen=True)
+class Table:
+    """A table for the page: caption, the DataFrame, decimals per column, a note."""
+
+    name: str
+    caption: str
+    frame: pd.DataFrame
+    digits: dict = field(default_factory=dict)
+    note: str = ""
+
+    def headers(self) -> list[str]:
+        return list(self.frame.columns)
+
+    def rows(self) -> list[list[str]]:
+        out = []
+        for rec in self.frame.itertuples(index=False):
+            out.append([_cell(v, self.digits.get(c, 3)) for c, v in zip(self.frame.columns, rec)])
+        return out
+
+
+def _cell(v, digits: int) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, (bool, np.bool_)):
+        return "yes" if v else "no"
+    if isinstance(v, (float, np.floating)):
+        return "-" if math.isnan(v) else f"{v:.{digits}f}"
+    return str(v)
+
+
+def environment():
+    import jinja2
+
+    return jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES),
+                              autoescape=jinja2.select_autoescape(["html", "j2"]),
+                              undefined=jinja2.StrictUndefined)
+
+
+def render_html(template: str, **context) -> str:
+    return environment().get_template(template).render(**context)
+
+
+def write_pdf(html: str, path: Path, base_url: Path) -> None:
+    import logging
+
+    from weasyprint import HTML
+
+    logging.getLogger("weasyprint").setLevel(logging.ERROR)
+    logging.getLogger("fontTools").setLevel(logging.ERROR)
+    HTML(string=html, base_url=str(base_url)).write_pdf(str(path))
+
+
+def write_tables(folder: Path, tables: list[Table]) -> None:
+    for t in tables:
+        t.frame.to_csv(folder / f"{t.name}.csv", index=False)
+
+
+def write_page(folder: Path, template: str, stem: str, **context) -> tuple[Path, Path]:
+    """Render ``template`` to ``stem``.html and the same content to ``stem``.pdf in ``folder``."""
+    html = render_html(template, **context)
+    page = folder / f"{stem}.html"
+    page.write_text(html)
+    pdf = folder / f"{stem}.pdf"
+    try:
+        write_pdf(html, pdf, folder)
+    except Exception as exc:  # WeasyPrint failure is ours, not the user's input
+        raise PipelineError(f"{pdf}: PDF rendering failed ({type(exc).__name__}: {exc})") from exc
+    return page, pdf

@@ -1,0 +1,135 @@
+"""Fake track-stage outputs built from the simulation (for report, run and calibrate tests
+before/without the render and track stages): signals.csv, tracks.csv, measured.json, a tiny
+video, a sidecar, a camera and a layout file."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from pipeline.model import dynamics, simulate as sim
+
+LAYOUT = """dictionary = "DICT_4X4_50"
+marker_side_mm = 60.0
+plane_height_mm = 100.0
+[[marker]]
+id = 0
+body = "base"
+position_mm = [0.0, 0.0]
+[[marker]]
+id = 1
+body = "link2"
+position_mm = [0.0, 300.0]
+[[reference]]
+id = 10
+world_mm = [400.0, 0.0]
+"""
+
+
+def write_camera(path: Path, size=(320, 240)) -> None:
+    import cv2
+
+    from pipeline.rig import Camera, write_camera as wc
+
+    R = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])  # looking down the table normal
+    centre = np.array([0.0, 6.0, 0.8])
+    rvec = cv2.Rodrigues(R)[0].ravel()
+    K = np.array([[120.0, 0, size[0] / 2], [0, 120.0, size[1] / 2], [0, 0, 1]])
+    wc(Camera(K, np.zeros(5), size, rvec, -R @ centre), path)
+
+
+def write_video(path: Path, frames: int = 12, size=(320, 240)) -> None:
+    import cv2
+
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 25.0, size)
+    for i in range(frames):
+        img = np.full((size[1], size[0], 3), 40 + (i % 150), np.uint8)
+        w.write(img)
+    w.release()
+
+
+def fake_track_outputs(folder: Path, arm, q0, *, B: float | None = None, fps: float = 250.0,
+                       duration: float = 1.2, noise_deg: float = 0.0, seed: int = 0,
+                       velocity_noise_mm_s: float = 0.0) -> dict:
+    """Write signals.csv, tracks.csv, measured.json as a tracker would from footage of the
+    simulated motion with damping ``B``; returns measured."""
+    folder.mkdir(parents=True, exist_ok=True)
+    a = arm.with_damping(B) if B is not None else arm
+    am = dynamics.build(a)
+    s = sim.simulate(am, q0)
+    t = np.arange(0.0, duration, 1.0 / fps)
+    smp = s.sample(t)
+    rng = np.random.default_rng(seed)
+    sig = {"t_s": t, "base_velocity_mm_s": smp.v[:, dynamics.IZ] * 1e3,
+           "base_angular_velocity_deg_s": np.degrees(smp.v[:, dynamics.IYAW])}
+    for j in arm.plane_joints:
+        sig[f"joint{j}_deg"] = np.degrees(smp.q[:, am.joint_index(j)]) + rng.normal(0, noise_deg, len(t))
+    pd.DataFrame(sig).to_csv(folder / "signals.csv", index=False)
+    rows = []
+    groups = arm.rigid_groups()
+    for k, ti in enumerate(t):
+        for g in groups:
+            b = g[0]
+            x, z, h = smp.bodies[k, b]
+            rows.append({"frame": k, "t_s": ti, "body": arm.bodies[b].name, "x_mm": 1e3 * x, "z_mm": 1e3 * z,
+                         "angle_deg": math.degrees(h), "markers": 2, "residual_mm": 0.1, "filled": False})
+    pd.DataFrame(rows).to_csv(folder / "tracks.csv", index=False)
+    m = s.characteristics.to_json()
+    m["ejection_velocity_mm_s"] += rng.normal(0, velocity_noise_mm_s) if velocity_noise_mm_s else 0.0
+    m["ejection_velocity_mm_s_unc"] = max(2.0, velocity_noise_mm_s)
+    m["ejection_time_s_unc"] = 0.002
+    m["joint_change_at_separation_deg_unc"] = {str(j): 0.05 for j in arm.plane_joints}
+    m["angular_velocity_deg_s_unc"] = 0.2
+    m["attitude_from_frames_deg"] = [math.degrees(v) + 0.01 for v in q0]
+    m["frames"] = len(t)
+    (folder / "measured.json").write_text(json.dumps(m, indent=2))
+    return m
+
+
+def write_test_inputs(folder: Path, name: str, attitude: str, frames: int = 300,
+                      model: Path | None = None, sidecar_frames: int | None = None) -> Path:
+    """A small video ``name``.mp4 with its sidecar (and camera/layout files); returns the video."""
+    from pipeline.model.data import DEFAULT_ATTITUDES, DEFAULT_MODEL, load_attitudes, load_manipulator
+
+    folder.mkdir(parents=True, exist_ok=True)
+    video = folder / f"{name}.mp4"
+    write_video(video, frames)
+    write_camera(folder / "camera.toml")
+    (folder / "layout.toml").write_text(LAYOUT)
+    q = load_attitudes(DEFAULT_ATTITUDES, load_manipulator())[attitude].q_deg
+    text = (f'video = "{video.name}"\ncapture_fps = 250.0\nframes = {sidecar_frames or frames}\nstart_time_s = 0.0\n'
+            f'layout = "layout.toml"\ncamera = "camera.toml"\nmodel = "{model or DEFAULT_MODEL}"\n'
+            f'attitude = "{attitude}"\njoints_deg = [{", ".join(repr(v) for v in q)}]\n')
+    (folder / f"{name}.toml").write_text(text)
+    return video
+
+
+class FakeTheory:
+    """Stands in for model.theory.TheoryResult while that module is being written: the
+    simulation with the velocity scaled by 1.02 and the joint changes by 0.95."""
+
+    def __init__(self, am, q0):
+        from dataclasses import replace
+
+        self._s = sim.simulate(am, q0)
+        self._am = am
+        self._q0 = np.asarray(q0, float)
+        self.plane_joints = tuple(am.arm.plane_joints)
+        ch = self._s.characteristics
+        self.characteristics = replace(
+            ch, ejection_velocity=1.02 * ch.ejection_velocity,
+            joint_change_at_separation={j: 0.95 * v for j, v in ch.joint_change_at_separation.items()})
+
+    def sample(self, times):
+        smp = self._s.sample(times)
+        q = np.column_stack([self._q0[j - 1] + 0.95 * (smp.q[:, self._am.joint_index(j)] - self._q0[j - 1])
+                             for j in self.plane_joints])
+        return 1.02 * smp.v[:, dynamics.IZ], q
+
+
+def fake_theory_predict(am, q0, **kw):
+    return FakeTheory(am, q0)

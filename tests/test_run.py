@@ -1,0 +1,208 @@
+"""``run``: track -> model -> report, atomic report folders, bad input, the page as a user sees it.
+
+The track stage is replaced by fakes.fake_track_outputs (the simulated motion written in the
+track stage's file formats) and the theory by fakes.FakeTheory, so these tests exercise the
+composition, the files and the failure paths, not tracking or theory accuracy.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+import fakes
+from pipeline import run as rn
+from pipeline.errors import InputError, PipelineError
+from pipeline.model import theory
+from pipeline.model.data import load_manipulator
+
+
+def _fake_track(job, work, progress):
+    fakes.fake_track_outputs(work, load_manipulator(job.model), job.attitude.q, duration=1.2)
+    return rn.load_tracked(work, job)
+
+
+@pytest.fixture(scope="module")
+def patched():
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(rn, "run_track", _fake_track)
+        mp.setattr(theory, "predict", fakes.fake_theory_predict)
+        yield mp
+
+
+@pytest.fixture(scope="module")
+def campaign(tmp_path_factory, patched):
+    root = tmp_path_factory.mktemp("campaign")
+    videos = [fakes.write_test_inputs(root / "videos", "a3_trial1", "attitude3"),
+              fakes.write_test_inputs(root / "videos", "a3_trial2", "attitude3"),
+              fakes.write_test_inputs(root / "videos", "a4", "attitude4")]
+    folders = rn.run(videos, out=root / "reports", progress=False, print_summary=False)
+    return root, videos, folders
+
+
+def _tree(folder: Path) -> dict:
+    return {p.relative_to(folder): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_each_test_gets_a_complete_report_folder(campaign):
+    root, videos, folders = campaign
+    a3 = root / "reports" / "a3_trial1"
+    assert folders[:3] == [root / "reports" / v.stem for v in videos]
+    for name in ("report.html", "report.pdf", "measured.json", "theory.json", "provenance.json", "table_iii.csv",
+                 "table_iv.csv", "effective_masses.csv", "attitude.csv", "metadata.csv", "fig_base_velocity.png",
+                 "fig_joints.svg", "fig_angular_velocity.png", "fig_tracking_quality.png", "fig_frame.png"):
+        assert (a3 / name).is_file(), name
+    prov = json.loads((a3 / "provenance.json").read_text())
+    assert prov["inputs"]["video"]["sha256"] == rn.sha256(videos[0])
+    assert prov["inputs"]["model"]["sha256"] == rn.sha256(load_manipulator().source)
+    assert prov["model_parameters"]["friction"]["damping_Nms_rad"] == 5.4
+    assert len(prov["model_parameters"]["bodies"]) == 8 and prov["software"]["numpy"]
+    theory_json = json.loads((a3 / "theory.json").read_text())
+    assert set(theory_json) == {"attitude", "joints_deg", "effective_mass_kg", "theory", "simulation"}
+    assert not [p for p in (root / "reports").iterdir() if p.name.startswith(".")]  # no temp folders left
+
+
+def test_campaign_report_groups_repeated_trials_and_shows_the_paper(campaign):
+    root, videos, folders = campaign
+    camp = folders[-1]
+    assert camp.name.startswith("campaign-") and (camp / "campaign.html").is_file() and (camp / "campaign.pdf").is_file()
+    import pandas as pd
+
+    iv = pd.read_csv(camp / "campaign_table_iv.csv")
+    v3 = iv[(iv.attitude == "attitude3") & (iv.quantity == "ejection velocity")].iloc[0]
+    assert v3.trials == 2 and v3.paper_theory == 562.5 and v3.paper_test == 534.3
+    html = (camp / "campaign.html").read_text()
+    assert 'href="../a3_trial1/report.html"' in html
+
+
+def test_existing_report_folder_is_refused_and_untouched(campaign):
+    root, videos, _ = campaign
+    before = _tree(root / "reports" / "a4")
+    with pytest.raises(InputError, match="report folder exists; pass --force") as e:
+        rn.run([videos[2]], out=root / "reports", progress=False, print_summary=False)
+    assert "a4" in str(e.value) and "\n" not in str(e.value)
+    assert _tree(root / "reports" / "a4") == before
+
+
+def test_failed_or_interrupted_run_leaves_no_half_report(campaign, monkeypatch):
+    root, videos, _ = campaign
+    before = _tree(root / "reports" / "a4")
+
+    def boom(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(rn.rp, "write_page", boom)
+    with pytest.raises(KeyboardInterrupt):
+        rn.run([videos[2]], out=root / "reports", force=True, progress=False, print_summary=False)
+    assert _tree(root / "reports" / "a4") == before  # --force, but the old report survives a failure
+    out = root / "fresh"
+    with pytest.raises(KeyboardInterrupt):
+        rn.run([videos[2]], out=out, progress=False, print_summary=False)
+    assert list(out.iterdir()) == []
+
+
+def test_force_replaces_a_report(campaign, tmp_path):
+    root, videos, _ = campaign
+    shutil.copytree(root / "reports" / "a4", tmp_path / "a4")
+    (tmp_path / "a4" / "stale.txt").write_text("old")
+    rn.run([videos[2]], out=tmp_path, force=True, progress=False, print_summary=False)
+    assert not (tmp_path / "a4" / "stale.txt").exists() and (tmp_path / "a4" / "report.pdf").is_file()
+
+
+# --------------------------------------------------------------------------------------------
+# bad input: one line naming the file, nothing written
+
+
+def test_missing_video(tmp_path):
+    with pytest.raises(InputError, match="nope.mp4: file not found"):
+        rn.run([tmp_path / "nope.mp4"], out=tmp_path / "r", progress=False)
+    assert not (tmp_path / "r").exists()
+
+
+def test_video_without_sidecar_or_fps_says_how_to_write_one(tmp_path):
+    fakes.write_video(tmp_path / "clip.mp4", 5)
+    with pytest.raises(InputError) as e:
+        rn.run([tmp_path / "clip.mp4"], out=tmp_path / "r", progress=False)
+    msg = str(e.value)
+    assert "clip.mp4" in msg and "no sidecar clip.toml" in msg and "capture_fps" in msg and "--fps" in msg
+    assert "\n" not in msg
+
+
+def test_truncated_video(tmp_path):
+    video = fakes.write_test_inputs(tmp_path, "cut", "attitude3", frames=60)
+    data = video.read_bytes()
+    video.write_bytes(data[: len(data) // 2])  # mp4v from OpenCV: the index (moov) is at the end
+    with pytest.raises(InputError, match="cut.mp4: .*(cannot open|no frame)"):
+        rn.run([video], out=tmp_path / "r", progress=False)
+
+
+def test_fewer_frames_tracked_than_the_sidecar_declares(tmp_path, patched):
+    video = fakes.write_test_inputs(tmp_path, "short", "attitude4", frames=20, sidecar_frames=5000)
+    with pytest.raises(InputError, match="short.mp4: truncated: 300 frames decoded, the sidecar says 5000"):
+        rn.run([video], out=tmp_path / "r", progress=False)
+    assert [p for p in (tmp_path / "r").iterdir()] == []
+
+
+def test_broken_model_value(tmp_path):
+    broken = tmp_path / "broken.toml"
+    broken.write_text(load_manipulator().source and Path(load_manipulator().source).read_text()
+                      .replace("damping_Nms_rad = 5.4", 'damping_Nms_rad = "five"'))
+    video = fakes.write_test_inputs(tmp_path, "b", "attitude3", frames=5, model=broken)
+    with pytest.raises(InputError, match=r"broken.toml: friction.damping_Nms_rad: expected a number"):
+        rn.run([video], out=tmp_path / "r", progress=False)
+
+
+def test_command_line_error_is_one_line_without_traceback(tmp_path):
+    r = subprocess.run([sys.executable, "-m", "pipeline.cli", "run", str(tmp_path / "missing.mp4"), "--out", str(tmp_path)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines() == [f"pipeline run: error: {tmp_path / 'missing.mp4'}: file not found"]
+
+
+# --------------------------------------------------------------------------------------------
+# checked as a user would
+
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser") or ("/usr/bin/chromium" if os.path.exists("/usr/bin/chromium") else None)
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="headless Chromium not installed (apt-get install chromium)")
+def test_report_renders_in_headless_chromium(campaign, tmp_path):
+    root, _, _ = campaign
+    page = root / "reports" / "a3_trial1" / "report.html"
+    cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+           "--disable-component-update", "--disable-sync", "--no-first-run", f"--user-data-dir={tmp_path / 'profile'}",
+           "--enable-logging=stderr", "--v=0", "--dump-dom", page.as_uri()]
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-2000:]
+    dom = r.stdout
+    for table in ("metadata", "attitude", "effective_masses", "table_iii", "table_iv"):
+        assert f'id="table-{table}"' in dom, table
+    assert dom.count('src="data:image/png;base64,') == 5
+    console = [l for l in r.stderr.splitlines() if "CONSOLE" in l or "Uncaught" in l]
+    assert console == []
+    shot = tmp_path / "shot.png"
+    r = subprocess.run(cmd[:-2] + [f"--screenshot={shot}", "--window-size=1200,3000", page.as_uri()],
+                       capture_output=True, text=True, timeout=120)
+    assert shot.stat().st_size > 20000  # rendered, not a blank page
+
+
+@pytest.mark.skipif(shutil.which("pdftotext") is None, reason="pdftotext (poppler-utils) not installed")
+def test_pdf_has_every_table_and_figure(campaign):
+    root, _, _ = campaign
+    pdf = root / "reports" / "a3_trial1" / "report.pdf"
+    text = subprocess.run(["pdftotext", "-layout", str(pdf), "-"], capture_output=True, text=True, timeout=60).stdout
+    for caption in ("Test metadata", "Initial attitude", "Effective mass along the rail", "Table III style",
+                    "Table IV style", "Joint 4 free", "cf. paper Fig. 8", "cf. paper Fig. 10", "cf. paper Fig. 9",
+                    "Tracking quality", "Annotated frame"):
+        assert caption in text, caption
+    info = subprocess.run(["pdfinfo", str(pdf)], capture_output=True, text=True, timeout=60).stdout
+    assert int(next(l for l in info.splitlines() if l.startswith("Pages:")).split()[1]) >= 3
+    images = subprocess.run(["pdfimages", "-list", str(pdf)], capture_output=True, text=True, timeout=60).stdout
+    assert len(images.strip().splitlines()) - 2 >= 5
