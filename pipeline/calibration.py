@@ -1,0 +1,456 @@
+"""Camera calibration from a ChArUco board clip, and the camera's pose over the table.
+
+Two steps, each writing the camera file (``markers/<camera>.toml``, see pipeline.rig):
+
+1. :func:`calibrate_camera` - intrinsics and distortion from a clip (video or image folder) of
+   the board of ``markers/<board>.toml`` moved through the view. Every frame (or every k-th of
+   a long video) is searched with OpenCV's CharucoDetector; the corners are re-refined with a
+   window sized to the squares (a window reaching into the markers beside a corner pulls it
+   off by ~0.1 px). Views are then chosen, not all taken: the blurred ones go (variance of the
+   Laplacian, normalised by contrast and square size, below ``SHARP_FRACTION`` of the sharp
+   views'), and of the rest a greedy farthest-point pick over (image position, apparent size,
+   tilt direction and amount) keeps up to ``max_views``. ``cv2.calibrateCameraExtended`` gives
+   the RMS and per-view reprojection errors; views far above the median are dropped (noted)
+   and the camera re-fitted. The pose in the file is left unset (zeros) with a note.
+2. :func:`locate_camera` - the world pose from the fixed reference markers of a test clip:
+   their corners (template-fitted), averaged over the first frames (the scene is at rest), against their world
+   corners in the marker plane (layout), by planar PnP (IPPE, both solutions tried) refined by
+   Levenberg-Marquardt; the solution must put the camera above the plane (+y).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from pipeline.board import Board, load_board
+from pipeline.errors import PipelineError
+from pipeline.rig import Camera, Layout, load_camera, load_layout, square_corners, write_camera
+
+MIN_CORNERS = 12          # a view needs this many ChArUco corners, not all on one row/column
+MIN_VIEWS = 8             # fewer usable views than this: refuse to calibrate
+MAX_VIEWS = 32            # views kept for the fit (coverage beats numbers past ~30)
+MAX_FRAMES = 400          # a longer video is read every k-th frame
+SHARP_FRACTION = 0.4      # blurred: normalised sharpness below this fraction of the 90th percentile
+OUTLIER_FACTOR = 3.0      # a view is dropped above this many times the median per-view RMS ...
+OUTLIER_FLOOR_PX = 0.3    # ... and above this (px)
+LOCATE_FRAMES = 10        # frames at rest averaged for the pose
+SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-5)
+CALIB_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
+
+
+@dataclass(frozen=True)
+class BoardView:
+    """The board found in one frame: ``label`` (file name or "frame N"), ChArUco ``ids`` (N,),
+    ``corners`` (N, 2) px, ``sharpness`` (normalised, dimensionless), ``feature`` (5,) for
+    coverage (centre x/W, y/H, size, tilt x, tilt y; see :func:`view_feature`)."""
+
+    label: str
+    ids: np.ndarray
+    corners: np.ndarray
+    sharpness: float
+    feature: np.ndarray
+
+
+@dataclass(frozen=True)
+class CalibrationReport:
+    """What calibration found: the ``camera`` written to ``out``, the RMS reprojection error
+    (px) of the views used, per-view RMS (label, px), views dropped as outliers (label, px),
+    frames read, frames with the board found, frames dropped as blurred, 1-sigma of
+    (fx, fy, cx, cy) (px), and notes."""
+
+    camera: Camera
+    out: str
+    rms_px: float
+    per_view_px: tuple[tuple[str, float], ...]
+    dropped_px: tuple[tuple[str, float], ...]
+    frames_read: int
+    frames_with_board: int
+    blurred: int
+    sigma_px: tuple[float, float, float, float]
+    notes: tuple[str, ...] = ()
+
+    def lines(self) -> list[str]:
+        """A short human-readable summary, one item a line."""
+        K, d = self.camera.K, self.camera.dist
+        s = self.sigma_px
+        out = [f"wrote {self.out}",
+               f"frames read {self.frames_read}, board found in {self.frames_with_board}, "
+               f"{self.blurred} too blurred, {len(self.per_view_px)} views used",
+               f"fx {K[0, 0]:.2f} +- {s[0]:.2f} px, fy {K[1, 1]:.2f} +- {s[1]:.2f} px, "
+               f"cx {K[0, 2]:.2f} +- {s[2]:.2f} px, cy {K[1, 2]:.2f} +- {s[3]:.2f} px",
+               "distortion k1 k2 p1 p2 k3 = " + " ".join(f"{v:+.5f}" for v in d),
+               f"RMS reprojection error {self.rms_px:.3f} px",
+               "per view (px): " + ", ".join(f"{label} {e:.3f}" for label, e in self.per_view_px)]
+        if self.dropped_px:
+            out.append("dropped as outliers (px): " + ", ".join(f"{label} {e:.3f}" for label, e in self.dropped_px))
+        out += list(self.notes)
+        return out
+
+
+# --------------------------------------------------------------------------------------------
+# finding the board
+
+
+def charuco_detector(board: Board) -> cv2.aruco.CharucoDetector:
+    """OpenCV's ChArUco detector for ``board``."""
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_NONE
+    cp = cv2.aruco.CharucoParameters()
+    cp.tryRefineMarkers = True
+    return cv2.aruco.CharucoDetector(board.cv(), cp, params)
+
+
+def refine_corners(gray: np.ndarray, corners: np.ndarray, board: Board) -> np.ndarray:
+    """ChArUco corners (N, 2) px re-refined with ``cv2.cornerSubPix`` in a window that stays
+    inside the corner's black squares: half-size 0.7 x (square - marker)/(2 square) of the
+    nearest neighbour's distance (the shortest foreshortened square side), 2..8 px."""
+    from scipy.spatial import cKDTree
+
+    if len(corners) < 2:
+        return corners
+    nn = cKDTree(corners).query(corners, k=2)[0][:, 1]
+    frac = 0.7 * (board.square - board.marker) / (2 * board.square)
+    out = np.array(corners, float)
+    for k, (c, n) in enumerate(zip(corners, nn)):
+        w = int(np.clip(frac * n, 2, 8))
+        p = cv2.cornerSubPix(gray, c.astype(np.float32).reshape(1, 1, 2), (w, w), (-1, -1), SUBPIX_CRITERIA)
+        p = p.reshape(2)
+        if np.all(np.isfinite(p)) and np.max(np.abs(p - c)) < 0.5 * w:
+            out[k] = p
+    return out
+
+
+def sharpness(gray: np.ndarray, corners: np.ndarray) -> float:
+    """Variance of the Laplacian over the board's bounding box in ``gray`` (H, W) uint8, divided
+    by the squared contrast (5-95 % grey range) and multiplied by the median corner spacing (px):
+    an edge's Laplacian energy per area falls with blur and with the edges' density, so this
+    compares frames whatever the board's size in the image. Dimensionless."""
+    from scipy.spatial import cKDTree
+
+    x0, y0 = np.floor(corners.min(axis=0)).astype(int)
+    x1, y1 = np.ceil(corners.max(axis=0)).astype(int) + 1
+    crop = gray[max(y0, 0):y1, max(x0, 0):x1]
+    if crop.size < 16:
+        return 0.0
+    lo, hi = np.percentile(crop, [5, 95])
+    contrast = max(float(hi - lo), 1.0)
+    lap = cv2.Laplacian(crop, cv2.CV_64F)
+    spacing = float(np.median(cKDTree(corners).query(corners, k=2)[0][:, 1]))
+    return float(lap.var() / contrast**2 * spacing)
+
+
+def view_feature(corners: np.ndarray, board_xy: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Coverage feature (5,) of a view: board centre (x/W, y/H), apparent size (sqrt of the
+    corners' bounding-box area over the image area), and the tilt vector W * grad(w)/w at the
+    centre, where w(x, y) is the homography's image->board scale (about tan(tilt) * W / f).
+
+    ``corners`` (N, 2) px, ``board_xy`` (N, 2) m their board coordinates, ``size`` (W, H) px."""
+    W, H = size
+    Hm, _ = cv2.findHomography(board_xy.reshape(-1, 1, 2), corners.reshape(-1, 1, 2), 0)
+    c = corners.mean(axis=0)
+    lo, hi = corners.min(axis=0), corners.max(axis=0)
+    extent = math.sqrt(float(np.prod(hi - lo)) / (W * H))
+    tilt = np.zeros(2)
+    if Hm is not None:
+        line = np.linalg.inv(Hm)[2]
+        w0 = line @ [c[0], c[1], 1.0]
+        if abs(w0) > 1e-12:
+            tilt = line[:2] / w0 * W
+    return np.array([c[0] / W, c[1] / H, extent, tilt[0], tilt[1]])
+
+
+def find_board(gray: np.ndarray, board: Board, det: cv2.aruco.CharucoDetector, label: str) -> BoardView | None:
+    """The board in one grey frame (H, W) uint8, or None if fewer than MIN_CORNERS corners
+    (or all on one row or column) are found."""
+    cc, ci, _, _ = det.detectBoard(gray)
+    if ci is None or len(ci) < MIN_CORNERS:
+        return None
+    ids = ci.ravel().astype(int)
+    nx = board.squares[0] - 1
+    if len(set(ids % nx)) < 2 or len(set(ids // nx)) < 2:
+        return None
+    corners = refine_corners(gray, cc.reshape(-1, 2).astype(float), board)
+    xy = board.corners()[ids, :2]
+    size = (gray.shape[1], gray.shape[0])
+    return BoardView(label, ids, corners, sharpness(gray, corners), view_feature(corners, xy, size))
+
+
+def _labelled_frames(source: Path, progress: bool):
+    """(label, grey frame) pairs of ``source`` (video or image folder), every k-th frame of a
+    video longer than MAX_FRAMES; and the step k."""
+    from tqdm import tqdm
+
+    from pipeline.track.frames import FolderFrames, open_frames
+
+    src = open_frames(source)
+    if isinstance(src, FolderFrames):
+        files = src.files()
+        labels = [f.name for f in files]
+        step = 1
+    else:
+        _, n = src.claimed()
+        step = max(1, math.ceil(n / MAX_FRAMES)) if n else 1
+        labels = None
+
+    def gen():
+        for i, img in enumerate(tqdm(src, desc="board frames", unit="frame", disable=not progress, leave=False)):
+            if i % step == 0:
+                yield (labels[i] if labels else f"frame {i}"), img
+
+    return gen(), step
+
+
+def _diagnose(source: Path, board: Board, first: np.ndarray | None, n: int) -> str:
+    """Why no frame gave the board: markers of the board's dictionary seen or not."""
+    where = f"no ChArUco board ({board.dictionary}, {board.squares[0]}x{board.squares[1]} squares) found in {n} frames"
+    if first is None:
+        return f"{where}; is it a board clip?"
+    d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, board.dictionary))
+    _, ids, _ = cv2.aruco.ArucoDetector(d).detectMarkers(first)
+    n_markers = board.squares[0] * board.squares[1] // 2
+    found = 0 if ids is None else int(np.sum(ids.ravel() < n_markers))
+    if found < 4:  # a wrong dictionary still gives the odd false marker
+        return (f"{where}: {found} {board.dictionary} board markers in the first frame; check the board "
+                f"file's dictionary ({board.source}) against the printed board")
+    return (f"{where}: {found} {board.dictionary} board markers are seen but no corners; check squares_x, "
+            f"squares_y and marker_mm in {board.source} against the printed board")
+
+
+# --------------------------------------------------------------------------------------------
+# choosing views
+
+
+def select_views(views: list[BoardView], max_views: int = MAX_VIEWS) -> tuple[list[BoardView], int]:
+    """The sharp views, thinned to ``max_views`` by greedy farthest-point sampling of their
+    coverage features (starting from the sharpest); and how many were dropped as blurred."""
+    s = np.array([v.sharpness for v in views])
+    sharp = [v for v in views if v.sharpness >= SHARP_FRACTION * np.percentile(s, 90)]
+    blurred = len(views) - len(sharp)
+    if len(sharp) <= max_views:
+        return sharp, blurred
+    F = np.array([v.feature for v in sharp])
+    F = F / np.maximum(F.std(axis=0), 1e-9)
+    chosen = [int(np.argmax([v.sharpness for v in sharp]))]
+    dist = np.linalg.norm(F - F[chosen[0]], axis=1)
+    while len(chosen) < max_views:
+        k = int(np.argmax(dist))
+        chosen.append(k)
+        dist = np.minimum(dist, np.linalg.norm(F - F[k], axis=1))
+    return [sharp[k] for k in sorted(chosen)], blurred
+
+
+def fit_camera(views: list[BoardView], board: Board, size: tuple[int, int]):
+    """``cv2.calibrateCameraExtended`` on ``views``: (rms px, K (3, 3), dist (5,), per-view
+    RMS (V,) px, 1-sigma of fx, fy, cx, cy (4,) px)."""
+    obj = board.corners()
+    objs = [obj[v.ids].astype(np.float32).reshape(-1, 1, 3) for v in views]
+    imgs = [v.corners.astype(np.float32).reshape(-1, 1, 2) for v in views]
+    rms, K, dist, _, _, std_in, _, per_view = cv2.calibrateCameraExtended(
+        objs, imgs, size, None, None, flags=0, criteria=CALIB_CRITERIA)
+    return float(rms), K, dist.ravel()[:5], per_view.ravel(), std_in.ravel()[:4]
+
+
+def calibrate_camera(source: str | Path, board_path: str | Path, out_path: str | Path, *,
+                     progress: bool = True, max_views: int = MAX_VIEWS) -> CalibrationReport:
+    """Calibrate the camera from the board clip ``source`` (video file or image folder) of the
+    board described in ``board_path``; write the camera file ``out_path`` (pose left unset)."""
+    source, out_path = Path(source), Path(out_path)
+    board = load_board(board_path)
+    det = charuco_detector(board)
+    frames, step = _labelled_frames(source, progress)
+    views: list[BoardView] = []
+    n_read, size, first = 0, None, None
+    for label, img in frames:
+        n_read += 1
+        if size is None:
+            size, first = (img.shape[1], img.shape[0]), img
+        elif (img.shape[1], img.shape[0]) != size:
+            raise PipelineError(f"{source}: {label} is {img.shape[1]}x{img.shape[0]} px, the first frame "
+                                f"{size[0]}x{size[1]}; calibrate from frames of one size")
+        v = find_board(img, board, det, label)
+        if v is not None:
+            views.append(v)
+    if not views:
+        raise PipelineError(f"{source}: {_diagnose(source, board, first, n_read)}")
+    chosen, blurred = select_views(views, max_views)
+    notes = []
+    if step > 1:
+        notes.append(f"note: read every {step}th frame of the video")
+    if len(chosen) < MIN_VIEWS:
+        raise PipelineError(f"{source}: only {len(chosen)} usable board views (need >= {MIN_VIEWS}; "
+                            f"{len(views)} with the board, {blurred} too blurred): film the board at more "
+                            f"positions and tilts over the whole view, sharp and well lit")
+    dropped: list[tuple[str, float]] = []
+    for _ in range(3):
+        rms, K, dist, per_view, sigma = fit_camera(chosen, board, size)
+        limit = max(OUTLIER_FACTOR * float(np.median(per_view)), OUTLIER_FLOOR_PX)
+        bad = [k for k, e in enumerate(per_view) if e > limit]
+        if not bad or len(chosen) - len(bad) < MIN_VIEWS:
+            break
+        dropped += [(chosen[k].label, float(per_view[k])) for k in bad]
+        notes.append(f"note: dropped {len(bad)} view(s) above {limit:.3f} px "
+                     f"({OUTLIER_FACTOR:g} x median, at least {OUTLIER_FLOOR_PX} px) and re-fitted")
+        chosen = [v for k, v in enumerate(chosen) if k not in bad]
+    else:
+        rms, K, dist, per_view, sigma = fit_camera(chosen, board, size)
+    notes.append("note: pose not located yet; run `pipeline camera locate` on a test clip")
+    camera = Camera(K, dist, size, np.zeros(3), np.zeros(3), str(out_path))
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    write_camera(camera, out_path, note=f"calibrated from {source.name} ({len(chosen)} views, RMS {rms:.3f} px, "
+                                        f"board {Path(board_path).name}); pose not located yet")
+    return CalibrationReport(camera, str(out_path), rms, tuple((v.label, float(e)) for v, e in zip(chosen, per_view)),
+                             tuple(dropped), n_read, len(views), blurred, tuple(float(s) for s in sigma), tuple(notes))
+
+
+# --------------------------------------------------------------------------------------------
+# the pose over the table
+
+
+@dataclass(frozen=True)
+class Location:
+    """The camera's world pose from the reference markers: the ``camera`` (intrinsics from the
+    camera file, pose found), reprojection RMS of the reference corners (px), the reference ids
+    used, frames averaged."""
+
+    camera: Camera
+    rms_px: float
+    ids: tuple[int, ...]
+    frames: int
+
+    def summary(self) -> str:
+        C = -cv2.Rodrigues(self.camera.rvec)[0].T @ self.camera.tvec
+        return (f"camera pose from reference markers {', '.join(map(str, self.ids))} over {self.frames} frames: "
+                f"RMS {self.rms_px:.3f} px; camera centre at world x {C[0]:.3f} m, y {C[1]:.3f} m, z {C[2]:.3f} m")
+
+
+def reference_world_corners(layout: Layout) -> dict[int, np.ndarray]:
+    """World corners (4, 3) m of every reference marker, in ArUco corner order."""
+    out = {}
+    for r in layout.references:
+        xz = square_corners(r.position, r.angle, layout.side)
+        out[r.id] = np.column_stack([xz[:, 0], np.full(4, layout.plane_height), xz[:, 1]])
+    return out
+
+
+def aruco_detector(dictionary: str) -> cv2.aruco.ArucoDetector:
+    """ArUco detector for ``dictionary`` with sub-pixel corner refinement, tuned for small
+    (25-45 px) markers."""
+    params = cv2.aruco.DetectorParameters()
+    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+    params.cornerRefinementWinSize = 3
+    params.cornerRefinementMaxIterations = 50
+    params.cornerRefinementMinAccuracy = 0.005
+    params.minMarkerPerimeterRate = 0.01
+    d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
+    return cv2.aruco.ArucoDetector(d, params)
+
+
+def detect_markers(gray: np.ndarray, det: cv2.aruco.ArucoDetector, templates=None) -> dict[int, np.ndarray]:
+    """id -> corners (4, 2) px of every marker found in ``gray`` (H, W) uint8; with
+    ``templates`` (pipeline.track.detect.Templates) each is refined by the track stage's
+    template (ECC) fit, ~0.03 px against ~0.4 px for sub-pixel refinement alone on 27 px
+    markers (measured on the rendered test clip); a failed fit keeps the detector's corners."""
+    corners, ids, _ = det.detectMarkers(gray)
+    if ids is None:
+        return {}
+    out = {int(i): c.reshape(4, 2).astype(float) for i, c in zip(ids.ravel(), corners)}
+    if templates is not None:
+        from pipeline.track.detect import refine_ecc
+
+        for mid, c in out.items():
+            r = refine_ecc(gray, c, templates.get(mid))
+            if r is not None:
+                out[mid] = r
+    return out
+
+
+def solve_pose(world: np.ndarray, img: np.ndarray, K: np.ndarray, dist: np.ndarray,
+               plane_height: float) -> tuple[np.ndarray, np.ndarray, float]:
+    """World->camera pose (rvec (3,), tvec (3,)) of coplanar world points (N, 3) m at height
+    ``plane_height`` seen at ``img`` (N, 2) px: IPPE's two solutions, each refined (LM), the
+    one with the camera above the plane and the smaller error; and its RMS (px)."""
+    obj = world.reshape(-1, 1, 3).astype(np.float64)
+    pts = img.reshape(-1, 1, 2).astype(np.float64)
+    n, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, pts, K, dist, flags=cv2.SOLVEPNP_IPPE)
+    best = None
+    for r, t in zip(rvecs, tvecs):
+        r, t = cv2.solvePnPRefineLM(obj, pts, K, dist, r.copy(), t.copy(),
+                                    (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12))
+        R = cv2.Rodrigues(r)[0]
+        centre = -R.T @ t.ravel()
+        proj, _ = cv2.projectPoints(obj, r, t, K, dist)
+        rms = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - img) ** 2, axis=1))))
+        if centre[1] > plane_height and (best is None or rms < best[2]):
+            best = (r.ravel(), t.ravel(), rms)
+    if best is None:
+        raise PipelineError("no camera pose above the marker plane fits the reference markers; "
+                            "check the references' world_mm (x, z) and angle_deg in the layout")
+    return best
+
+
+def locate(video: str | Path, layout_path: str | Path, camera_path: str | Path,
+           n_frames: int = LOCATE_FRAMES) -> Location:
+    """The camera's world pose from the reference markers in the first ``n_frames`` frames of
+    ``video`` (corners averaged per marker over the frames it is seen in)."""
+    from pipeline.track.frames import open_frames
+
+    video = Path(video)
+    layout = load_layout(layout_path)
+    camera = load_camera(camera_path)
+    from pipeline.track.detect import Templates
+
+    det = aruco_detector(layout.dictionary)
+    templates = Templates(layout.dictionary)
+    world = reference_world_corners(layout)
+    seen: dict[int, list[np.ndarray]] = {}
+    frames = 0
+    for img in open_frames(video):
+        if (img.shape[1], img.shape[0]) != tuple(camera.size):
+            raise PipelineError(f"{video}: frames are {img.shape[1]}x{img.shape[0]} px but {camera_path} was "
+                                f"calibrated at {camera.size[0]}x{camera.size[1]}; calibrate this camera mode")
+        for mid, c in detect_markers(img, det, templates).items():
+            if mid in world:
+                seen.setdefault(mid, []).append(c)
+        frames += 1
+        if frames >= n_frames:
+            break
+    if not seen:
+        ids = ", ".join(str(i) for i in sorted(world))
+        raise PipelineError(f"{video}: no reference marker (ids {ids} of {layout_path}, {layout.dictionary}) seen "
+                            f"in the first {frames} frames; check the layout's dictionary and reference ids, "
+                            f"and that the references are in view")
+    ids = tuple(sorted(seen))
+    img_pts = np.concatenate([np.median(np.stack(seen[i]), axis=0) for i in ids])
+    obj_pts = np.concatenate([world[i] for i in ids])
+    rvec, tvec, rms = solve_pose(obj_pts, img_pts, camera.K, camera.dist, layout.plane_height)
+    return Location(replace(camera, rvec=rvec, tvec=tvec), rms, ids, frames)
+
+
+def locate_camera(video: str | Path, layout_path: str | Path, camera_path: str | Path,
+                  out_path: str | Path | None = None) -> Location:
+    """Locate the camera over the table from ``video``'s reference markers (:func:`locate`)
+    and write the camera file ``out_path`` (default: ``camera_path``, updated in place).
+    Returns the location, its camera naming the file written."""
+    loc = locate(video, layout_path, camera_path)
+    out = Path(out_path) if out_path is not None else Path(camera_path)
+    old = _note(camera_path)
+    write_camera(loc.camera, out, note=(old + "; " if old else "") +
+                 f"pose from {Path(video).name}: references {', '.join(map(str, loc.ids))}, RMS {loc.rms_px:.3f} px")
+    return replace(loc, camera=replace(loc.camera, source=str(out)))
+
+
+def _note(path: str | Path) -> str:
+    """The note of a camera file, without an earlier pose remark."""
+    import tomllib
+
+    try:
+        note = str(tomllib.loads(Path(path).read_text()).get("note", ""))
+    except (OSError, tomllib.TOMLDecodeError):
+        return ""
+    note = note.split("; pose from ")[0]
+    return note.replace("; pose not located yet", "").replace('"', "'")

@@ -1,0 +1,199 @@
+"""Layout check: the layout's predicted markers over a clip's first frame, beside what is seen.
+
+Predicted corners come from the rig files: reference markers from their world (x, z) in the
+marker plane; body markers from their group's pose at rest, i.e. the sidecar attitude
+(``joints_deg``, or its named ``attitude``) through ``dynamics.reference_axes`` /
+``dynamics.body_poses`` and ``rig.planar_to_world``; all projected with the located camera.
+Detected corners are OpenCV's ArUco detector's on the first frame, template-fitted as the
+track stage does (pipeline.track.detect.refine_ecc).
+
+Pose rule (what the track stage needs): a body's pose takes 2 markers seen, or 1 marker whose
+4 corners are used - the track stage fits all 4 corners of every marker, so one marker gives a
+pose, but its heading lever arm is only the marker side. Bodies with fewer than 2 markers seen
+are listed; bodies with none seen have no pose at all and fail the check.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from pipeline.calibration import aruco_detector, detect_markers, reference_world_corners
+from pipeline.errors import InputError, PipelineError
+from pipeline.model.data import DEFAULT_ATTITUDES, DEFAULT_MODEL, _read_toml
+from pipeline.rig import Camera, Layout, load_camera, load_layout, planar_to_world, square_corners
+
+MIN_MARKERS = 2  # markers a body's pose needs (1 will do when its 4 corners are used)
+
+
+@dataclass(frozen=True)
+class LayoutCheck:
+    """The check's findings. ``picture``: the PNG written; ``seen``: ids detected; ``unknown``:
+    seen but not in the layout; ``missing``: in the layout, never seen; ``bodies``: (name,
+    markers in the layout, markers seen) per rigid group; ``short``: the groups with fewer than
+    MIN_MARKERS seen; ``offsets_px``: id -> largest predicted-vs-detected corner distance (px);
+    ``references_seen``: how many reference markers were seen."""
+
+    picture: str
+    seen: tuple[int, ...]
+    unknown: tuple[int, ...]
+    missing: tuple[int, ...]
+    bodies: tuple[tuple[str, int, int], ...]
+    short: tuple[str, ...]
+    offsets_px: dict
+    references_seen: int
+
+    @property
+    def ok(self) -> bool:
+        """No unknown ids, a reference seen, and every body with at least one marker seen."""
+        return not self.unknown and self.references_seen > 0 and all(n > 0 for _, _, n in self.bodies)
+
+    def lines(self) -> list[str]:
+        worst = max(self.offsets_px.items(), key=lambda kv: kv[1]) if self.offsets_px else None
+        out = [f"wrote {self.picture}",
+               f"seen: {_ids(self.seen)}",
+               f"seen but not in the layout: {_ids(self.unknown)}",
+               f"in the layout but never seen: {_ids(self.missing)}"]
+        for name, n_layout, n_seen in self.bodies:
+            flag = ("" if n_seen >= MIN_MARKERS else
+                    "  <- 1 marker: pose from its 4 corners only" if n_seen == 1 else "  <- no pose")
+            out.append(f"body {name}: {n_layout} markers in the layout, {n_seen} seen{flag}")
+        if worst:
+            out.append(f"predicted vs detected corners: worst {worst[1]:.1f} px (id {worst[0]}), "
+                       f"median {np.median(list(self.offsets_px.values())):.1f} px")
+        out.append(f"rule: a body's pose needs {MIN_MARKERS} markers, or 1 marker with its 4 corners used")
+        out.append("layout check: " + ("ok" if self.ok else "PROBLEMS (see above)"))
+        return out
+
+
+def _ids(ids) -> str:
+    return ", ".join(map(str, ids)) if ids else "none"
+
+
+def sidecar_of(video: Path) -> Path:
+    """The sidecar beside a clip: ``<stem>.toml`` for a file, ``<folder>.toml`` for a folder."""
+    return video.with_suffix(".toml") if video.is_file() else video.parent / f"{video.name}.toml"
+
+
+def rest_joints(video: Path) -> tuple[np.ndarray, Path]:
+    """Joint variables q (n,) rad of the attitude at rest (the sidecar's ``joints_deg``, else its
+    named ``attitude`` from model/attitudes.toml) and the model file (sidecar ``model`` key,
+    relative to the sidecar's folder, else the default)."""
+    path = sidecar_of(video)
+    if not path.exists():
+        raise InputError(path, "", f"no sidecar beside {video.name}: write {path.name} with joints_deg = [...] "
+                                   f"(see docs/rig-setup.md)")
+    data = _read_toml(path)
+    model = DEFAULT_MODEL
+    if isinstance(data.get("model"), str):
+        model = (path.parent / data["model"]).resolve()
+        if not model.exists():
+            raise InputError(path, "model", f"file not found: {model}")
+    joints = data.get("joints_deg")
+    if joints is not None:
+        if (not isinstance(joints, list) or not joints
+                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in joints)):
+            raise InputError(path, "joints_deg", f"expected a list of numbers, got {joints!r}")
+        return np.radians(np.array(joints, float)), model
+    name = data.get("attitude")
+    if not isinstance(name, str):
+        raise InputError(path, "joints_deg", "missing key: give joints_deg = [...] (or attitude = \"<name>\")")
+    atts = _read_toml(DEFAULT_ATTITUDES)
+    if name not in atts or "joints_deg" not in atts[name]:
+        raise InputError(path, "attitude", f"unknown attitude {name!r} (not in {DEFAULT_ATTITUDES.name})")
+    return np.radians(np.array(atts[name]["joints_deg"], float)), model
+
+
+def predicted_corners(layout: Layout, camera: Camera, q: np.ndarray, model: Path) -> tuple[dict, dict]:
+    """(id -> predicted image corners (4, 2) px of every layout marker, group name -> world
+    pose (X, Z, phi) at rest) for joint variables ``q`` (n,) rad of the arm in ``model``."""
+    from pipeline.model import dynamics
+    from pipeline.model.data import load_manipulator
+
+    arm = load_manipulator(model)
+    if len(q) != arm.n_joints:
+        raise PipelineError(f"the sidecar's joints_deg has {len(q)} values; {arm.name} has {arm.n_joints} joints")
+    am = dynamics.build(arm)
+    poses = dynamics.body_poses(am, dynamics.configuration(q), dynamics.reference_axes(am, q))
+    names = [b.name for b in arm.bodies]
+    group_pose = {}
+    out = {}
+    for m in layout.markers:
+        if m.body not in names:
+            raise InputError(layout.source, f"marker id {m.id}",
+                             f"body {m.body!r} is not a body of {arm.name} ({', '.join(names)})")
+        pose = poses[names.index(m.body)]
+        group_pose[m.body] = pose
+        xz = planar_to_world(pose, square_corners(m.position, m.angle, layout.side))
+        world = np.column_stack([xz[:, 0], np.full(4, layout.plane_height), xz[:, 1]])
+        out[m.id] = camera.project(world)
+    for mid, world in reference_world_corners(layout).items():
+        out[mid] = camera.project(world)
+    return out, group_pose
+
+
+def draw(gray: np.ndarray, predicted: dict, detected: dict, layout: Layout) -> np.ndarray:
+    """BGR picture: ``gray`` frame, predicted markers (magenta, thin, "id" below) and their
+    bodies (lines between a body's marker centres, name at the first), detected markers
+    (green, with id above); a legend at the top."""
+    img = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
+    h = img.shape[0]
+    scale = max(0.4, h / 1400)
+    mag, green, cyan = (255, 0, 255), (0, 220, 0), (255, 200, 0)
+    for body in sorted({m.body for m in layout.markers}):
+        centres = [predicted[m.id].mean(axis=0) for m in layout.on_body(body)]
+        for a, b in zip(centres, centres[1:]):
+            cv2.line(img, tuple(np.rint(a).astype(int)), tuple(np.rint(b).astype(int)), cyan, 1, cv2.LINE_AA)
+        p = np.rint(centres[0]).astype(int)
+        cv2.putText(img, body, (int(p[0]) + 8, int(p[1]) - 8), cv2.FONT_HERSHEY_SIMPLEX, scale, cyan, 1, cv2.LINE_AA)
+    for mid, c in predicted.items():
+        cv2.polylines(img, [np.rint(c).astype(np.int32)], True, mag, 1, cv2.LINE_AA)
+        lo = np.rint(c.max(axis=0)).astype(int)
+        cv2.putText(img, str(mid), (int(c[:, 0].min()), int(lo[1]) + int(14 * scale)), cv2.FONT_HERSHEY_SIMPLEX,
+                    scale * 0.8, mag, 1, cv2.LINE_AA)
+    for mid, c in detected.items():
+        cv2.polylines(img, [np.rint(c).astype(np.int32)], True, green, 2, cv2.LINE_AA)
+        cv2.circle(img, tuple(np.rint(c[0]).astype(int)), 3, green, -1, cv2.LINE_AA)
+        cv2.putText(img, str(mid), (int(c[:, 0].min()), int(c[:, 1].min()) - 4), cv2.FONT_HERSHEY_SIMPLEX,
+                    scale * 0.8, green, 1, cv2.LINE_AA)
+    cv2.putText(img, "green: detected (dot = corner 0)   magenta: predicted from layout + camera + sidecar",
+                (10, int(24 * scale) + 6), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 1, cv2.LINE_AA)
+    return img
+
+
+def check_layout(video: str | Path, layout_path: str | Path, camera_path: str | Path,
+                 out_png: str | Path) -> LayoutCheck:
+    """Check ``layout_path`` against the first frame of ``video``: write the picture
+    ``out_png`` and return what was seen, missing, unknown and short (see module doc)."""
+    from pipeline.track.frames import open_frames
+
+    video, out_png = Path(video), Path(out_png)
+    layout = load_layout(layout_path)
+    camera = load_camera(camera_path)
+    if not np.any(camera.tvec):
+        raise PipelineError(f"{camera_path}: the camera pose is not located; run `pipeline camera locate` first")
+    q, model = rest_joints(video)
+    first = next(iter(open_frames(video)), None)
+    if first is None:
+        raise InputError(video, "", "holds no frames")
+    predicted, _ = predicted_corners(layout, camera, q, model)
+    from pipeline.track.detect import Templates
+
+    detected = detect_markers(first, aruco_detector(layout.dictionary), Templates(layout.dictionary))
+    out_png.parent.mkdir(parents=True, exist_ok=True)
+    if not cv2.imwrite(str(out_png), draw(first, predicted, detected, layout)):
+        raise PipelineError(f"{out_png}: cannot write the picture (use a .png name in a writable folder)")
+    known = layout.ids()
+    bodies = []
+    for name in dict.fromkeys(m.body for m in layout.markers):
+        on = [m.id for m in layout.on_body(name)]
+        bodies.append((name, len(on), sum(1 for i in on if i in detected)))
+    offsets = {i: float(np.max(np.linalg.norm(detected[i] - predicted[i], axis=1)))
+               for i in sorted(detected) if i in predicted}
+    return LayoutCheck(str(out_png), tuple(sorted(detected)), tuple(sorted(set(detected) - known)),
+                       tuple(sorted(known - set(detected))), tuple(bodies),
+                       tuple(n for n, _, s in bodies if s < MIN_MARKERS), offsets,
+                       sum(1 for r in layout.references if r.id in detected))

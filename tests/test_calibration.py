@@ -1,0 +1,198 @@
+"""Camera calibration, camera location and the layout check against synthetic ground truth.
+
+Measured (seeds 7, 8, 9; 1280x1024, ss 2, 30 calibration views of which 3 planted blurred, 8
+held out): fx, fy within 0.05 %, cx, cy within 0.15 % of the truth, calibration RMS 0.044-0.050
+px, independent-view RMS 0.011-0.016 px; the issue's bounds (0.5 %, 0.2 px) hold with a margin
+of 3x (principal point) to 10x. Locating the rig
+camera from the rendered test clip: RMS 0.03 px, rotation within 1e-5 rad, translation within
+0.1 mm (camera 7 m away); the layout check's predicted corners lie within 0.1 px of the
+detected ones. Bounds below are set ~10x over those figures.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+from dataclasses import replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from pipeline import board as bd
+from pipeline import calibration as cal
+from pipeline.errors import PipelineError
+from pipeline.layoutcheck import check_layout
+from pipeline.rig import DEFAULT_CAMERA, DEFAULT_LAYOUT, Camera, load_camera, write_camera
+
+# A camera with stronger distortion than the rig's (so the distortion model is exercised).
+TRUE = Camera(np.array([[1500.0, 0.0, 641.3], [0.0, 1503.0, 509.7], [0.0, 0.0, 1.0]]),
+              np.array([-0.15, 0.10, 0.0005, -0.0003, 0.0]), (1280, 1024), np.zeros(3), np.zeros(3))
+N_CAL, N_HOLD, N_BLURRED = 30, 8, 3
+BOARD = bd.DEFAULT_BOARD
+
+
+@pytest.fixture(scope="module")
+def clip(tmp_path_factory):
+    """(calibration folder, hold-out folder, true views by frame name)."""
+    root = tmp_path_factory.mktemp("board")
+    folder = bd.render_board_clip(TRUE, bd.load_board(BOARD), root / "all", n_views=N_CAL + N_HOLD, seed=7,
+                                  ss=2, blurred=N_BLURRED)
+    views = {v["frame"]: v for v in bd.load_views(folder)}
+    names = sorted(views)
+    cal_dir, hold_dir = root / "cal", root / "hold"
+    cal_dir.mkdir()
+    hold_dir.mkdir()
+    for k, name in enumerate(names):
+        if k >= N_CAL:
+            views[name]["blur"] = 0.0  # not used for the planted-blur check
+        shutil.copy(folder / name, (cal_dir if k < N_CAL else hold_dir) / name)
+    return cal_dir, hold_dir, views
+
+
+@pytest.fixture(scope="module")
+def calibrated(clip, tmp_path_factory):
+    out = tmp_path_factory.mktemp("cam") / "camera.toml"
+    return cal.calibrate_camera(clip[0], BOARD, out, progress=False)
+
+
+def test_calibration_recovers_the_known_camera(calibrated, clip):
+    rep = calibrated
+    K = rep.camera.K
+    for (i, j), name in zip([(0, 0), (1, 1), (0, 2), (1, 2)], ["fx", "fy", "cx", "cy"]):
+        assert abs(K[i, j] / TRUE.K[i, j] - 1) < 0.005, (name, K[i, j], TRUE.K[i, j])
+    assert rep.rms_px < 0.15
+    assert rep.frames_read == N_CAL and rep.frames_with_board == N_CAL
+    # the file holds what the report says, pose unset
+    back = load_camera(rep.out)
+    np.testing.assert_allclose(back.K, K, rtol=1e-12)
+    np.testing.assert_allclose(back.dist, rep.camera.dist, rtol=1e-12)
+    assert back.size == TRUE.size and not np.any(back.tvec)
+
+
+def test_independent_views_reproject_within_0p2_px(calibrated, clip):
+    """Hold-out views: pose fitted with the recovered camera, its corners reprojected, against
+    the true camera's projection of the true pose."""
+    board = bd.load_board(BOARD)
+    det, obj = cal.charuco_detector(board), board.corners()
+    cam = calibrated.camera
+    d2 = []
+    for f in sorted(clip[1].iterdir()):
+        v = cal.find_board(cv2.imread(str(f), cv2.IMREAD_GRAYSCALE), board, det, f.name)
+        assert v is not None
+        ok, r, t = cv2.solvePnP(obj[v.ids], v.corners, cam.K, cam.dist)
+        got, _ = cv2.projectPoints(obj[v.ids], r, t, cam.K, cam.dist)
+        true, _ = cv2.projectPoints(obj[v.ids], clip[2][f.name]["rvec"], clip[2][f.name]["tvec"], TRUE.K, TRUE.dist)
+        d2.append(np.sum((got - true).reshape(-1, 2) ** 2, axis=1))
+    rms = math.sqrt(float(np.mean(np.concatenate(d2))))
+    assert rms < 0.2, rms
+
+
+def test_blurred_frames_are_not_used(calibrated, clip):
+    planted = {name for name, v in clip[2].items() if v["blur"] >= 2.0}
+    assert len(planted) == N_BLURRED
+    used = {label for label, _ in calibrated.per_view_px}
+    assert not planted & used
+    assert calibrated.blurred >= N_BLURRED
+
+
+def test_views_are_capped_and_spread(clip, tmp_path):
+    rep = cal.calibrate_camera(clip[0], BOARD, tmp_path / "c.toml", progress=False, max_views=12)
+    assert len(rep.per_view_px) + len(rep.dropped_px) == 12
+    assert abs(rep.camera.K[0, 0] / TRUE.K[0, 0] - 1) < 0.01  # fewer views, looser (measured ~0.1 %)
+
+
+def test_farthest_point_selection_prefers_coverage():
+    """Ten views bunched at one spot and three spread out: a pick of four takes the spread."""
+    def view(label, x, y, s=1.0):
+        return cal.BoardView(label, np.arange(12), np.zeros((12, 2)), s, np.array([x, y, 0.3, 0.0, 0.0]))
+    views = [view(f"b{i}", 0.5 + 0.001 * i, 0.5) for i in range(10)]
+    views += [view("tl", 0.1, 0.1), view("br", 0.9, 0.9), view("tr", 0.9, 0.1)]
+    views += [view("blurred", 0.1, 0.9, s=0.05)]
+    chosen, blurred = cal.select_views(views, 4)
+    labels = {v.label for v in chosen}
+    assert blurred == 1 and {"tl", "br", "tr"} <= labels and "blurred" not in labels
+
+
+def test_wrong_dictionary_is_a_one_line_error(clip, tmp_path):
+    few = tmp_path / "few"
+    few.mkdir()
+    for f in sorted(clip[0].iterdir())[:3]:
+        shutil.copy(f, few / f.name)
+    wrong = tmp_path / "board.toml"
+    wrong.write_text(Path(BOARD).read_text().replace("DICT_5X5_100", "DICT_4X4_50"))
+    with pytest.raises(PipelineError, match=r"[0-3] DICT_4X4_50 board markers in the first frame; check the board file.s dictionary") as e:
+        cal.calibrate_camera(few, wrong, tmp_path / "c.toml", progress=False)
+    assert "\n" not in str(e.value)
+    squares = tmp_path / "squares.toml"
+    squares.write_text(Path(BOARD).read_text().replace("squares_x = 8", "squares_x = 11"))
+    with pytest.raises(PipelineError, match="squares_x"):
+        cal.calibrate_camera(few, squares, tmp_path / "c.toml", progress=False)
+
+
+def test_too_few_views_is_an_error(clip, tmp_path):
+    few = tmp_path / "few"
+    few.mkdir()
+    for f in sorted(clip[0].iterdir())[:4]:
+        shutil.copy(f, few / f.name)
+    with pytest.raises(PipelineError, match=r"only \d usable board views.*more positions"):
+        cal.calibrate_camera(few, BOARD, tmp_path / "c.toml", progress=False)
+    assert not (tmp_path / "c.toml").exists()
+
+
+# --------------------------------------------------------------------------------------------
+# locating the camera, checking the layout
+
+
+@pytest.fixture(scope="module")
+def test_clip(tmp_path_factory):
+    """A 5-frame clip at rest of the rig (markers/camera.toml, layout.toml), as PNG frames."""
+    from pipeline import render
+
+    root = tmp_path_factory.mktemp("rig")
+    return render.render("attitude1", out_path=root / "clip", images=True, duration=0.005, progress=False).video
+
+
+def test_locate_recovers_the_camera_pose(test_clip, tmp_path):
+    true = load_camera(DEFAULT_CAMERA)
+    unposed = tmp_path / "camera.toml"
+    write_camera(replace(true, rvec=np.zeros(3), tvec=np.zeros(3)), unposed, note="calibrated")
+    loc = cal.locate(test_clip, DEFAULT_LAYOUT, unposed)
+    assert loc.rms_px < 0.3 and len(loc.ids) == 6
+    cam = cal.locate_camera(test_clip, DEFAULT_LAYOUT, unposed).camera
+    back = load_camera(unposed)
+    np.testing.assert_allclose(back.rvec, true.rvec, atol=1e-4)
+    np.testing.assert_allclose(back.tvec, true.tvec, atol=1e-3)
+    np.testing.assert_allclose(cam.tvec, back.tvec, atol=1e-9)
+    np.testing.assert_allclose(back.K, true.K)
+
+
+def test_locate_without_references_is_an_error(test_clip, tmp_path):
+    text = Path(DEFAULT_LAYOUT).read_text()
+    for i in range(6):
+        text = text.replace(f"[[reference]]\nid = {i}\n", f"[[reference]]\nid = {44 + i}\n")
+    layout = tmp_path / "layout.toml"
+    layout.write_text(text)
+    with pytest.raises(PipelineError, match="no reference marker .*44, 45.* seen in the first 5 frames"):
+        cal.locate(test_clip, layout, DEFAULT_CAMERA)
+
+
+def test_layout_check_on_a_matching_clip(test_clip, tmp_path):
+    chk = check_layout(test_clip, DEFAULT_LAYOUT, DEFAULT_CAMERA, tmp_path / "check.png")
+    assert chk.ok and not chk.unknown and not chk.short
+    assert set(chk.missing) == {32, 33}  # the forearm's hidden face (layout.toml)
+    assert max(chk.offsets_px.values()) < 1.0
+    img = cv2.imread(chk.picture)
+    assert img is not None and img.shape[:2] == (1024, 1280)
+
+
+def test_layout_check_lists_what_does_not_match(test_clip, tmp_path):
+    text = Path(DEFAULT_LAYOUT).read_text().replace("id = 40\n", "id = 49\n")
+    layout = tmp_path / "layout.toml"
+    layout.write_text(text)
+    chk = check_layout(test_clip, layout, DEFAULT_CAMERA, tmp_path / "check.png")
+    assert chk.unknown == (40,)
+    assert 49 in chk.missing
+    assert chk.short == ("link6",) and not chk.ok
+    assert any("link6: 2 markers in the layout, 1 seen" in line for line in chk.lines())
