@@ -12,24 +12,17 @@ import numpy as np
 
 from pipeline.summary import fmt, table
 
-# Table III of the paper, as references printed beside our own figures (never returned).
-PAPER_TABLE_III = {
-    "attitude1": dict(t=(0.272, 0.275), v=(478.1, 463.1), w=-9.45, j2=(-0.75, -0.67), j4=(-4.36, -4.20)),
-    "attitude2": dict(t=(0.225, 0.230), v=(573.8, 564.7), w=4.95, j2=(-4.48, -4.36), j4=(-6.75, -6.61)),
-    "attitude3": dict(t=(0.228, 0.234), v=(562.5, 546.3), w=-4.82, j2=(-2.68, -2.63), j4=(-4.57, -4.39)),
-    "attitude4": dict(t=(0.261, 0.265), v=(494.4, 489.6), w=-13.4, j2=(1.48, 1.41), j4=(-1.63, -1.73)),
-    "attitude5": dict(t=(0.359, 0.352), v=(377.2, 370.3), w=-0.72, j2=(0.22, 0.14), j4=(0.28, 0.16)),
-}
-
-
 def bench_model() -> dict:
     """Effective-mass throughput, theory vs simulation for the five attitudes, timing."""
     from pipeline.model import dynamics, simulate, theory
     from pipeline.model.data import DEFAULT_ATTITUDES, load_attitudes, load_manipulator
 
+    from pipeline import paper
+
     arm = load_manipulator()
     am = dynamics.build(arm)
     attitudes = load_attitudes(DEFAULT_ATTITUDES, arm)
+    table_iii = paper.table_iii()
 
     Q = np.random.default_rng(0).uniform(-math.pi / 2, 0, (20000, arm.n_joints))
     t0 = time.perf_counter()
@@ -52,7 +45,7 @@ def bench_model() -> dict:
         dj = max(abs(th.joint_change_at_separation[j] - si.joint_change_at_separation[j])
                  for j in si.joint_change_at_separation)
         worst = dict(t=max(worst["t"], abs(dt)), v=max(worst["v"], abs(dv)), j=max(worst["j"], math.degrees(dj)))
-        ref = PAPER_TABLE_III.get(name)
+        ref = table_iii.get(name)
         rows.append([name, fmt(th.ejection_time, 4), fmt(si.ejection_time, 4), f"{100 * dt:+.2f}%",
                      fmt(th.ejection_velocity * 1e3, 1), fmt(si.ejection_velocity * 1e3, 1), f"{100 * dv:+.2f}%",
                      " ".join(fmt(math.degrees(th.joint_change_at_separation[j]), 2) for j in sorted(th.joint_change_at_separation)),

@@ -25,7 +25,6 @@ from __future__ import annotations
 import json
 import math
 import re
-import shutil
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -254,7 +253,7 @@ def calibrate(videos, *, B0: float = 4.8, dB: float = 0.2, steps: int = 20, out=
     estimate B both ways, write the calibration folder and regenerate the reports with B."""
     from tqdm import tqdm
 
-    Bs = grid(B0, dB, steps)  # check the grid before any work
+    grid(B0, dB, steps)  # check the grid before any work
     jobs = rn.prepare(videos, out=out, fps=fps, model=model, check_target=False)
     models = {str(j.model) for j in jobs}
     if len(models) > 1:

@@ -18,7 +18,6 @@ from __future__ import annotations
 import base64
 import io
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -28,7 +27,6 @@ import pandas as pd
 from pipeline.errors import InputError, PipelineError
 
 TEMPLATES = Path(__file__).resolve().parent / "templates"
-PAPER_FILE = TEMPLATES / "paper.toml"
 COVERAGE_K = 2.0
 REPORT_JOINTS = (2, 4)  # the joints the paper's Tables III/IV compare
 
@@ -97,15 +95,16 @@ def measured_attitude_deg(measured: dict) -> dict[int, float]:
     return {}
 
 
-def paper_table_iv(path: Path = PAPER_FILE) -> dict:
-    with open(path, "rb") as fh:
-        return tomllib.load(fh)["table_iv"]
+def paper_table_iv() -> dict:
+    from pipeline import paper
+
+    return paper.table_iv()
 
 
 def paper_table_iii() -> dict:
-    from pipeline.bench import PAPER_TABLE_III
+    from pipeline import paper
 
-    return PAPER_TABLE_III
+    return paper.table_iii()
 
 
 # --------------------------------------------------------------------------------------------
@@ -156,7 +155,7 @@ def table_iii(pred: dict, attitude: str | None = None) -> pd.DataFrame:
         row = {"quantity": label, "unit": u, "theory": t, "simulation": s, "simulation_minus_theory": s - t}
         ref = paper.get(key) if paper else None
         if isinstance(ref, tuple):
-            pt, ps = ref  # PAPER_TABLE_III holds (theory, simulation)
+            pt, ps = ref  # the paper's Table III holds (theory, simulation)
         elif isinstance(ref, (int, float)):
             pt, ps = math.nan, ref  # the paper gives one angular velocity; shown as its simulation
         else:

@@ -15,7 +15,6 @@ fixed reference markers lie in it too, so one homography maps image to marker pl
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 

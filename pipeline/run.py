@@ -20,7 +20,7 @@ import sys
 import tempfile
 import time
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -29,7 +29,7 @@ import pandas as pd
 from pipeline import report as rp
 from pipeline.errors import InputError, PipelineError
 from pipeline.model.data import (DEFAULT_ATTITUDES, DEFAULT_MODEL, PROJECT_ROOT, Attitude,
-                                 _read_toml, check_joints, load_attitudes, load_manipulator)
+                                 check_joints, load_attitudes, load_manipulator)
 
 DEFAULT_OUT = PROJECT_ROOT / "reports"
 SIDECAR_HELP = ('write a sidecar {toml} beside it with video = "<file>", capture_fps = <Hz>, frames = <n>, '

@@ -10,7 +10,6 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 import fakes
@@ -52,7 +51,7 @@ def test_core_recovers_true_damping_from_joint_series(model_48, tmp_path):
     assert notes == []
     # the joint series is far more sensitive to B than the ejection velocity: relative change of
     # J from the grid minimum to the grid's first point
-    jq, jv = curves["J_joints_deg2"].to_numpy(), curves["J_velocity_mm2_s2"].to_numpy()
+    jq = curves["J_joints_deg2"].to_numpy()
     o = cal.Objectives(arm, tests)
     v48 = [o._sim(4.8, t.q0).characteristics.ejection_velocity for t in tests]
     v60 = [o._sim(6.0, t.q0).characteristics.ejection_velocity for t in tests]

@@ -6,8 +6,6 @@ import json
 import subprocess
 import sys
 
-import pytest
-
 from pipeline.cli import main
 from pipeline.model.data import DEFAULT_MODEL
 

@@ -53,7 +53,7 @@ def test_table_iii_has_paper_references_beside_ours_with_the_difference():
     t3 = rp.table_iii(_pred(v_th=480.0), "attitude1").set_index("quantity")
     assert t3.loc["ejection velocity", "paper_theory"] == 478.1
     assert t3.loc["ejection velocity", "theory_minus_paper"] == pytest.approx(1.9)
-    # the paper prints joints as simulation, theory; PAPER_TABLE_III holds (theory, simulation)
+    # the paper prints joints as simulation, theory; model/paper.toml holds (theory, simulation)
     assert t3.loc["joint 2 change at t_r", "paper_theory"] == -0.75
     assert t3.loc["joint 2 change at t_r", "paper_simulation"] == -0.67
     assert rp.table_iii(_pred(), "my-own-attitude")["paper_theory"].isna().all()

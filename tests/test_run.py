@@ -18,7 +18,7 @@ import pytest
 
 import fakes
 from pipeline import run as rn
-from pipeline.errors import InputError, PipelineError
+from pipeline.errors import InputError
 from pipeline.model import theory
 from pipeline.model.data import load_manipulator
 

@@ -362,7 +362,7 @@ def test_planar3_prediction_runs(planar):
     assert np.all(np.diff(res.t) >= 0)
     assert math.isfinite(c.ejection_velocity) and c.ejection_velocity > 0
     assert math.isfinite(c.angular_velocity) and math.isfinite(c.stable_velocity)
-    M, K, l = planar.arm.total_mass, planar.arm.esd.rail_stiffness, planar.arm.esd.compression
+    M, K = planar.arm.total_mass, planar.arm.esd.rail_stiffness
     assert c.ejection_time < math.pi / 2 * math.sqrt(M / K)  # lighter than rigid: sooner
     assert any(abs(v) > 1e-4 for v in c.joint_change_at_separation.values())
 

@@ -168,8 +168,6 @@ def bench_corners(frames: int = 5, seed: int = 0) -> dict:
     """Corner accuracy on synthetic frames (pipeline.track.synth: 25-45 px markers, blur
     0.8 px, noise 1.5 grey): the detector's refinements alone, OpenCV's ECC on top, and the
     batched template fit the tracker uses. Prints rms corner error (px) and time per marker."""
-    import cv2
-
     from pipeline.summary import table
     from pipeline.track import detect, synth
 
