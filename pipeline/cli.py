@@ -28,6 +28,9 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"pipeline {args.command}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # output piped into a pager or head that closed early
+        sys.stderr.close()
+        return 0
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -158,7 +161,7 @@ def _cmd_model(args) -> int:
     if args.json:
         print(json.dumps(prediction.to_json(), indent=2))
     else:
-        print(summary.prediction_table(prediction.to_json()))
+        print(summary.prediction_table(prediction.to_json(), prediction.effective_mass_friction))
     return 0
 
 

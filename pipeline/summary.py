@@ -22,15 +22,17 @@ def fmt(value, digits: int = 3) -> str:
     return f"{value:.{digits}f}"
 
 
-def prediction_table(d: dict) -> str:
-    """Table III style summary of a ``pipeline model --json`` dictionary."""
+def prediction_table(d: dict, with_friction: dict | None = None) -> str:
+    """Table III style summary of a ``pipeline model --json`` dictionary; ``with_friction``
+    adds the effective masses (kg) with the joints static friction holds at the start locked."""
     name = d["attitude"] or "joints " + ", ".join(f"{v:g}" for v in d["joints_deg"])
     m = d["effective_mass_kg"]
-    masses = table(["effective mass (kg)", "value"],
-                   [["space (all joints free)", fmt(m["space"], 2)],
-                    ["plane (joints 2, 4, 6 free)", fmt(m["plane"], 2)],
-                    ["joint 4 locked (2, 6 free; paper: 'Joint 4 free')", fmt(m["joint4_locked"], 2)],
-                    ["joint 4 only free", fmt(m["joint4_only"], 2)]],
+    f = with_friction or {}
+    labels = [("space", "space (all joints free)"), ("plane", "plane (joints 2, 4, 6 free)"),
+              ("joint4_locked", "joint 4 locked (2, 6 free; paper: 'Joint 4 free')"),
+              ("joint4_only", "joint 4 only free")]
+    masses = table(["effective mass (kg)", "free", "static friction on"],
+                   [[label, fmt(m[k], 2), fmt(f.get(k), 2)] for k, label in labels],
                    title=f"{name}: joints_deg = [{', '.join(f'{v:g}' for v in d['joints_deg'])}]")
     th, si = d["theory"], d["simulation"]
     rows = [["ejection time t_r (s)", fmt(th["ejection_time_s"], 4), fmt(si["ejection_time_s"], 4)],

@@ -171,3 +171,19 @@ def test_urdf_export_gives_the_same_dynamics(arm, am):
     Mf = np.triu(Mf) + np.triu(Mf, 1).T
     M = dy.mass_matrix(am, dy.configuration(q))[3:, 3:]
     assert np.allclose(Mf, M, atol=1e-9)
+
+
+def test_friction_locks_the_joints_held_at_the_start(arm, am, attitudes):
+    from dataclasses import replace
+
+    q = attitudes["attitude1"].q
+    free = dy.named_effective_masses(am, q)
+    held = dy.stuck_at_start(am, q, arm.plane_joints, arm.esd.force(0.0), arm.friction.static)
+    with_friction = dy.named_effective_masses(am, q, friction=True)
+    plane_left = [j for j in arm.plane_joints if j not in held]
+    assert held and with_friction["plane"] == pytest.approx(dy.effective_mass(am, q, plane_left), rel=1e-12)
+    assert with_friction["plane"] > free["plane"]
+    sticky = dy.build(replace(arm, friction=replace(arm.friction, static=1e9)))
+    assert all(m == pytest.approx(arm.total_mass) for m in dy.named_effective_masses(sticky, q, friction=True).values())
+    slippery = dy.build(replace(arm, friction=replace(arm.friction, static=0.0, coulomb=0.0)))
+    assert dy.named_effective_masses(slippery, q, friction=True) == pytest.approx(free, rel=1e-12)

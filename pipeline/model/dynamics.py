@@ -148,9 +148,17 @@ def effective_masses(am: ArmModel, Q: np.ndarray, free: Iterable[int]) -> np.nda
     return mzz - np.einsum("ni,ni->n", h, x)
 
 
-def named_effective_masses(am: ArmModel, q_joints: Sequence[float]) -> dict[str, float]:
-    """Effective mass (kg) for every named joint set of the arm (space, plane, ...)."""
-    return {name: effective_mass(am, q_joints, free) for name, free in am.arm.joint_sets.items()}
+def named_effective_masses(am: ArmModel, q_joints: Sequence[float], friction: bool = False) -> dict[str, float]:
+    """Effective mass (kg) for every named joint set of the arm (space, plane, ...). With
+    ``friction``, joints of a set that static friction holds when the push starts
+    (:func:`stuck_at_start`) count as locked."""
+    out = {}
+    for name, free in am.arm.joint_sets.items():
+        if friction:
+            held = stuck_at_start(am, q_joints, free, am.arm.esd.force(0.0), am.arm.friction.static)
+            free = [j for j in free if j not in held]
+        out[name] = effective_mass(am, q_joints, free)
+    return out
 
 
 # --------------------------------------------------------------------------------------------

@@ -10,10 +10,13 @@ from pipeline.model.data import Attitude
 
 @dataclass(frozen=True)
 class Prediction:
-    """Theory predictions for one attitude (SI inside; :meth:`to_json` is the edge form)."""
+    """Theory predictions for one attitude (SI inside; :meth:`to_json` is the edge form).
+    ``effective_mass`` treats the named sets' joints as free (Table III's columns);
+    ``effective_mass_friction`` locks those that static friction holds at the start."""
 
     attitude: Attitude
     effective_mass: dict[str, float]
+    effective_mass_friction: dict[str, float]
     theory: "theory.TheoryResult"
     simulation: "sim.Simulation"
 
@@ -31,5 +34,6 @@ class Prediction:
 
 def predict(am: dynamics.ArmModel, attitude: Attitude) -> Prediction:
     """Effective masses, theory and simulation at ``attitude`` with the arm's friction."""
-    masses = dynamics.named_effective_masses(am, attitude.q)
-    return Prediction(attitude, masses, theory.predict(am, attitude.q), sim.simulate(am, attitude.q))
+    return Prediction(attitude, dynamics.named_effective_masses(am, attitude.q),
+                      dynamics.named_effective_masses(am, attitude.q, friction=True),
+                      theory.predict(am, attitude.q), sim.simulate(am, attitude.q))
