@@ -337,19 +337,6 @@ def reference_world_corners(layout: Layout) -> dict[int, np.ndarray]:
     return out
 
 
-def aruco_detector(dictionary: str) -> cv2.aruco.ArucoDetector:
-    """ArUco detector for ``dictionary`` with sub-pixel corner refinement, tuned for small
-    (25-45 px) markers."""
-    params = cv2.aruco.DetectorParameters()
-    params.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-    params.cornerRefinementWinSize = 3
-    params.cornerRefinementMaxIterations = 50
-    params.cornerRefinementMinAccuracy = 0.005
-    params.minMarkerPerimeterRate = 0.01
-    d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
-    return cv2.aruco.ArucoDetector(d, params)
-
-
 def detect_markers(gray: np.ndarray, det: cv2.aruco.ArucoDetector, templates=None) -> dict[int, np.ndarray]:
     """id -> corners (4, 2) px of every marker found in ``gray`` (H, W) uint8; with
     ``templates`` (pipeline.track.detect.Templates) each is refined by the track stage's
@@ -402,9 +389,9 @@ def locate(video: str | Path, layout_path: str | Path, camera_path: str | Path,
     video = Path(video)
     layout = load_layout(layout_path)
     camera = load_camera(camera_path)
-    from pipeline.track.detect import Templates
+    from pipeline.track.detect import Templates, detector
 
-    det = aruco_detector(layout.dictionary)
+    det = detector(layout.dictionary, "subpix")
     templates = Templates(layout.dictionary)
     world = reference_world_corners(layout)
     seen: dict[int, list[np.ndarray]] = {}

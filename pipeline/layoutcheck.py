@@ -21,7 +21,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from pipeline.calibration import aruco_detector, detect_markers, reference_world_corners
+from pipeline.calibration import detect_markers, reference_world_corners
 from pipeline.errors import InputError, PipelineError
 from pipeline.model.data import DEFAULT_ATTITUDES, DEFAULT_MODEL, _read_toml
 from pipeline.rig import Camera, Layout, load_camera, load_layout, planar_to_world, square_corners
@@ -180,9 +180,9 @@ def check_layout(video: str | Path, layout_path: str | Path, camera_path: str | 
     if first is None:
         raise InputError(video, "", "holds no frames")
     predicted, _ = predicted_corners(layout, camera, q, model)
-    from pipeline.track.detect import Templates
+    from pipeline.track.detect import Templates, detector
 
-    detected = detect_markers(first, aruco_detector(layout.dictionary), Templates(layout.dictionary))
+    detected = detect_markers(first, detector(layout.dictionary, "subpix"), Templates(layout.dictionary))
     out_png.parent.mkdir(parents=True, exist_ok=True)
     if not cv2.imwrite(str(out_png), draw(first, predicted, detected, layout)):
         raise PipelineError(f"{out_png}: cannot write the picture (use a .png name in a writable folder)")
