@@ -193,8 +193,9 @@ class Sidecar:
     - ``video``: the clip (an .mp4 file, or a folder of numbered PNG frames);
     - ``capture_fps``: frames per second of capture; ``frames``: frame count of the clip;
     - ``start_time``: time of frame 0 (s) relative to the start of the push (negative: the clip
-      starts at rest); frame i was captured at start_time + i / capture_fps unless the recorder
-      dropped or repeated frames;
+      starts at rest), e.g. from the ESD release trigger; frame i was captured at start_time +
+      i / capture_fps unless the recorder dropped or repeated frames. None where the sidecar
+      does not know it (no trigger): the track stage then measures the push start itself;
     - ``layout``, ``camera``, ``model``: the rig files the clip was made with;
     - ``attitude``: attitude name (None for a --joints attitude); ``joints``: q0 (rad, n);
     - ``true_damping``: joint damping B (N m s/rad) simulated with, if it differs from the model
@@ -205,7 +206,7 @@ class Sidecar:
     video: Path
     capture_fps: float
     frames: int
-    start_time: float
+    start_time: float | None
     layout: Path
     camera: Path
     model: Path
@@ -248,11 +249,12 @@ def write_sidecar(sidecar: Sidecar, path: str | Path) -> None:
     lines = [f"units = {_toml_value(SIDECAR_UNITS)}",
              f"video = {_toml_value(rel(sidecar.video))}",
              f"capture_fps = {_toml_value(float(sidecar.capture_fps))}",
-             f"frames = {int(sidecar.frames)}",
-             f"start_time_s = {_toml_value(float(sidecar.start_time))}",
-             f"layout = {_toml_value(rel(sidecar.layout))}",
-             f"camera = {_toml_value(rel(sidecar.camera))}",
-             f"model = {_toml_value(rel(sidecar.model))}"]
+             f"frames = {int(sidecar.frames)}"]
+    if sidecar.start_time is not None:
+        lines.append(f"start_time_s = {_toml_value(float(sidecar.start_time))}")
+    lines += [f"layout = {_toml_value(rel(sidecar.layout))}",
+              f"camera = {_toml_value(rel(sidecar.camera))}",
+              f"model = {_toml_value(rel(sidecar.model))}"]
     if sidecar.attitude is not None:
         lines.append(f"attitude = {_toml_value(sidecar.attitude)}")
     lines.append(f"joints_deg = {_toml_value([round(math.degrees(q), 9) for q in sidecar.joints])}")
@@ -271,8 +273,8 @@ def load_sidecar(path: str | Path) -> Sidecar:
     sidecar's folder and must exist."""
     path = Path(path)
     top = _Table(path, "", _read_toml(path))
-    top.check_keys({"video", "capture_fps", "frames", "start_time_s", "layout", "camera", "model",
-                    "joints_deg"}, {"units", "attitude", "truth", "render", "note"})
+    top.check_keys({"video", "capture_fps", "frames", "layout", "camera", "model", "joints_deg"},
+                   {"units", "start_time_s", "attitude", "truth", "render", "note"})
     folder = path.resolve().parent
 
     def file(key: str) -> Path:
@@ -297,5 +299,5 @@ def load_sidecar(path: str | Path) -> Sidecar:
             damping = tr.number("damping_Nms_rad", nonnegative=True)
     render = dict(top.sub("render").data) if "render" in top.data else None
     return Sidecar(file("video"), top.number("capture_fps", positive=True), frames,
-                   top.number("start_time_s"), file("layout"), file("camera"), file("model"),
+                   top.number("start_time_s") if "start_time_s" in top.data else None, file("layout"), file("camera"), file("model"),
                    attitude, tuple(float(v) * DEG for v in joints), damping, render, str(path))

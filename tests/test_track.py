@@ -268,7 +268,7 @@ def test_joint_changes_follow_the_axis_sign(am, attitudes):
 def _sidecar(folder: Path, truth: dict, attitude, **change) -> Path:
     from pipeline.model.data import DEFAULT_MODEL
 
-    fields = dict(video=folder, capture_fps=truth["fps"], frames=truth["n"], start_time=0.0,
+    fields = dict(video=folder, capture_fps=truth["fps"], frames=truth["n"], start_time=-truth["t0"],
                   layout=rig.DEFAULT_LAYOUT, camera=rig.DEFAULT_CAMERA, model=DEFAULT_MODEL,
                   attitude=attitude.name, joints=attitude.q)
     fields.update(change)
@@ -325,6 +325,10 @@ def test_sidecar_attitude_and_frame_count(synthetic, attitudes):
     for j, v in r.measured["initial_joints_measured_deg"].items():
         assert abs(v - math.degrees(att.q[int(j) - 1])) < 0.02
     assert r.measured["initial_joints_sidecar_deg"]["4"] == pytest.approx(math.degrees(att.q[3]))
+    # on the sidecar's clock (it starts at the push) the ejection time is the separation instant
+    assert abs(r.measured["ejection_time_s"] - truth["ejection_time"]) < 0.5 / truth["fps"]
+    _, said = _tracked(folder, sidecar=_sidecar(folder, truth, att, start_time=0.0))
+    assert any("on the sidecar's clock" in w for w in said)  # the push is 20 ms in
     _, said = _tracked(folder, sidecar=_sidecar(folder, truth, att, frames=truth["n"] + 7))
     assert any("truncated" in w for w in said)
     with pytest.raises(InputError, match="frames"):
@@ -351,11 +355,11 @@ def test_no_push_in_clip(tmp_path, am, attitudes):
 # rendered clips against their truth (targets of the issue; bench: pipeline bench track)
 
 
-def _rendered(tmp_path_factory, name, **options):
+def _rendered(tmp_path_factory, name, attitude="attitude1", **options):
     from pipeline import render
 
     out = tmp_path_factory.mktemp(name) / f"{name}.mp4"
-    render.render("attitude1", out_path=out, progress=False, **options)
+    render.render(attitude, out_path=out, progress=False, **options)
     return out
 
 
@@ -371,6 +375,14 @@ def degraded_clip(tmp_path_factory):
     # 120 ms of flight after separation is enough for the angular momentum (keeps the test short);
     # the recorder also loses or repeats two frames
     return _rendered(tmp_path_factory, "degraded", seed=21, duration=0.03 + 0.273 + 0.12, drop_frames=2, **DEGRADED)
+
+
+@pytest.fixture(scope="session")
+def other_clip(tmp_path_factory):
+    # another attitude and a seed the bench does not use (attitude2: the largest ejection
+    # velocity, the bench's worst velocity error before the bicubic template fit); 120 ms of
+    # flight after separation keeps the render short
+    return _rendered(tmp_path_factory, "attitude2", "attitude2", seed=42, duration=0.03 + 0.228 + 0.12)
 
 
 def _check_against_truth(video: Path, k: float, tmp_path: Path):
@@ -395,6 +407,29 @@ def _check_against_truth(video: Path, k: float, tmp_path: Path):
 
 def test_sample_clip_against_truth(sample_clip, tmp_path):
     _check_against_truth(sample_clip, 1.0, tmp_path)
+
+
+def test_other_attitude_against_truth(other_clip, tmp_path):
+    r = _check_against_truth(other_clip, 1.0, tmp_path)
+    assert not r.warnings
+
+
+def test_without_a_start_time_the_push_start_is_measured(sample_clip, tmp_path):
+    """A sidecar without start_time_s (no trigger): times count from the measured push start."""
+    from dataclasses import replace
+
+    side = rig.load_sidecar(sample_clip.with_suffix(".toml"))
+    video = tmp_path / "clip.mp4"
+    video.write_bytes(sample_clip.read_bytes())
+    rig.write_sidecar(replace(side, video=video, start_time=None), video.with_suffix(".toml"))
+    assert "start_time_s" not in video.with_suffix(".toml").read_text()
+    truth = json.loads(sample_clip.with_suffix(".truth.json").read_text())
+    r = track.track(video, out_dir=tmp_path / "out", progress=False)
+    fps = r.clip.fps
+    # the push-start fit adds its own error (up to 1.6 frames on the bench's attitude 5)
+    assert abs(r.measured["ejection_time_s"] - truth["ejection_time_s"]) * fps <= 2 * TARGETS["t_frames"]
+    assert abs(r.measured["ejection_velocity_mm_s"] / truth["ejection_velocity_mm_s"] - 1) <= TARGETS["v_pct"] / 100
+    assert abs(r.signals.t_s.iloc[30]) < 2.0 / fps  # the tables are on the push clock too
 
 
 def test_degraded_clip_against_truth(degraded_clip, tmp_path):

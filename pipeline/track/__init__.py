@@ -33,6 +33,9 @@ from pipeline.track.frames import open_frames
 
 #: Gaps up to this long (s) are interpolated and flagged; longer ones are reported.
 MAX_GAP = 0.020
+#: A push start measured further than this (frames, plus 4 sigma) from the sidecar's clock
+#: origin is reported (the start fit is good to about 1.5 frames on rendered clips).
+PUSH_CLOCK_FRAMES = 3.0
 
 TRACK_COLUMNS = ["frame", "t_s", "body", "x_mm", "z_mm", "angle_deg", "markers", "residual_mm", "filled"]
 
@@ -44,12 +47,13 @@ class TrackWarning(UserWarning):
 @dataclass(frozen=True)
 class Clip:
     """What the track stage knows about a clip beside its frames: capture rate (Hz), time of
-    frame 0 on the clip's clock (s; the sidecar's start_time, else 0), layout, camera, arm
+    frame 0 relative to the push start (s; the sidecar's start_time; None where unknown: the
+    times then run from frame 0 and the push start is measured), layout, camera, arm
     model, the sidecar's attitude (n,) rad or None, the frame count it declares or None, and
     the sidecar's path."""
 
     fps: float
-    start_time: float
+    start_time: float | None
     layout: object
     camera: object
     am: object
@@ -94,7 +98,7 @@ def resolve_clip(video_path: Path, sidecar: str | Path | None, fps: float | None
         if fps is None:
             raise InputError(video_path, "--fps", "no sidecar (expected "
                              f"{video_path.with_suffix('.toml').name} beside it) and no --fps: the capture rate is unknown")
-        return Clip(float(fps), 0.0, rig.load_layout(), rig.load_camera(), dynamics.build(load_manipulator(DEFAULT_MODEL)),
+        return Clip(float(fps), None, rig.load_layout(), rig.load_camera(), dynamics.build(load_manipulator(DEFAULT_MODEL)),
                     None, None, None)
     sc = rig.load_sidecar(sidecar)
     if fps is not None and abs(fps / sc.capture_fps - 1) > 1e-9:
@@ -162,7 +166,7 @@ def track(video_path, *, sidecar=None, fps=None, out_dir=None, progress=True) ->
         K = int(capture[-1]) + 1
         poses = np.full((K, len(groups), 3), np.nan)
         poses[capture[~repeated]] = gp.poses[~repeated]
-        t = clip.start_time + np.arange(K) / clip.fps
+        t = (clip.start_time or 0.0) + np.arange(K) / clip.fps
         max_gap = max(1, int(round(MAX_GAP * clip.fps)))
         filled = np.zeros((K, len(groups)), bool)
         for g, name in enumerate(groups):
@@ -174,9 +178,17 @@ def track(video_path, *, sidecar=None, fps=None, out_dir=None, progress=True) ->
                 _warn(f"{video_path}: group {name} not seen at captures {a}..{b} "
                       f"({(b - a + 1) / clip.fps * 1e3:.0f} ms; left empty)")
         try:
-            m = ms.analyse(t, poses, am, clip.q0)
+            # a sidecar start time puts the clock's zero at the push (a trigger): times count from
+            # it; without one the push start is measured and times count from that
+            m = ms.analyse(t, poses, am, clip.q0, push_clock=clip.start_time is not None)
         except (ValueError, IndexError, np.linalg.LinAlgError) as exc:
             raise PipelineError(f"{video_path}: cannot measure the ejection: {exc}") from None
+        t0, t0_unc = m.extra["push_start"]
+        if clip.start_time is not None and abs(t0) > PUSH_CLOCK_FRAMES / clip.fps + 4 * t0_unc:
+            _warn(f"{video_path}: the push starts {t0 * 1e3:+.1f} ms on the sidecar's clock, which should "
+                  f"start at it (start_time_s {clip.start_time:g}); the times reported are on that clock")
+        if clip.start_time is None:  # put the tables on the push clock too
+            t = t - t0
     caught = [str(w.message) for w in log if issubclass(w.category, TrackWarning)]
     for w in log:  # re-raised for the caller, ours from here, any other where it arose
         if issubclass(w.category, TrackWarning):

@@ -199,19 +199,25 @@ def _homographies(corners: np.ndarray) -> np.ndarray:
     return np.concatenate([h, np.ones((M, 1))], axis=1).reshape(M, 3, 3)
 
 
-def _warp(H: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _warp(H: np.ndarray, x: np.ndarray, y: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Image coordinates (u, v), each (M, P), of template points (x, y) (M, P) under
-    homographies H (M, 3, 3)."""
-    h = H.astype(x.dtype)[:, :, :, None]
-    den = h[:, 2, 0] * x + h[:, 2, 1] * y + h[:, 2, 2]
-    return (h[:, 0, 0] * x + h[:, 0, 1] * y + h[:, 0, 2]) / den, (h[:, 1, 0] * x + h[:, 1, 1] * y + h[:, 1, 2]) / den
+    homographies H (M, 3, 3); or of homogeneous points ``x`` (M, 3, P) with ``y`` None."""
+    X = x if y is None else np.stack([x, y, np.ones_like(x)], axis=1)  # (M, 3, P)
+    w = np.matmul(H.astype(X.dtype), X)
+    return w[:, 0] / w[:, 2], w[:, 1] / w[:, 2]
 
 
-_INTERP = cv2.INTER_LINEAR
+#: Interpolation of the image at the template's sample points. Bilinear interpolation of a
+#: sharp (barely blurred) image is smoother at half-pixel offsets than at whole ones, which pulls
+#: the fitted position towards whole pixels (pixel locking, a periodic error of ~0.02-0.05 px
+#: as a marker moves by one pixel); bicubic (Keys) interpolation follows the sampled image far
+#: more closely. On an uncompressed rendered clip (attitude5, PNG frames) the moving markers'
+#: centre error fell from 0.012 px rms (max 0.050) to 0.005 px (max 0.028), for ~8 % more time.
+_INTERP = cv2.INTER_CUBIC
 
 
 def _sample(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Bilinear samples (M, P) of float32 ``img`` at image coordinates (u, v) (M, P)."""
+    """Bicubic samples (M, P) of ``img`` at image coordinates (u, v) (M, P), float32."""
     return cv2.remap(img, u.astype(np.float32, copy=False), v.astype(np.float32, copy=False), _INTERP,
                      borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
 
@@ -229,9 +235,10 @@ class Stack:
     S_ss: np.ndarray
     S_sT: np.ndarray
     S_s1: np.ndarray
+    X: np.ndarray  # (M, 3, P): homogeneous sample points [x, y, 1]
 
     def take(self, rows) -> "Stack":
-        return Stack(*(a[rows] for a in (self.T, self.x, self.y, self.Jt, self.S_ss, self.S_sT, self.S_s1)))
+        return Stack(*(a[rows] for a in (self.T, self.x, self.y, self.Jt, self.S_ss, self.S_sT, self.S_s1, self.X)))
 
 
 def stack(patterns: list[Pattern]) -> Stack:
@@ -248,8 +255,9 @@ def stack(patterns: list[Pattern]) -> Stack:
     xy = np.stack([p.xy[k] for p, k in zip(patterns, take)]).astype(np.float32)
     Jt = np.ascontiguousarray(np.concatenate([sd, T[..., None], np.ones_like(T)[..., None]], axis=2).transpose(0, 2, 1))
     S_ss = np.einsum("mpi,mpj->mij", sd, sd)
+    X = np.ascontiguousarray(np.concatenate([xy, np.ones_like(xy[..., :1])], axis=2).transpose(0, 2, 1))
     return Stack(T, np.ascontiguousarray(xy[..., 0]), np.ascontiguousarray(xy[..., 1]), Jt, S_ss,
-                 np.einsum("mpi,mp->mi", sd, T), sd.sum(axis=1))
+                 np.einsum("mpi,mp->mi", sd, T), sd.sum(axis=1), X)
 
 
 _SQX, _SQY = _SQUARE[None, :, 0], _SQUARE[None, :, 1]
@@ -260,14 +268,15 @@ def fit_batch(img: np.ndarray, corners: np.ndarray, st: Stack, iterations: int =
     Gauss-Newton: the homography of each marker's template (``st``, see :func:`stack`) onto
     the grey image ``img`` (H, W), with a gain and offset per marker. From a prediction a
     tenth of a pixel off, two iterations reach the noise floor (~0.003 px; bench_corners).
-    Returns the corners (M, 4, 2) and each marker's correlation with its pattern (M,)
+    Returns the corners (M, 4, 2) and each marker's correlation with its pattern (M,) at the last
+    position sampled
     (1 = perfect; low: occluded or lost)."""
     M, P = st.T.shape
     if M == 0:
         return corners, np.zeros(0)
     H = _homographies(corners)
     T = st.T
-    I = _sample(img, *_warp(H, st.x, st.y))
+    I = _sample(img, *_warp(H, st.X))
     o = I.mean(axis=1)
     g = (I @ T.T).diagonal().copy() if M == 1 else np.einsum("mp,mp->m", I, T)  # T has zero mean
     A = np.zeros((M, 10, 10))
@@ -275,7 +284,9 @@ def fit_batch(img: np.ndarray, corners: np.ndarray, st: Stack, iterations: int =
     A[:, 8, 9] = A[:, 9, 8] = T.sum(axis=1)
     A[:, 9, 9] = P
     D = np.zeros((M, 3, 3))
-    for _ in range(iterations):
+    for it in range(iterations):
+        if it:
+            I = _sample(img, *_warp(H, st.X))
         r = T * g[:, None]
         r += o[:, None]
         r -= I
@@ -294,7 +305,8 @@ def fit_batch(img: np.ndarray, corners: np.ndarray, st: Stack, iterations: int =
         H = np.matmul(H, np.linalg.inv(D))
         g = g + step[:, 8]
         o = o + step[:, 9]
-        I = _sample(img, *_warp(H, st.x, st.y))
+    # the correlation at the last sampled position, a few thousandths of a pixel from the final
+    # one: as good a test of the pattern being there, without sampling the image once more
     Ic = I - I.mean(axis=1, keepdims=True)
     rho = np.einsum("mp,mp->m", Ic, T) / np.maximum(np.sqrt(np.einsum("mp,mp->m", Ic, Ic)), 1e-12)
     sq = np.broadcast_to(_SQUARE, (M, 4, 2))

@@ -165,6 +165,23 @@ def motion_start(t: np.ndarray, z: np.ndarray, stroke: float, window=START_WINDO
     return Start(float(p[0]), float(math.sqrt(cov[0, 0])), float(p[1]), float(math.sqrt(cov[1, 1])), float(p[2]))
 
 
+def rest_level(t: np.ndarray, y: np.ndarray, t_start: float, margin: float,
+               min_frames: int = 5) -> tuple[float, float] | None:
+    """Rest value of ``y`` (F,) from the frames at rest before a motion starting near
+    ``t_start`` (s): the mean of the finite samples before ``t_start - margin`` (the margin
+    covers the start estimate's error; nothing near the start enters). Returns (value,
+    standard uncertainty of the mean) or None if fewer than ``min_frames`` such frames."""
+    sel = np.isfinite(y) & (t < t_start - margin)
+    n = int(sel.sum())
+    if n < min_frames:
+        return None
+    v = y[sel]
+    # a video codec repeats a static picture, so equal samples are one measurement: the mean's
+    # uncertainty counts the distinct ones
+    distinct = max(len(np.unique(v)), 2)
+    return float(np.mean(v)), float(np.std(v, ddof=1) / math.sqrt(distinct))
+
+
 @dataclass(frozen=True)
 class Crossing:
     """The instant (s) a signal reaches a level, its rate there, and their uncertainties."""
@@ -176,23 +193,34 @@ class Crossing:
     fit: LocalFit
 
 
+#: Refits of the crossing with its kink moved to the latest estimate (converges in 2-4).
+KNOT_ITERATIONS = 8
+
+
 def crossing(t: np.ndarray, y: np.ndarray, level: float, half: float, level_unc: float = 0.0,
              kink: bool = True) -> Crossing:
-    """First instant ``y`` reaches ``level`` (rising), refined by a local fit (with the kink
-    term at the first sample past the level) solved for the level; ``level_unc`` is the
+    """First instant ``y`` reaches ``level`` (rising), refined by a local fit solved for the
+    level; with ``kink`` the fit carries the kink term at the crossing instant itself (refitted
+    until it stays put: the force vanishes there, not at a sample). ``level_unc`` is the
     uncertainty of the level itself (e.g. of the rest value it is measured from)."""
     above = np.flatnonzero(np.isfinite(y) & (y >= level))
     if len(above) == 0:
         raise ValueError(f"the signal never reaches {level}")
     i = above[0]
-    f = local_fit(t, y, t[i], half, 3, kink)
     tc = t[i] - 0.5 * (t[1] - t[0])
-    for _ in range(20):
-        val, _ = f.at(tc)
-        rate, _ = f.at(tc, 1)
-        step = (val - level) / rate
-        tc -= step
-        if abs(step) < 1e-10:
+    # the kink belongs at the crossing itself (there the force vanishes), which lies between
+    # samples: refit with the kink at each new estimate until it stays put
+    for _ in range(KNOT_ITERATIONS if kink else 1):
+        f = local_fit(t, y, tc, half, 3, kink)
+        knot = tc
+        for _ in range(20):
+            val, _ = f.at(tc)
+            rate, _ = f.at(tc, 1)
+            step = (val - level) / rate
+            tc -= step
+            if abs(step) < 1e-10:
+                break
+        if abs(tc - knot) < 1e-7:
             break
     rate, _ = f.at(tc, 1)
     _, val_unc = f.at(tc)

@@ -24,6 +24,8 @@ HALF_JOINTS = 0.050
 HALF_REST = 0.060
 HALF_SMOOTH = 0.015
 HALF_STICK = 0.080
+#: Frames within this of the push start (s; plus 3 sigma of its estimate) are not at rest.
+REST_MARGIN = 0.003
 #: Rest left after the last stick for the clip to count as having reached the stable state (s).
 STABLE_CONFIRM = 0.080
 
@@ -51,9 +53,17 @@ class Measurement:
     extra: dict = field(default_factory=dict)
 
 
-def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | None) -> Measurement:
+def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | None,
+            push_clock: bool = False) -> Measurement:
     """Measure a clip from its group poses (F, G, 3) at times ``t`` (F,) s; ``q0`` (n,) rad
-    the attitude the sidecar states (None: measured from the frames at rest).
+    the attitude the sidecar states (None: measured from the frames at rest). ``push_clock``:
+    the times are on the sidecar's clock, which starts at the push (t = 0), so the ejection
+    time is the separation instant itself; otherwise it is counted from the measured start.
+
+    Separation (zero spring force) is when the base has travelled the spring stroke l from
+    rest: the crossing of the tracked travel with the level l, by a local fit around it. The
+    rest position is the mean of the pre-roll frames at rest; only when the clip has too few
+    of them does it come from the push-start fit (whose model of the push is approximate).
 
     Raises ValueError if the base never moves by the spring stroke (no ejection in the clip).
     """
@@ -62,8 +72,10 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     base = poses[:, 0]
     start = ev.motion_start(t, base[:, 1], stroke)
     t0 = start.t0
-    travel = base[:, 1] - start.s0
-    sep = ev.crossing(t, travel, stroke, max(HALF_SEPARATION, 12 * dt), start.s0_unc)
+    rest_z = ev.rest_level(t, base[:, 1], t0, max(REST_MARGIN, 3 * dt) + 3 * start.t0_unc)
+    s0, s0_unc = rest_z if rest_z is not None else (start.s0, start.s0_unc)
+    travel = base[:, 1] - s0
+    sep = ev.crossing(t, travel, stroke, max(HALF_SEPARATION, 12 * dt), s0_unc)
     t_r = sep.t
 
     headings = np.column_stack([unwrap_headings(poses[:, g, 2]) for g in range(poses.shape[1])])
@@ -149,12 +161,14 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     else:
         w, w_unc = w_momentum, w_momentum_unc
 
-    ch = Characteristics(ejection_time=t_r - t0, ejection_velocity=sep.rate,
-                         joint_change_at_separation=change_sep, stable_time=None if stable_time is None else stable_time - t0,
+    # the ejection clock: the sidecar's (starts at the push) or the measured push start
+    origin, origin_unc = (0.0, 0.0) if push_clock else (t0, start.t0_unc)
+    ch = Characteristics(ejection_time=t_r - origin, ejection_velocity=sep.rate,
+                         joint_change_at_separation=change_sep, stable_time=None if stable_time is None else stable_time - origin,
                          joint_change_at_stable=change_stable, stable_velocity=stable_velocity, angular_velocity=w)
-    unc = dict(ejection_time=math.hypot(sep.t_unc, start.t0_unc), ejection_velocity=sep.rate_unc,
+    unc = dict(ejection_time=math.hypot(sep.t_unc, origin_unc), ejection_velocity=sep.rate_unc,
                joint_change_at_separation=change_sep_unc,
-               stable_time=None if stable_time is None else math.hypot(stable_unc, start.t0_unc),
+               stable_time=None if stable_time is None else math.hypot(stable_unc, origin_unc),
                joint_change_at_stable=change_stable_unc, stable_velocity=stable_velocity_unc, angular_velocity=w_unc)
     signals = {"travel": travel, "velocity": velocity}
     for i, k in enumerate(groups.joints):
@@ -162,7 +176,8 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
         signals[f"joint{k}_rate"] = rates[:, i]
     extra = dict(angular_velocity_momentum=(w_momentum, w_momentum_unc),
                  angular_velocity_slope=(w_slope, w_slope_unc), locked_inertia=inertia,
-                 push_start=(t0, start.t0_unc), separation=(t_r, sep.t_unc),
+                 push_start=(t0, start.t0_unc), separation=(t_r, sep.t_unc), rest_travel=(s0, s0_unc),
+                 push_clock=push_clock,
                  stick_times={k: v for k, v in sticks.items()}, attitude_from_frames=q_frames)
     return Measurement(ch, unc, t0, signals, groups.joints,
                        None if q0 is None else np.asarray(q0, float)[[k - 1 for k in groups.joints]],
