@@ -402,20 +402,13 @@ def _pose_columns(tracks: pd.DataFrame):
 
 
 def _read_frame(video: Path, index: int):
-    import cv2
+    """Frame ``index`` (grey) of a video or frame folder, decoded in order (seeking in mp4 is
+    not frame-exact), or None if the clip is shorter."""
+    from itertools import islice
 
-    if video.is_dir():
-        from pipeline.track.frames import FolderFrames
+    from pipeline.track.frames import open_frames
 
-        files = FolderFrames(video).files()
-        return cv2.imread(str(files[index])) if index < len(files) else None
-    cap = cv2.VideoCapture(str(video))
-    try:
-        cap.set(cv2.CAP_PROP_POS_FRAMES, index)
-        ok, frame = cap.read()
-        return frame if ok else None
-    finally:
-        cap.release()
+    return next(islice(iter(open_frames(video)), index, None), None)
 
 
 # --------------------------------------------------------------------------------------------
