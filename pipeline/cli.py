@@ -49,7 +49,8 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("video", type=Path, metavar="VIDEO_OR_IMAGE_FOLDER")
     t.add_argument("--sidecar", type=Path, default=None, metavar="FILE", help="default: VIDEO's .toml beside it")
     t.add_argument("--fps", type=float, default=None, metavar="F", help="capture rate (1/s) if there is no sidecar")
-    t.add_argument("--out", type=Path, default=None, metavar="DIR", help="output folder (default: VIDEO stem + '.track')")
+    t.add_argument("--out", type=Path, default=None, metavar="DIR",
+                   help="output folder (default: reports/<video stem>.track)")
     t.set_defaults(func=_cmd_track)
 
     ru = sub.add_parser("run", help="the main job: footage -> test report (track, model, compare)")
@@ -167,9 +168,18 @@ def _cmd_model(args) -> int:
 
 def _cmd_track(args) -> int:
     from pipeline import track
+    from pipeline.model.data import PROJECT_ROOT
+    from pipeline.summary import fmt, table
 
-    out = args.out or args.video.with_name(args.video.stem + ".track")
-    track.track(args.video, sidecar=args.sidecar, fps=args.fps, out_dir=out)
+    out = args.out or PROJECT_ROOT / "reports" / f"{args.video.stem}.track"
+    m = track.track(args.video, sidecar=args.sidecar, fps=args.fps, out_dir=out).measured
+    rows = [["ejection time (s)", fmt(m["ejection_time_s"], 5), fmt(m["ejection_time_s_unc"], 5)],
+            ["ejection velocity (mm/s)", fmt(m["ejection_velocity_mm_s"], 1), fmt(m["ejection_velocity_mm_s_unc"], 1)]]
+    for j, v in m["joint_change_at_separation_deg"].items():
+        rows.append([f"joint {j} change at separation (deg)", fmt(v, 3),
+                     fmt(m["joint_change_at_separation_deg_unc"][j], 3)])
+    rows.append(["angular velocity (deg/s)", fmt(m["angular_velocity_deg_s"], 2), fmt(m["angular_velocity_deg_s_unc"], 2)])
+    print(table(["measured", "value", "std. uncertainty"], rows, title=f"tracked {args.video} -> {out}"))
     return 0
 
 

@@ -67,3 +67,13 @@ def test_model_table_with_joints_and_damping(capsys):
     assert main(["model", "--joints", "0,-78.439,180,-20.184,0,67.171,0", "--B", "6.0"]) == 0
     out = capsys.readouterr().out
     assert "joint 4 locked (2, 6 free; paper: 'Joint 4 free')" in out and "simulation" in out
+
+
+def test_track_command_prints_the_measurement(capsys, tmp_path):
+    from pipeline.model.data import PROJECT_ROOT
+
+    video = PROJECT_ROOT / "videos" / "attitude1.mp4"
+    assert main(["track", str(video), "--out", str(tmp_path / "t")]) == 0
+    out = capsys.readouterr().out
+    assert "ejection velocity (mm/s)" in out and "std. uncertainty" in out
+    assert {p.name for p in (tmp_path / "t").iterdir()} >= {"tracks.csv", "signals.csv", "measured.json"}
