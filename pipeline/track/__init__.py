@@ -21,15 +21,16 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from pipeline.errors import InputError, PipelineError
-from pipeline.track.frames import open_frames
+from pipeline.track.frames import VideoFrames, open_frames
 
 #: Gaps up to this long (s) are interpolated and flagged; longer ones are reported.
 MAX_GAP = 0.020
@@ -75,6 +76,13 @@ class TrackResult:
     clip: Clip
     n_frames: int
     warnings: tuple[str, ...]
+
+
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return os.cpu_count() or 1
 
 
 def _warn(message: str) -> None:
@@ -124,6 +132,11 @@ def track(video_path, *, sidecar=None, fps=None, out_dir=None, progress=True) ->
 
     video_path = Path(video_path)
     source = open_frames(video_path)
+    if isinstance(source, VideoFrames):
+        # the tracking loop keeps one core busy and decoding runs beside it in a thread: the
+        # decoder gets the other cores (on two, one decoder thread: less CPU time than two
+        # threads contending with the tracker for the same cores)
+        source = replace(source, threads=max(1, _cores() - 1))
     clip = resolve_clip(video_path, sidecar, fps)
     am = clip.am
     claimed_fps, claimed_n = source.claimed()
@@ -133,7 +146,8 @@ def track(video_path, *, sidecar=None, fps=None, out_dir=None, progress=True) ->
             _warn(f"{video_path}: the container says {claimed_fps:g} frames/s, the capture rate is "
                   f"{clip.fps:g} Hz (playback rate; the capture rate is used)")
         try:
-            tracks = mk.track_markers(source, clip.layout, progress=progress, total=claimed_n or clip.frames)
+            tracks = mk.track_markers(source, clip.layout, progress=progress, total=claimed_n or clip.frames,
+                                      camera=clip.camera)
         except ValueError:
             raise InputError(video_path, "", "no frames could be decoded (empty, truncated or not a video)") from None
         n = tracks.n_frames

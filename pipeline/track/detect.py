@@ -204,7 +204,8 @@ def _warp(H: np.ndarray, x: np.ndarray, y: np.ndarray | None = None) -> tuple[np
     homographies H (M, 3, 3); or of homogeneous points ``x`` (M, 3, P) with ``y`` None."""
     X = x if y is None else np.stack([x, y, np.ones_like(x)], axis=1)  # (M, 3, P)
     w = np.matmul(H.astype(X.dtype), X)
-    return w[:, 0] / w[:, 2], w[:, 1] / w[:, 2]
+    uv = w[:, :2] / w[:, 2:3]
+    return uv[:, 0], uv[:, 1]
 
 
 #: Interpolation of the image at the template's sample points. Bilinear interpolation of a
@@ -260,7 +261,8 @@ def stack(patterns: list[Pattern]) -> Stack:
                  np.einsum("mpi,mp->mi", sd, T), sd.sum(axis=1), X)
 
 
-_SQX, _SQY = _SQUARE[None, :, 0], _SQUARE[None, :, 1]
+#: The normalised square's corners, homogeneous (3, 4)
+_SQH = np.vstack([_SQUARE.T, np.ones(4)])
 
 
 def fit_batch(img: np.ndarray, corners: np.ndarray, st: Stack, iterations: int = 2) -> tuple[np.ndarray, np.ndarray]:
@@ -309,8 +311,8 @@ def fit_batch(img: np.ndarray, corners: np.ndarray, st: Stack, iterations: int =
     # one: as good a test of the pattern being there, without sampling the image once more
     Ic = I - I.mean(axis=1, keepdims=True)
     rho = np.einsum("mp,mp->m", Ic, T) / np.maximum(np.sqrt(np.einsum("mp,mp->m", Ic, Ic)), 1e-12)
-    sq = np.broadcast_to(_SQUARE, (M, 4, 2))
-    return np.stack(_warp(H, sq[..., 0], sq[..., 1]), axis=-1), rho
+    w = np.matmul(H, _SQH)  # (M, 3, 4)
+    return (w[:, :2] / w[:, 2:]).transpose(0, 2, 1), rho
 
 
 @dataclass
@@ -323,7 +325,8 @@ class Finder:
     prediction. The whole frame is searched in the first frame, every ``full_every`` frames
     while a marker seen before is lost (so it is re-acquired soon), and every ``idle_every``
     frames otherwise (markers of the layout not in view yet). Detections are refined by the
-    same template fit (or kept as they are with ``templates`` False).
+    same template fit (or kept as they are with ``templates`` False). ``find_rows`` is the
+    same on arrays: one row per expected id in sorted order (:attr:`order`), NaN where none.
     """
 
     det: cv2.aruco.ArucoDetector
@@ -335,9 +338,20 @@ class Finder:
     idle_every: int = 100
     max_move: float = 2.0
     _since_full: int = 10**9
-    _seen: set = field(default_factory=set)
+    _seen: np.ndarray | None = None  # (M,) bool over ``order``
     _patterns: dict = field(default_factory=dict)
     _stacks: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.order = tuple(sorted(self.expected))
+        self.index = {m: i for i, m in enumerate(self.order)}
+        self._seen = np.zeros(len(self.order), bool)
+
+    def prepare(self) -> None:
+        """Make the templates of every expected marker now (else on first use)."""
+        for i in self.order:
+            if i not in self._patterns:
+                self._patterns[i] = pattern(self.dictionary, i)
 
     def _stack(self, ids: tuple[int, ...]) -> Stack:
         if ids not in self._stacks:
@@ -349,47 +363,74 @@ class Finder:
             self._stacks[ids] = stack([self._patterns[i] for i in ids])
         return self._stacks[ids]
 
-    def _fit(self, gray: np.ndarray, guesses: Corners) -> Corners:
-        ids = tuple(sorted(guesses))
-        if not ids:
-            return {}
-        C = np.stack([guesses[i] for i in ids])
+    def _fit_rows(self, gray: np.ndarray, rows: np.ndarray, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Template fit of the markers ``rows`` (K,) (sorted, into :attr:`order`) from their
+        guesses ``C`` (K, 4, 2): (the rows fitted, their corners (k, 4, 2))."""
         h, w = gray.shape
         inside = (C.min(axis=(1, 2)) >= 3) & (C[:, :, 0].max(axis=1) <= w - 4) & (C[:, :, 1].max(axis=1) <= h - 4)
-        ids = tuple(i for i, ok in zip(ids, inside) if ok)
-        if not ids:
-            return {}
-        C = C[inside]
-        out, rho = fit_batch(gray, C, self._stack(ids))
+        if not inside.all():
+            rows, C = rows[inside], C[inside]
+        if not len(rows):
+            return rows, C
+        out, rho = fit_batch(gray, C, self._stack(tuple(self.order[r] for r in rows)))
         moved = np.max(np.abs(out - C), axis=(1, 2))
         ok = (rho >= MIN_CORRELATION) & (moved <= self.max_move) & np.all(np.isfinite(out), axis=(1, 2))
-        return {i: out[k] for k, i in enumerate(ids) if ok[k]}
+        return (rows, out) if ok.all() else (rows[ok], out[ok])
+
+    def _fit(self, gray: np.ndarray, guesses: Corners) -> Corners:
+        rows = np.array(sorted(self.index[i] for i in guesses), int)
+        if not len(rows):
+            return {}
+        rows, out = self._fit_rows(gray, rows, np.stack([guesses[self.order[r]] for r in rows]))
+        return {self.order[r]: c for r, c in zip(rows, out)}
 
     def find(self, gray: np.ndarray, predicted: Corners) -> tuple[Corners, set[int]]:
-        """(corners of the expected markers found, unexpected ids seen) in frame ``gray``."""
+        """(corners of the expected markers found, unexpected ids seen) in frame ``gray``;
+        ``predicted``: expected ids only."""
+        pred = np.full((len(self.order), 4, 2), np.nan)
+        for m, c in predicted.items():
+            pred[self.index[m]] = c
+        rows, unknown = self.find_rows(gray, pred)
+        return {m: rows[i] for i, m in enumerate(self.order) if np.isfinite(rows[i, 0, 0])}, unknown
+
+    def find_rows(self, gray: np.ndarray, pred: np.ndarray) -> tuple[np.ndarray, set[int]]:
+        """:meth:`find` on arrays: predictions (M, 4, 2) px for :attr:`order` (NaN rows:
+        none) -> (corners found (M, 4, 2), NaN where not; unexpected ids seen)."""
         unknown: set[int] = set()
-        found = self._fit(gray, predicted) if self.templates else {}
-        fresh: Corners = {}
-        for mid, c in predicted.items():
-            if mid in found:
-                continue
-            x0, y0, x1, y1 = window(c, gray.shape, self.grow)
+        found = np.full_like(pred, np.nan)
+        have = np.isfinite(pred).all(axis=(1, 2))
+        ok = np.zeros(len(pred), bool)
+        predicted = np.flatnonzero(have)
+        if self.templates and len(predicted):
+            rows, out = self._fit_rows(gray, predicted, pred[predicted])
+            found[rows] = out
+            ok[rows] = True
+        fresh: dict[int, np.ndarray] = {}  # row -> detected corners
+        for r in predicted[~ok[predicted]]:
+            mid = self.order[r]
+            x0, y0, x1, y1 = window(pred[r], gray.shape, self.grow)
             got = detect(gray[y0:y1, x0:x1], self.det, (x0, y0))
             if mid in got:
-                fresh[mid] = got[mid]
+                fresh[r] = got[mid]
         self._since_full += 1
-        lost = self._seen - found.keys() - fresh.keys()
-        if self._since_full >= (self.full_every if lost else self.idle_every):
+        lost = self._seen & ~ok
+        if fresh:
+            lost[list(fresh)] = False
+        if self._since_full >= (self.full_every if lost.any() else self.idle_every):
             self._since_full = 0
             for mid, c in detect(gray, self.det).items():
-                if mid in self.expected:
-                    if mid not in found:
-                        fresh.setdefault(mid, c)
+                r = self.index.get(mid)
+                if r is not None:
+                    if not ok[r]:
+                        fresh.setdefault(r, c)
                 else:
                     unknown.add(mid)
         if fresh:
-            found.update(self._fit(gray, fresh) if self.templates else fresh)
-        self._seen |= found.keys()
+            rows = np.array(sorted(fresh), int)
+            C = np.stack([fresh[r] for r in rows])
+            if self.templates:
+                rows, C = self._fit_rows(gray, rows, C)
+            found[rows] = C
+            ok[rows] = True
+        self._seen |= ok
         return found, unknown
-
-

@@ -33,14 +33,22 @@ class FrameSource(Protocol):
 
 @dataclass
 class VideoFrames:
-    """A video file decoded with OpenCV (``cv2.VideoCapture``)."""
+    """A video file decoded with OpenCV (``cv2.VideoCapture``); ``threads``: the decoder's
+    threads when iterating (None: the backend's default, one per core)."""
 
     path: Path
+    threads: int | None = None
 
-    def _open(self):
+    def _open(self, threads: int | None = None):
         import cv2
 
-        cap = cv2.VideoCapture(str(self.path))
+        cap = None
+        if threads is not None:
+            cap = cv2.VideoCapture(str(self.path), cv2.CAP_ANY, [cv2.CAP_PROP_N_THREADS, int(threads)])
+            if not cap.isOpened():
+                cap = None
+        if cap is None:
+            cap = cv2.VideoCapture(str(self.path))
         if not cap.isOpened():
             raise InputError(self.path, "", "cannot open as a video (unreadable or not a video file)")
         return cap
@@ -57,7 +65,7 @@ class VideoFrames:
         import cv2
 
         raw = self._luma_ok()
-        cap = self._open()
+        cap = self._open(self.threads)
         level = cv2.utils.logging.getLogLevel()
         if raw:
             cap.set(cv2.CAP_PROP_CONVERT_RGB, 0)
@@ -93,7 +101,8 @@ class VideoFrames:
         if not (ok and ok2) or raw.ndim != 2 or raw.shape != bgr.shape[:2]:
             return False
         grey = bgr if bgr.ndim == 2 else cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
-        a, b = grey.astype(float).ravel(), raw.astype(float).ravel()
+        # every other pixel of every other row: a quarter of the work, the same verdict
+        a, b = grey[::2, ::2].astype(float).ravel(), raw[::2, ::2].astype(float).ravel()
         if a.std() == 0 or b.std() == 0:
             return False
         return float(np.corrcoef(a, b)[0, 1]) > 0.999

@@ -10,7 +10,7 @@ from __future__ import annotations
 import math
 import queue
 import threading
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Iterable
 
 import cv2
@@ -26,12 +26,14 @@ class MarkerTracks:
     """Image corners of every layout marker in every frame: ``ids`` (M,), ``corners``
     (F, M, 4, 2) px (NaN: not found), ``unknown``: ids seen that the layout does not know,
     ``change`` (F,): mean absolute grey difference to the previous frame on a sparse grid
-    (NaN for the first; near zero for a frame the recorder repeated)."""
+    (NaN for the first; near zero for a frame the recorder repeated). ``plane``: the
+    marker-plane mapping done during tracking (see :func:`track_markers`), or None."""
 
     ids: tuple[int, ...]
     corners: np.ndarray
     unknown: frozenset[int]
     change: np.ndarray
+    plane: tuple | None = field(default=None, repr=False, compare=False)
 
     @property
     def n_frames(self) -> int:
@@ -39,7 +41,9 @@ class MarkerTracks:
 
 
 def _background(frames: Iterable[np.ndarray], depth: int = 16):
-    """Iterate ``frames`` in a thread (decoding overlaps the tracking); errors re-raised."""
+    """Iterate ``frames`` in a thread (decoding overlaps the tracking); errors re-raised. The
+    thread starts at once (the consumer can prepare while the first frame is decoded); close
+    the iterator returned if it is not run to its end."""
     q: queue.Queue = queue.Queue(maxsize=depth)
     done = object()
     stop = threading.Event()
@@ -54,67 +58,91 @@ def _background(frames: Iterable[np.ndarray], depth: int = 16):
         except BaseException as exc:  # handed to the consumer
             q.put(exc)
 
+    def consume():
+        try:
+            while True:
+                item = q.get()
+                if item is done:
+                    return
+                if isinstance(item, BaseException):
+                    raise item
+                yield item
+        finally:
+            stop.set()
+            while th.is_alive():
+                try:
+                    q.get_nowait()
+                except queue.Empty:
+                    th.join(0.01)
+
     th = threading.Thread(target=run, daemon=True)
     th.start()
-    try:
-        while True:
-            item = q.get()
-            if item is done:
-                return
-            if isinstance(item, BaseException):
-                raise item
-            yield item
-    finally:
-        stop.set()
-        while th.is_alive():
-            try:
-                q.get_nowait()
-            except queue.Empty:
-                th.join(0.01)
+    return consume()
 
 
-def _predict(history: list[dict[int, np.ndarray]], mid: int) -> np.ndarray | None:
-    """Corners of ``mid`` expected in the next frame from the last two frames (constant
-    velocity), or from the last one."""
-    last = history[-1].get(mid)
+def _predict(last: np.ndarray | None, prev: np.ndarray | None) -> np.ndarray | None:
+    """Corners (M, 4, 2) expected in the next frame from the last two frames' (M, 4, 2) (NaN:
+    not found): constant velocity where a marker was found in both, else where it was last
+    found, NaN where it was not found in the last frame."""
     if last is None:
         return None
-    prev = history[-2].get(mid) if len(history) > 1 else None
-    return last if prev is None else 2 * last - prev
+    if prev is None:
+        return last
+    return np.where(np.isfinite(prev), 2 * last - prev, last)
 
 
 def track_markers(frames: Iterable[np.ndarray], layout: Layout, *, refine: str = "template",
-                  progress: bool = True, total: int | None = None, desc: str = "tracking") -> MarkerTracks:
+                  progress: bool = True, total: int | None = None, desc: str = "tracking",
+                  camera: Camera | None = None) -> MarkerTracks:
     """Corners of the layout's markers in every frame of ``frames`` (grey (H, W) uint8).
 
     ``refine``: "template" (the batched template fit, detect.fit_batch), or a detector
-    refinement ("none", "subpix", "contour") alone. Raises ValueError if there are no frames.
+    refinement ("none", "subpix", "contour") alone. With ``camera``, each frame's corners are
+    also mapped to the marker plane as they come (:func:`to_plane` then uses that work: the
+    tracking loop does it while it waits for frames). Raises ValueError if there are no frames.
     """
     from tqdm import tqdm
 
     ids = tuple(sorted(layout.ids()))
-    index = {m: i for i, m in enumerate(ids)}
     det = dt.detector(layout.dictionary, "contour" if refine == "template" else refine)
     finder = dt.Finder(det, layout.dictionary, frozenset(ids), templates=refine == "template")
-    rows, unknown, history, change, previous = [], set(), [], [], None
+    assert finder.order == ids
+    none = np.full((len(ids), 4, 2), np.nan)
+    mapper = None if camera is None else _PlaneMap(ids, layout, camera)
+    rows, unknown, change, previous, last, prev, plane = [], set(), [], None, None, None, []
     bar = tqdm(total=total, desc=desc, unit="frame", disable=not progress, leave=False)
-    for gray in _background(frames):
-        pred = {m: p for m in ids if history and (p := _predict(history, m)) is not None}
-        found, unk = finder.find(gray, pred)
-        unknown |= unk
-        row = np.full((len(ids), 4, 2), np.nan)
-        for m, c in found.items():
-            row[index[m]] = c
-        rows.append(row)
-        sparse = gray[::8, ::8]
-        change.append(math.nan if previous is None else float(cv2.absdiff(sparse, previous).mean()))
-        previous = sparse.copy()
-        history = (history + [found])[-2:]
-        bar.update()
-    bar.close()
+    threads = cv2.getNumThreads()
+    # one OpenCV thread here: the other core decodes (frames come from a background thread), and
+    # OpenCV's parallel loops over the small template maps cost more CPU time than they save
+    cv2.setNumThreads(1)
+    source = _background(frames)
+    try:
+        if refine == "template":
+            finder.prepare()  # the templates, while the first frame is decoded
+        for gray in source:
+            pred = _predict(last, prev)
+            found, unk = finder.find_rows(gray, none if pred is None else pred)
+            unknown |= unk
+            rows.append(found)
+            # change to the previous frame: mean absolute difference on a sparse grid
+            sparse = np.ascontiguousarray(gray[::8, ::8])
+            change.append(math.nan if previous is None else cv2.norm(sparse, previous, cv2.NORM_L1) / sparse.size)
+            previous = sparse
+            prev, last = last, found
+            if mapper is not None:
+                plane.append(mapper.frame(found))
+            bar.update()
+    finally:
+        source.close()
+        cv2.setNumThreads(threads)
+        bar.close()
     if not rows:
         raise ValueError("no frames")
-    return MarkerTracks(ids, np.stack(rows), frozenset(unknown), np.array(change))
+    done = None
+    if mapper is not None:
+        points, res, n_refs = zip(*plane)
+        done = (mapper.key, np.stack(points), np.array(res), np.array(n_refs))
+    return MarkerTracks(ids, np.stack(rows), frozenset(unknown), np.array(change), done)
 
 
 # --------------------------------------------------------------------------------------------
@@ -133,37 +161,56 @@ class PlanePoints:
     n_references: np.ndarray
 
 
-def to_plane(tracks: MarkerTracks, layout: Layout, camera: Camera, min_references: int = 2) -> PlanePoints:
-    """Map body-marker corners to the marker plane through each frame's homography from its
-    reference markers. Raises ValueError if no frame shows ``min_references`` references."""
-    refs = {r.id: (r.position, r.angle) for r in layout.references}
-    ref_cols = [i for i, m in enumerate(tracks.ids) if m in refs]
-    body_ids = tuple(m.id for m in layout.markers)
-    body_cols = [tracks.ids.index(m) for m in body_ids]
-    C = tracks.corners
-    F = len(C)
-    seen = np.all(np.isfinite(C[:, ref_cols]), axis=(2, 3))  # (F, R)
-    n_refs = seen.sum(axis=1)
-    good = np.flatnonzero(n_refs >= min_references)
-    if len(good) == 0:
-        raise ValueError(f"no frame shows {min_references} of the reference markers")
-    ref_plane = {m: square_corners(p, a, layout.side) for m, (p, a) in refs.items()}
-    und = pl.undistort(C.reshape(-1, 2), camera).reshape(C.shape)
-    und[~np.isfinite(C)] = np.nan
-    out = np.full((F, len(body_cols), 4, 2), np.nan)
-    res = np.full(F, np.nan)
-    for f in good:
-        cols = [c for k, c in enumerate(ref_cols) if seen[f, k]]
-        img = np.concatenate([und[f, c] for c in cols])
-        world = np.concatenate([ref_plane[tracks.ids[c]] for c in cols])
-        H, res[f] = pl.fit_homography(img, world)
-        pts = und[f, body_cols].reshape(-1, 2)
+class _PlaneMap:
+    """:func:`to_plane`, one frame at a time."""
+
+    def __init__(self, ids: tuple[int, ...], layout: Layout, camera: Camera, min_references: int = 2):
+        refs = {r.id: (r.position, r.angle) for r in layout.references}
+        self.ref_cols = [i for i, m in enumerate(ids) if m in refs]
+        self.ref_ids = [ids[c] for c in self.ref_cols]
+        self.body_ids = tuple(m.id for m in layout.markers)
+        self.body_cols = [ids.index(m) for m in self.body_ids]
+        self.ref_plane = {m: square_corners(p, a, layout.side) for m, (p, a) in refs.items()}
+        self.camera, self.min_references = camera, min_references
+        self.key = (ids, layout, camera, min_references)
+
+    def frame(self, C: np.ndarray) -> tuple[np.ndarray, float, int]:
+        """Corners (M, 4, 2) px of one frame -> (body-marker plane corners (Mb, 4, 2) m, the
+        homography's rms residual m, the reference markers seen)."""
+        seen = np.all(np.isfinite(C[self.ref_cols]), axis=(1, 2))  # (R,)
+        n_refs = int(seen.sum())
+        out = np.full((len(self.body_cols), 4, 2), np.nan)
+        if n_refs < self.min_references:
+            return out, math.nan, n_refs
+        und = pl.undistort(C.reshape(-1, 2), self.camera).reshape(C.shape)
+        und[~np.isfinite(C)] = np.nan
+        cols = [c for k, c in enumerate(self.ref_cols) if seen[k]]
+        img = np.concatenate([und[c] for c in cols])
+        world = np.concatenate([self.ref_plane[self.ref_ids[k]] for k in range(len(self.ref_cols)) if seen[k]])
+        H, res = pl.fit_homography(img, world)
+        pts = und[self.body_cols].reshape(-1, 2)
         ok = np.all(np.isfinite(pts), axis=1)
         mapped = np.full_like(pts, np.nan)
         if ok.any():
             mapped[ok] = pl.apply(H, pts[ok])
-        out[f] = mapped.reshape(len(body_cols), 4, 2)
-    return PlanePoints(body_ids, out, res, n_refs)
+        return mapped.reshape(len(self.body_cols), 4, 2), res, n_refs
+
+
+def to_plane(tracks: MarkerTracks, layout: Layout, camera: Camera, min_references: int = 2) -> PlanePoints:
+    """Map body-marker corners to the marker plane through each frame's homography from its
+    reference markers. Raises ValueError if no frame shows ``min_references`` references."""
+    mapper = _PlaneMap(tracks.ids, layout, camera, min_references)
+    done = tracks.plane
+    if done is not None and len(done[0]) == 4 and all(a is b for a, b in zip(done[0], mapper.key)):
+        out, res, n_refs = done[1:]
+    else:
+        per_frame = [mapper.frame(c) for c in tracks.corners]
+        out = np.stack([p[0] for p in per_frame]) if per_frame else np.full((0, len(mapper.body_cols), 4, 2), np.nan)
+        res = np.array([p[1] for p in per_frame], float)
+        n_refs = np.array([p[2] for p in per_frame], int)
+    if not np.any(n_refs >= min_references):
+        raise ValueError(f"no frame shows {min_references} of the reference markers")
+    return PlanePoints(mapper.body_ids, out, res, n_refs)
 
 
 @dataclass(frozen=True)
