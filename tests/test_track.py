@@ -133,23 +133,10 @@ def test_bad_fps(synthetic, fps):
 # corners
 
 
-def _random_quads(rng, n, shape):
-    quads, centres = {}, []
-    while len(quads) < n:
-        s, a = rng.uniform(25, 45), rng.uniform(0, 2 * math.pi)
-        c = rng.uniform(40, [shape[1] - 40, shape[0] - 40])
-        if any(np.hypot(*(c - d)) < 75 for d in centres):
-            continue
-        centres.append(c)
-        R = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
-        quads[len(quads)] = (np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * s / 2) @ R.T + c + rng.normal(0, 0.4, (4, 2))
-    return quads
-
-
 def test_template_fit_corner_accuracy():
     # benchmark corners: detector alone 0.3-0.5 px, template fit ~0.01-0.02 px rms on these frames
     rng = np.random.default_rng(3)
-    quads = _random_quads(rng, 12, (480, 640))
+    quads = synth.random_quads(rng, 12, (480, 640))
     img = synth.draw_markers((480, 640), quads, "DICT_4X4_50", rng, blur=0.8, noise=1.5)
     found = detect.detect(img, detect.detector("DICT_4X4_50"))
     assert set(found) == set(quads)
@@ -165,7 +152,7 @@ def test_template_fit_corner_accuracy():
 
 def test_template_fit_flags_hidden_marker():
     rng = np.random.default_rng(4)
-    quads = _random_quads(rng, 3, (240, 320))
+    quads = synth.random_quads(rng, 3, (240, 320))
     img = synth.draw_markers((240, 320), quads, "DICT_4X4_50", rng)
     x0, y0 = np.floor(quads[1].min(axis=0)).astype(int)
     x1, y1 = np.ceil(quads[1].max(axis=0)).astype(int)

@@ -178,15 +178,7 @@ def bench_corners(frames: int = 5, seed: int = 0) -> dict:
     count = 0
     templates = detect.Templates("DICT_4X4_50", px_per_cell=8)
     for _ in range(frames):
-        quads, centres = {}, []
-        while len(quads) < 12:
-            s, a = rng.uniform(25, 45), rng.uniform(0, 2 * math.pi)
-            c = rng.uniform(40, [shape[1] - 40, shape[0] - 40])
-            if any(np.hypot(*(c - d)) < 75 for d in centres):
-                continue
-            centres.append(c)
-            R = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
-            quads[len(quads)] = (np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * s / 2) @ R.T + c + rng.normal(0, 0.4, (4, 2))
+        quads = synth.random_quads(rng, 12, shape)
         img = synth.draw_markers(shape, quads, "DICT_4X4_50", rng)
         for name in ("none", "subpix", "contour"):
             det = detect.detector("DICT_4X4_50", name)

@@ -67,3 +67,18 @@ def _pattern(dictionary: str, mid: int, side: int, cell_px: int) -> np.ndarray:
     d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
     pattern = cv2.aruco.generateImageMarker(d, mid, side, borderBits=1).astype(np.float32) / 255.0
     return cv2.copyMakeBorder(pattern, cell_px, cell_px, cell_px, cell_px, cv2.BORDER_CONSTANT, value=1.0)
+
+
+def random_quads(rng: np.random.Generator, n: int, shape: tuple[int, int]) -> dict[int, np.ndarray]:
+    """``n`` non-overlapping marker quads (4, 2) px in an image of ``shape`` (H, W): sides
+    25-45 px, any rotation, corners jittered by 0.4 px (a slight perspective)."""
+    quads, centres = {}, []
+    while len(quads) < n:
+        s, a = rng.uniform(25, 45), rng.uniform(0, 2 * math.pi)
+        c = rng.uniform(40, [shape[1] - 40, shape[0] - 40])
+        if any(np.hypot(*(c - d)) < 75 for d in centres):
+            continue
+        centres.append(c)
+        R = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+        quads[len(quads)] = (np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]]) * s / 2) @ R.T + c + rng.normal(0, 0.4, (4, 2))
+    return quads
