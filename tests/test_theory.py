@@ -384,3 +384,14 @@ def test_prediction_is_fast(paper):
     start = time.perf_counter()
     th.predict(am, att["attitude1"].q)
     assert time.perf_counter() - start < 1.0
+
+
+def test_runaway_stick_slip_is_an_input_error(am, attitudes, monkeypatch):
+    from pipeline.errors import PipelineError
+
+    monkeypatch.setattr(th, "_MAX_EVENTS", 0)
+    with pytest.raises(PipelineError, match="stick/slip chatter"):
+        th.predict(am, attitudes["attitude1"].q)
+    monkeypatch.setattr(th, "_MAX_STEPS", 2)
+    with pytest.raises(PipelineError, match="did not release"):
+        th.predict(am, attitudes["attitude5"].q)

@@ -70,6 +70,7 @@ import scipy.linalg as sla
 from scipy.integrate import quad
 from scipy.optimize import brentq
 
+from pipeline.errors import PipelineError
 from pipeline.model import dynamics as dy
 from pipeline.model.dynamics import ArmModel
 from pipeline.model.results import Characteristics
@@ -486,7 +487,8 @@ def predict(am: ArmModel, q0, *, dt: float = 0.02, t_flight: float = 10.0) -> Th
             if k is not None:
                 events += 1
                 if events > _MAX_EVENTS:
-                    raise RuntimeError("theory: stick/slip chatter, too many events")
+                    raise PipelineError(f"theory: stick/slip chatter at t = {t:.4f} s (more than {_MAX_EVENTS} "
+                                        "events); the friction data may be inconsistent")
                 kk = s_idx[k]
                 rates[kk], sliding[kk], signs[kk] = 0.0, False, 0.0
                 sliding, signs = settle(am, M, [dy.IZ], float(rail_force(t, omega, dpsi, K, l)),
@@ -499,7 +501,7 @@ def predict(am: ArmModel, q0, *, dt: float = 0.02, t_flight: float = 10.0) -> Th
         if last:
             break
         if t > _MAX_STEPS * dt:
-            raise RuntimeError("theory: the spring did not release within the step limit")
+            raise PipelineError(f"theory: the spring did not release within {_MAX_STEPS} steps of {dt} s")
 
     t_r, v_r = t, v
     q_r, rates_r, sliding_r = q.copy(), rates.copy(), sliding.copy()
@@ -541,7 +543,8 @@ def predict(am: ArmModel, q0, *, dt: float = 0.02, t_flight: float = 10.0) -> Th
         if k is not None:
             events += 1
             if events > _MAX_EVENTS:
-                raise RuntimeError("theory: stick/slip chatter, too many events")
+                raise PipelineError(f"theory: stick/slip chatter at t = {t:.4f} s (more than {_MAX_EVENTS} "
+                                    "events); the friction data may be inconsistent")
             kk = s_idx[k]
             rates[kk], sliding[kk], signs[kk] = 0.0, False, 0.0
             last_stop = t
