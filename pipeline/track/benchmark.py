@@ -154,14 +154,24 @@ def bench(cases: list[Case] | None = None, sample: Path | None = SAMPLE, repeats
                      " ".join(f"{r['dq_err'][j]:+.4f}" for j in sorted(r["dq_err"])),
                      f"{r['w']:.3f}", f"{r['w_end']:.3f}", f"{r['w_err']:+.3f} ({r['w_unc']:.3f})", f"{r['w_truth']:.3f}",
                      f"{r['decode_s']:.2f}", f"{r['track_s']:.2f}", f"{r['ratio']:.2f}",
-                     ("ok" if ok else "MISS") + (" (2x)" if degraded else "")])
+                     _z_cell(r), ("ok" if ok else "MISS") + (" (2x)" if degraded else "")])
     print(table(["clip", "t_r s", "err frames (unc)", "v mm/s", "err % (unc)", "dq 2/4/6 err deg",
-                 "w deg/s", "w truth@end", "err (unc)", "w truth file", "decode s", "track s", "ratio", "targets"],
+                 "w deg/s", "w truth@end", "err (unc)", "w truth file", "decode s", "track s", "ratio", "err/unc t v dq w", "targets"],
                 rows, title="track stage against truth (errors: measured - truth; unc: the tracker's own standard uncertainty)"))
     print(f"\ntargets: t_r within {TARGETS['t_frames']:g} frame, v within {TARGETS['v_pct']:g} %, joint changes within "
           f"{TARGETS['dq_deg']:g} deg, w within {TARGETS['w_deg_s']:g} deg/s; degraded clips ({DEGRADED}) twice that; "
           "speed ratio (tracking / decoding alone) at most 2")
     return out
+
+
+def _z_cell(r: dict) -> str:
+    """Normalised errors |err| / unc of t_r, v, the worst joint change and w (honest
+    uncertainties keep them mostly below 2)."""
+    zt = abs(r["t_err_frames"]) / r["t_unc_frames"]
+    zv = abs(r["v_err_pct"]) / r["v_unc_pct"]
+    zq = max(abs(r["dq_err"][j]) / r["dq_unc"][j] for j in r["dq_err"])
+    zw = abs(r["w_err"]) / r["w_unc"]
+    return f"{zt:.1f} {zv:.1f} {zq:.1f} {zw:.1f}"
 
 
 def bench_corners(frames: int = 5, seed: int = 0) -> dict:

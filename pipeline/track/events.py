@@ -7,7 +7,10 @@ second and third derivatives at tc do not bias it: at separation the spring forc
 zero (a jump of the jerk) and the rail lets go of the base's x and yaw, whose coupling to z
 through the mass matrix makes the base's acceleration jump.
 Uncertainties are standard uncertainties from the fit's covariance, with the noise level
-estimated from its residuals.
+estimated from its residuals. The residual tracking error is not white: it is correlated over
+about a pixel of motion (pixel locking), so the covariance is scaled by n / n_eff, the
+effective number of independent samples from the residuals' own autocorrelation
+(:func:`correlation_factor`).
 """
 
 from __future__ import annotations
@@ -51,6 +54,47 @@ class LocalFit:
         return float(g @ self.coef), float(math.sqrt(max(g @ self.cov @ g, 0.0)))
 
 
+#: Longest lag (fraction of the samples) searched for the residuals' autocorrelation.
+MAX_LAG_FRACTION = 0.25
+
+
+def correlation_factor(res: np.ndarray, index: np.ndarray | None = None) -> float:
+    """n / n_eff >= 1 for residuals ``res`` (n,) of a least-squares fit at integer sample
+    positions ``index`` (n,) (frame numbers; None: consecutive): 1 + 2 sum rho_k over the
+    initial positive sequence of the residuals' autocorrelation rho_k (lags in frames, up to
+    MAX_LAG_FRACTION of n; missing frames leave their pairs out). Scaling a white-noise
+    covariance by it gives the variance of averages of correlated errors."""
+    n = len(res)
+    if n < 8:
+        return 1.0
+    idx = np.arange(n) if index is None else np.asarray(index, int) - int(np.min(index))
+    span = int(idx.max()) + 1
+    dense, have = np.zeros(span), np.zeros(span)
+    dense[idx] = res - np.mean(res)
+    have[idx] = 1.0
+    c0 = float(dense @ dense) / n
+    if c0 <= 0:
+        return 1.0
+    total = 0.0
+    for k in range(1, max(1, int(MAX_LAG_FRACTION * n)) + 1):
+        pairs = float(have[:-k] @ have[k:])
+        if pairs < 4:
+            break
+        rho = float(dense[:-k] @ dense[k:]) / pairs / c0
+        if rho <= 0:
+            break
+        total += rho
+    return 1.0 + 2.0 * total
+
+
+def _frame_index(t: np.ndarray) -> np.ndarray:
+    """Integer frame numbers (n,) of sample times ``t`` (n,) on an even grid."""
+    if len(t) < 2:
+        return np.zeros(len(t), int)
+    dt = float(np.min(np.diff(t)))
+    return np.rint((t - t[0]) / dt).astype(int) if dt > 0 else np.arange(len(t))
+
+
 def noise_level(y: np.ndarray) -> float:
     """Robust white-noise standard deviation of a smooth signal ``y`` (F,) from its third
     differences (median absolute deviation)."""
@@ -78,7 +122,7 @@ def local_fit(t: np.ndarray, y: np.ndarray, tc: float, half: float, degree: int 
     coef = coef / scale
     res = y[sel] - A @ coef
     sigma = float(np.sqrt(np.sum(res**2) / (len(tau) - k)))
-    cov = sigma**2 * np.linalg.pinv(A.T @ A)
+    cov = sigma**2 * correlation_factor(res, _frame_index(t[sel])) * np.linalg.pinv(A.T @ A)
     return LocalFit(coef, cov, tc, sigma, degree, kink, len(tau))
 
 
@@ -106,13 +150,16 @@ def smooth(t: np.ndarray, y: np.ndarray, half_frames: int, deriv: int = 0, degre
 @dataclass(frozen=True)
 class Start:
     """Start of the push: the instant t0 (s), the signal's rest value s0 (m), their
-    uncertainties, and the spring-mass rate omega (rad/s) of the fit."""
+    uncertainties, and the spring-mass rate omega (rad/s) of the fit. ``t0_unc_white`` is
+    t0's uncertainty with the residuals taken as white (without the correlation factor): the
+    rest-frame margin is set from it, so the honest uncertainty does not move the values."""
 
     t0: float
     t0_unc: float
     s0: float
     s0_unc: float
     omega: float
+    t0_unc_white: float = math.nan
 
 
 #: Travel window of the start fit, as fractions of the stroke: from well clear of the first
@@ -161,8 +208,10 @@ def motion_start(t: np.ndarray, z: np.ndarray, stroke: float, window=START_WINDO
     p = fit.x
     J = fit.jac
     sigma2 = float(np.sum(fit.fun**2) / max(len(tt) - 4, 1))
-    cov = sigma2 * np.linalg.pinv(J.T @ J)
-    return Start(float(p[0]), float(math.sqrt(cov[0, 0])), float(p[1]), float(math.sqrt(cov[1, 1])), float(p[2]))
+    white = sigma2 * np.linalg.pinv(J.T @ J)
+    cov = correlation_factor(fit.fun, _frame_index(tt)) * white
+    return Start(float(p[0]), float(math.sqrt(cov[0, 0])), float(p[1]), float(math.sqrt(cov[1, 1])), float(p[2]),
+                 float(math.sqrt(white[0, 0])))
 
 
 def rest_level(t: np.ndarray, y: np.ndarray, t_start: float, margin: float,
@@ -240,8 +289,9 @@ def rest_value(t: np.ndarray, y: np.ndarray, t0: float, half: float) -> tuple[fl
     A = np.column_stack([np.ones_like(tau), tau**2, tau**3])
     c, *_ = np.linalg.lstsq(A, y[sel], rcond=None)
     dof = max(sel.sum() - 3, 1)
-    sigma2 = float(np.sum((y[sel] - A @ c) ** 2) / dof)
-    cov = sigma2 * np.linalg.pinv(A.T @ A)
+    res = y[sel] - A @ c
+    sigma2 = float(np.sum(res**2) / dof)
+    cov = sigma2 * correlation_factor(res, _frame_index(t[sel])) * np.linalg.pinv(A.T @ A)
     return float(c[0]), float(math.sqrt(cov[0, 0]))
 
 

@@ -72,9 +72,14 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     base = poses[:, 0]
     start = ev.motion_start(t, base[:, 1], stroke)
     t0 = start.t0
-    rest_z = ev.rest_level(t, base[:, 1], t0, max(REST_MARGIN, 3 * dt) + 3 * start.t0_unc)
+    rest_z = ev.rest_level(t, base[:, 1], t0, max(REST_MARGIN, 3 * dt) + 3 * start.t0_unc_white)
     s0, s0_unc = rest_z if rest_z is not None else (start.s0, start.s0_unc)
     travel = base[:, 1] - s0
+    sep = ev.crossing(t, travel, stroke, max(HALF_SEPARATION, 12 * dt), s0_unc)
+    # at rest the tracking error is one draw of the pixel-locking error (the same in every rest
+    # frame, so averaging them does not reduce it); its size is what the error does as the body
+    # sweeps across pixels: the residual rms of the moving fit. The level carries it too.
+    s0_unc = math.hypot(s0_unc, sep.fit.sigma)
     sep = ev.crossing(t, travel, stroke, max(HALF_SEPARATION, 12 * dt), s0_unc)
     t_r = sep.t
 
@@ -101,7 +106,8 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
         value, unc = f.at(t_r)
         rate, _ = f.at(t_r, 1)
         change_sep[k] = value
-        change_sep_unc[k] = math.sqrt(unc**2 + rest[i, 1] ** 2 + (rate * sep.t_unc) ** 2)
+        # the rest heading's pixel-locking error, as for the travel (see above)
+        change_sep_unc[k] = math.sqrt(unc**2 + rest[i, 1] ** 2 + f.sigma**2 + (rate * sep.t_unc) ** 2)
 
     # rates and stick instants
     hf = max(3, int(round(HALF_SMOOTH / dt)))
