@@ -29,7 +29,7 @@ import numpy as np
 
 from pipeline.errors import InputError
 from pipeline.model.data import MM, PROJECT_ROOT, _Table, _read_toml
-from pipeline.rig import Camera, write_camera
+from pipeline.rig import Camera, aruco_dictionary, write_camera
 
 DEFAULT_BOARD = PROJECT_ROOT / "markers" / "board.toml"
 
@@ -68,10 +68,7 @@ def load_board(path: str | Path = DEFAULT_BOARD) -> Board:
     path = Path(path)
     top = _Table(path, "", _read_toml(path))
     top.check_keys({"dictionary", "squares_x", "squares_y", "square_mm", "marker_mm"}, {"units", "note"})
-    name = top.string("dictionary")
-    if not name.startswith("DICT_") or not hasattr(cv2.aruco, name):
-        raise InputError(path, "dictionary",
-                         f"expected an OpenCV ArUco dictionary name such as DICT_5X5_100, got {name!r}")
+    name = aruco_dictionary(top)
     squares = []
     for key in ("squares_x", "squares_y"):
         v = top.data[key]

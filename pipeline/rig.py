@@ -101,16 +101,23 @@ def planar_to_world(pose: np.ndarray, uw: np.ndarray) -> np.ndarray:
 # files
 
 
-def load_layout(path: str | Path = DEFAULT_LAYOUT) -> Layout:
-    """Read a marker layout file (see markers/layout.toml for the format)."""
+def aruco_dictionary(t: _Table, key: str = "dictionary") -> str:
+    """The OpenCV ArUco dictionary name at ``key`` of a file's table, checked."""
     import cv2
 
+    name = t.string(key)
+    if not name.startswith("DICT_") or not hasattr(cv2.aruco, name):
+        raise InputError(t.path, t.name(key),
+                         f"expected an OpenCV ArUco dictionary name such as DICT_4X4_50, got {name!r}")
+    return name
+
+
+def load_layout(path: str | Path = DEFAULT_LAYOUT) -> Layout:
+    """Read a marker layout file (see markers/layout.toml for the format)."""
     path = Path(path)
     top = _Table(path, "", _read_toml(path))
     top.check_keys({"dictionary", "marker_side_mm", "plane_height_mm", "marker", "reference"}, {"units", "note"})
-    name = top.string("dictionary")
-    if not name.startswith("DICT_") or not hasattr(cv2.aruco, name):
-        raise InputError(path, "dictionary", f"expected an OpenCV ArUco dictionary name such as DICT_4X4_50, got {name!r}")
+    name = aruco_dictionary(top)
     markers, refs, seen = [], [], set()
 
     def take_id(t: _Table) -> int:

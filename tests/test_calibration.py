@@ -12,6 +12,7 @@ detected ones. Bounds below are set ~10x over those figures.
 from __future__ import annotations
 
 import math
+import re
 import shutil
 from dataclasses import replace
 from pathlib import Path
@@ -196,3 +197,16 @@ def test_layout_check_lists_what_does_not_match(test_clip, tmp_path):
     assert 49 in chk.missing
     assert chk.short == ("link6",) and not chk.ok
     assert any("link6: 2 markers in the layout, 1 seen" in line for line in chk.lines())
+
+
+@pytest.mark.parametrize("source", ["board", "layout"])
+def test_unknown_dictionary_names_file_and_field(source, tmp_path):
+    from pipeline.errors import InputError
+    from pipeline.rig import load_layout
+
+    original, loader = (BOARD, bd.load_board) if source == "board" else (DEFAULT_LAYOUT, load_layout)
+    text = Path(original).read_text()
+    bad = tmp_path / f"{source}.toml"
+    bad.write_text(re.sub(r'(?m)^dictionary = ".*"$', 'dictionary = "DICT_9X9_7"', text))
+    with pytest.raises(InputError, match=r"dictionary: expected an OpenCV ArUco dictionary name.*DICT_9X9_7"):
+        loader(bad)
