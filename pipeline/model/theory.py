@@ -320,6 +320,20 @@ def _holding_torques(am: ArmModel, M, base_dofs, force, plane, sliding, signs, r
     return need
 
 
+def _stop(am: ArmModel, M, base_dofs, force, plane, sliding, signs, rates, k: int, events: int, t: float):
+    """Plane joint ``k``'s rate has reached zero at ``t`` (s): it stops, then sticks or slips
+    back as :func:`settle` finds. Sets ``rates[k]`` to zero in place; returns (sliding, signs,
+    events + 1). More than ``_MAX_EVENTS`` stops is stick/slip chatter: a PipelineError."""
+    events += 1
+    if events > _MAX_EVENTS:
+        raise PipelineError(f"theory: stick/slip chatter at t = {t:.4f} s (more than {_MAX_EVENTS} "
+                            "events); the friction data may be inconsistent")
+    sliding, signs = sliding.copy(), signs.copy()
+    rates[k], sliding[k], signs[k] = 0.0, False, 0.0
+    sliding, signs = settle(am, M, base_dofs, force, plane, sliding, signs, rates)
+    return sliding, signs, events
+
+
 def settle(am: ArmModel, M, base_dofs, force, plane, sliding, signs, rates):
     """Break free held joints whose holding torque exceeds static friction, worst first; a
     joint breaking free slides opposite to the torque it needed (the direction of its
@@ -485,14 +499,8 @@ def predict(am: ArmModel, q0, *, dt: float = 0.02, t_flight: float = 10.0) -> Th
             rates[s_idx] = r1
             t = te
             if k is not None:
-                events += 1
-                if events > _MAX_EVENTS:
-                    raise PipelineError(f"theory: stick/slip chatter at t = {t:.4f} s (more than {_MAX_EVENTS} "
-                                        "events); the friction data may be inconsistent")
-                kk = s_idx[k]
-                rates[kk], sliding[kk], signs[kk] = 0.0, False, 0.0
-                sliding, signs = settle(am, M, [dy.IZ], float(rail_force(t, omega, dpsi, K, l)),
-                                         plane, sliding, signs, rates)
+                sliding, signs, events = _stop(am, M, [dy.IZ], float(rail_force(t, omega, dpsi, K, l)), plane,
+                                               sliding, signs, rates, s_idx[k], events, t)
                 if t < t_end:
                     ts.append(t), vs.append(v), qs.append(q[pos].copy()), rs.append(rates.copy())
         t = t_end
@@ -541,14 +549,8 @@ def predict(am: ArmModel, q0, *, dt: float = 0.02, t_flight: float = 10.0) -> Th
         rates[s_idx] = r1
         t = te
         if k is not None:
-            events += 1
-            if events > _MAX_EVENTS:
-                raise PipelineError(f"theory: stick/slip chatter at t = {t:.4f} s (more than {_MAX_EVENTS} "
-                                    "events); the friction data may be inconsistent")
-            kk = s_idx[k]
-            rates[kk], sliding[kk], signs[kk] = 0.0, False, 0.0
+            sliding, signs, events = _stop(am, M, base, 0.0, plane, sliding, signs, rates, s_idx[k], events, t)
             last_stop = t
-            sliding, signs = settle(am, M, base, 0.0, plane, sliding, signs, rates)
         ts.append(t), vs.append(float(vb[1])), qs.append(q[pos].copy()), rs.append(rates.copy())
     for ti in grid[grid > t]:
         ts.append(float(ti)), vs.append(float(vb[1])), qs.append(q[pos].copy()), rs.append(rates.copy())
