@@ -155,7 +155,7 @@ def _cmd_model(args) -> int:
     am = dynamics.build(arm)
     if args.urdf is not None:
         args.urdf.write_text(dynamics.to_urdf(arm))
-    from pipeline import summary
+    from pipeline.common import console as summary
     from pipeline.model.predict import predict
 
     prediction = predict(am, attitude)
@@ -168,8 +168,8 @@ def _cmd_model(args) -> int:
 
 def _cmd_track(args) -> int:
     from pipeline import track
-    from pipeline.model.data import PROJECT_ROOT
-    from pipeline.summary import fmt, table
+    from pipeline.common import PROJECT_ROOT
+    from pipeline.common.console import fmt, table
 
     out = args.out or PROJECT_ROOT / "reports" / f"{args.video.stem}.track"
     m = track.track(args.video, sidecar=args.sidecar, fps=args.fps, out_dir=out).measured
@@ -184,7 +184,7 @@ def _cmd_track(args) -> int:
 
 
 def _cmd_run(args) -> int:
-    from pipeline import run
+    from pipeline.workflow import run
 
     run.run(args.videos, out=args.out, force=args.force, fps=args.fps, model=args.model,
             argv=["pipeline", *sys.argv[1:]])
@@ -192,7 +192,7 @@ def _cmd_run(args) -> int:
 
 
 def _cmd_calibrate(args) -> int:
-    from pipeline import calibrate
+    from pipeline.workflow import damping as calibrate
 
     result = calibrate.calibrate(args.videos, B0=args.B0, dB=args.dB, steps=args.steps, out=args.out,
                                  fps=args.fps, model=args.model, progress=not args.json,
@@ -204,7 +204,7 @@ def _cmd_calibrate(args) -> int:
 def _cmd_render(args) -> int:
     from pipeline import render, rig
     from pipeline.model.data import load_manipulator
-    from pipeline.summary import table
+    from pipeline.common.console import table
 
     attitude = resolve_attitude(load_manipulator(args.model), args.attitude, args.joints)
     result = render.render(attitude, args.model, args.out, fps=args.fps, duration=args.duration,
@@ -220,7 +220,7 @@ def _cmd_render(args) -> int:
 
 
 def _cmd_camera_calibrate(args) -> int:
-    from pipeline.calibration import calibrate_camera
+    from pipeline.camera.calibrate import calibrate_camera
 
     report = calibrate_camera(args.source, args.board, args.out, max_views=args.max_views)
     print("\n".join(report.lines()))
@@ -228,7 +228,7 @@ def _cmd_camera_calibrate(args) -> int:
 
 
 def _cmd_camera_locate(args) -> int:
-    from pipeline.calibration import locate_camera
+    from pipeline.camera.calibrate import locate_camera
 
     out = args.out or args.camera
     print(locate_camera(args.video, args.layout, args.camera, out).summary())
@@ -237,7 +237,7 @@ def _cmd_camera_locate(args) -> int:
 
 
 def _cmd_layout_check(args) -> int:
-    from pipeline.layoutcheck import check_layout
+    from pipeline.camera.layoutcheck import check_layout
 
     check = check_layout(args.video, args.layout, args.camera, args.out)
     print("\n".join(check.lines()))

@@ -8,19 +8,16 @@ A bad file raises :class:`~pipeline.errors.InputError` naming the file and the f
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 
+from pipeline.common import DEG, MM, PROJECT_ROOT, TomlTable, read_toml
 from pipeline.errors import InputError
 
-MM = 1e-3
-DEG = math.pi / 180.0
-
 #: Default data files, beside the package in the project tree.
-PROJECT_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_MODEL = PROJECT_ROOT / "model" / "manipulator.toml"
 DEFAULT_ATTITUDES = PROJECT_ROOT / "model" / "attitudes.toml"
 
@@ -163,78 +160,7 @@ def _replace(obj, **changes):
 # reading and checking
 
 
-def _read_toml(path: Path) -> dict:
-    try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise InputError(path, "", "file not found") from None
-    except IsADirectoryError:
-        raise InputError(path, "", "expected a TOML file, got a directory") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(path, "", f"not valid TOML ({exc})") from None
-
-
-class _Table:
-    """A TOML table with the path of its file and its place in it, for error messages."""
-
-    def __init__(self, path: Path, where: str, data):
-        if not isinstance(data, dict):
-            raise InputError(path, where, "expected a table")
-        self.path, self.where, self.data = path, where, data
-
-    def name(self, key: str) -> str:
-        return f"{self.where}.{key}" if self.where else key
-
-    def check_keys(self, required: set[str], optional: set[str] = frozenset()) -> None:
-        missing = sorted(required - self.data.keys())
-        unknown = sorted(self.data.keys() - required - optional)
-        if unknown:
-            stem = unknown[0].split("_")[0]
-            same = [k for k in missing if k.split("_")[0] == stem]
-            if same:
-                raise InputError(self.path, self.name(unknown[0]),
-                                 f"unknown key: wrong unit? expected {same[0]}")
-            allowed = ", ".join(sorted(required | optional))
-            raise InputError(self.path, self.name(unknown[0]),
-                             f"unknown key (expected one of: {allowed}; units go in the name)")
-        if missing:
-            raise InputError(self.path, self.name(missing[0]), "missing key")
-
-    def number(self, key: str, *, positive: bool = False, nonnegative: bool = False) -> float:
-        value = self.data[key]
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            raise InputError(self.path, self.name(key), f"expected a number, got {value!r}")
-        if positive and value <= 0:
-            raise InputError(self.path, self.name(key), f"expected a positive number, got {value}")
-        if nonnegative and value < 0:
-            raise InputError(self.path, self.name(key), f"expected a number >= 0, got {value}")
-        return float(value)
-
-    def vector(self, key: str, n: int) -> np.ndarray:
-        value = self.data[key]
-        if (not isinstance(value, list) or len(value) != n
-                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)):
-            raise InputError(self.path, self.name(key), f"expected a list of {n} numbers, got {value!r}")
-        return np.array(value, dtype=float)
-
-    def string(self, key: str) -> str:
-        value = self.data[key]
-        if not isinstance(value, str):
-            raise InputError(self.path, self.name(key), f"expected a string, got {value!r}")
-        return value
-
-    def sub(self, key: str) -> "_Table":
-        return _Table(self.path, self.name(key), self.data[key])
-
-    def tables(self, key: str) -> list["_Table"]:
-        value = self.data[key]
-        if not isinstance(value, list) or not value:
-            raise InputError(self.path, self.name(key), "expected a non-empty array of tables")
-        return [_Table(self.path, f"{self.name(key)}[{i}]", v) for i, v in enumerate(value)]
-
-
-def _joint(t: _Table) -> Joint:
+def _joint(t: TomlTable) -> Joint:
     t.check_keys({"name", "alpha_prev_deg", "a_prev_mm", "d_mm", "offset_deg", "range_deg"})
     lo, hi = t.vector("range_deg", 2)
     if not lo < hi:
@@ -243,7 +169,7 @@ def _joint(t: _Table) -> Joint:
                  t.number("d_mm") * MM, t.number("offset_deg") * DEG, lo * DEG, hi * DEG)
 
 
-def _inertia(t: _Table, convention: str) -> np.ndarray:
+def _inertia(t: TomlTable, convention: str) -> np.ndarray:
     t.check_keys({"xx", "yy", "zz", "xy", "xz", "yz"})
     v = {k: t.number(k) for k in ("xx", "yy", "zz", "xy", "xz", "yz")}
     s = 1.0 if convention == "tensor" else -1.0
@@ -255,13 +181,13 @@ def _inertia(t: _Table, convention: str) -> np.ndarray:
     return inertia
 
 
-def _body(t: _Table, convention: str) -> Body:
+def _body(t: TomlTable, convention: str) -> Body:
     t.check_keys({"name", "mass_kg", "centroid_mm", "inertia_kg_mm2"})
     return Body(t.string("name"), t.number("mass_kg", positive=True),
                 t.vector("centroid_mm", 3) * MM, _inertia(t.sub("inertia_kg_mm2"), convention))
 
 
-def _joint_sets(t: _Table, n: int) -> dict[str, tuple[int, ...]]:
+def _joint_sets(t: TomlTable, n: int) -> dict[str, tuple[int, ...]]:
     t.check_keys({"plane"}, set(NAMED_SETS) - {"plane"})
     sets = {}
     for key, value in t.data.items():
@@ -282,7 +208,7 @@ def _joint_sets(t: _Table, n: int) -> dict[str, tuple[int, ...]]:
 def load_manipulator(path: str | Path = DEFAULT_MODEL) -> Manipulator:
     """Read and validate a manipulator file; return it in SI units."""
     path = Path(path)
-    top = _Table(path, "", _read_toml(path))
+    top = TomlTable(path, "", read_toml(path))
     top.check_keys({"name", "joint", "body", "esd", "friction", "joint_sets"},
                    {"units", "products_of_inertia"})
     convention = top.string("products_of_inertia") if "products_of_inertia" in top.data else "tensor"
@@ -313,12 +239,12 @@ def load_manipulator(path: str | Path = DEFAULT_MODEL) -> Manipulator:
 def load_attitudes(path: str | Path, arm: Manipulator) -> dict[str, Attitude]:
     """Read named attitudes ``[<name>] joints_deg = [...]`` and check them against ``arm``."""
     path = Path(path)
-    top = _Table(path, "", _read_toml(path))
+    top = TomlTable(path, "", read_toml(path))
     out = {}
     for name, value in top.data.items():
         if name == "units":
             continue
-        t = _Table(path, name, value)
+        t = TomlTable(path, name, value)
         t.check_keys({"joints_deg"}, {"targets", "note"})
         q_deg = t.vector("joints_deg", arm.n_joints)
         attitude = Attitude(name, tuple(float(v) * DEG for v in q_deg), dict(t.data.get("targets", {})))
@@ -350,3 +276,21 @@ def attitude_from_joints_deg(text: str, arm: Manipulator) -> Attitude:
     q = tuple(v * DEG for v in values)
     check_joints(q, arm, "--joints", "")
     return Attitude(None, q)
+
+
+def resolve_attitude(name: str | None, joints: Sequence[float] | None, arm: Manipulator, where,
+                     attitudes: str | Path = DEFAULT_ATTITUDES) -> Attitude:
+    """The one attitude resolver: ``joints`` (rad) when given (labelled ``name``), else the
+    attitude ``name`` of the ``attitudes`` file. ``where`` names the file that asked (errors)."""
+    if joints is not None:
+        q = tuple(float(v) for v in joints)
+        check_joints(q, arm, where, "joints_deg")
+        return Attitude(name, q)
+    if name is None:
+        raise InputError(where, "attitude", "missing: give an attitude name or joints_deg")
+    known = load_attitudes(attitudes, arm)
+    if name not in known:
+        shown = Path(attitudes).relative_to(PROJECT_ROOT) if Path(attitudes).is_relative_to(PROJECT_ROOT) else attitudes
+        raise InputError(where, "attitude", f"attitude {name!r} is not in {Path(shown).as_posix()} "
+                         f"(known: {', '.join(known)})")
+    return known[name]

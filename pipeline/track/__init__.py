@@ -14,7 +14,7 @@ Modules: ``frames`` (video files and image folders), ``detect`` (ArUco + templat
 ``plane`` (undistortion, homography from the reference markers), ``markers`` (the tracking
 loop, image -> plane, group fits), ``poses`` (rigid fit, gaps), ``joints`` (model side: joint
 angles, attitude, angular momentum), ``events`` (local fits, events), ``measure`` (the array
-core from poses to a Measurement), ``benchmark`` (accuracy and speed against truth).
+core from poses to a Measurement).
 """
 
 from __future__ import annotations
@@ -289,10 +289,3 @@ def write_outputs(out_dir: Path, tracks: pd.DataFrame, signals: pd.DataFrame, me
     tracks.to_csv(out_dir / "tracks.csv", index=False, float_format="%.6f")
     signals.to_csv(out_dir / "signals.csv", index=False, float_format="%.6f")
     (out_dir / "measured.json").write_text(json.dumps(measured, indent=2) + "\n")
-
-
-def bench(*args, **kwargs):
-    """Accuracy against truth and speed against decoding alone (see pipeline.track.benchmark)."""
-    from pipeline.track.benchmark import bench as run
-
-    return run(*args, **kwargs)

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pipeline.model.data import PROJECT_ROOT
+from pipeline.common import PROJECT_ROOT
 
 SAMPLE = PROJECT_ROOT / "videos" / "attitude1.mp4"
 CACHE = Path(tempfile.gettempdir()) / "pipeline-track-bench"
@@ -131,7 +131,7 @@ def measure(video: Path, repeats: int = 2) -> dict:
 
 def bench(cases: list[Case] | None = None, sample: Path | None = SAMPLE, repeats: int = 3) -> dict:
     """Print the accuracy and speed table; returns {clip name: figures}."""
-    from pipeline.summary import table
+    from pipeline.common.console import table
 
     clips: list[tuple[str, Path, bool]] = []
     if sample is not None:
@@ -178,8 +178,9 @@ def bench_corners(frames: int = 5, seed: int = 0) -> dict:
     """Corner accuracy on synthetic frames (pipeline.track.synth: 25-45 px markers, blur
     0.8 px, noise 1.5 grey): the detector's refinements alone, OpenCV's ECC on top, and the
     batched template fit the tracker uses. Prints rms corner error (px) and time per marker."""
-    from pipeline.summary import table
-    from pipeline.track import detect, synth
+    from pipeline.common.console import table
+    from pipeline.render import quads as synth
+    from pipeline.track import detect
 
     rng = np.random.default_rng(seed)
     shape = (480, 640)

@@ -21,7 +21,7 @@ import numpy as np
 
 from pipeline.model import dynamics, simulate, theory
 from pipeline.model.data import DEFAULT_ATTITUDES, load_attitudes, load_manipulator
-from pipeline.summary import table
+from pipeline.common.console import table
 
 
 def pct(a: float, b: float) -> str:

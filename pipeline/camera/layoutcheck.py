@@ -21,9 +21,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from pipeline.calibration import detect_markers, reference_world_corners
+from pipeline.camera.calibrate import detect_markers, reference_world_corners
 from pipeline.errors import InputError, PipelineError
-from pipeline.model.data import DEFAULT_ATTITUDES, DEFAULT_MODEL, _read_toml
 from pipeline.rig import Camera, Layout, load_camera, load_layout, planar_to_world, square_corners
 
 MIN_MARKERS = 2  # markers a body's pose needs (1 will do when its 4 corners are used)
@@ -73,38 +72,19 @@ def _ids(ids) -> str:
     return ", ".join(map(str, ids)) if ids else "none"
 
 
-def sidecar_of(video: Path) -> Path:
-    """The sidecar beside a clip: ``<stem>.toml`` for a file, ``<folder>.toml`` for a folder."""
-    return video.with_suffix(".toml") if video.is_file() else video.parent / f"{video.name}.toml"
-
-
 def rest_joints(video: Path) -> tuple[np.ndarray, Path]:
-    """Joint variables q (n,) rad of the attitude at rest (the sidecar's ``joints_deg``, else its
-    named ``attitude`` from model/attitudes.toml) and the model file (sidecar ``model`` key,
-    relative to the sidecar's folder, else the default)."""
-    path = sidecar_of(video)
+    """Joint variables q (n,) rad of the attitude at rest and the model file, from the clip's
+    sidecar (the one sidecar reader and attitude resolver)."""
+    from pipeline.model.data import load_manipulator, resolve_attitude
+    from pipeline.rig import load_sidecar, sidecar_path
+
+    path = sidecar_path(video)
     if not path.exists():
         raise InputError(path, "", f"no sidecar beside {video.name}: write {path.name} with joints_deg = [...] "
                                    f"(see docs/rig-setup.md)")
-    data = _read_toml(path)
-    model = DEFAULT_MODEL
-    if isinstance(data.get("model"), str):
-        model = (path.parent / data["model"]).resolve()
-        if not model.exists():
-            raise InputError(path, "model", f"file not found: {model}")
-    joints = data.get("joints_deg")
-    if joints is not None:
-        if (not isinstance(joints, list) or not joints
-                or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in joints)):
-            raise InputError(path, "joints_deg", f"expected a list of numbers, got {joints!r}")
-        return np.radians(np.array(joints, float)), model
-    name = data.get("attitude")
-    if not isinstance(name, str):
-        raise InputError(path, "joints_deg", "missing key: give joints_deg = [...] (or attitude = \"<name>\")")
-    atts = _read_toml(DEFAULT_ATTITUDES)
-    if name not in atts or "joints_deg" not in atts[name]:
-        raise InputError(path, "attitude", f"unknown attitude {name!r} (not in {DEFAULT_ATTITUDES.name})")
-    return np.radians(np.array(atts[name]["joints_deg"], float)), model
+    sc = load_sidecar(path, video)
+    att = resolve_attitude(sc.attitude, sc.joints, load_manipulator(sc.model), path)
+    return np.asarray(att.q, float), sc.model
 
 
 def predicted_corners(layout: Layout, camera: Camera, q: np.ndarray, model: Path) -> tuple[dict, dict]:

@@ -26,7 +26,6 @@ import csv
 import json
 import math
 import queue
-import tempfile
 import threading
 import time
 from dataclasses import dataclass
@@ -40,8 +39,9 @@ from tqdm import tqdm
 from pipeline import rig
 from pipeline.errors import InputError, PipelineError
 from pipeline.model import dynamics as dy
-from pipeline.model.data import (DEFAULT_ATTITUDES, DEFAULT_MODEL, MM, PROJECT_ROOT, Attitude,
-                                 _read_toml, _Table, load_attitudes, load_manipulator)
+from pipeline.common import MM, PROJECT_ROOT, TomlTable, read_toml
+from pipeline.model.data import (DEFAULT_ATTITUDES, DEFAULT_MODEL, Attitude,
+                                 load_attitudes, load_manipulator)
 
 DEFAULT_SCENE = PROJECT_ROOT / "markers" / "scene.toml"
 SHIFT = 4  # fixed-point bits for cv2 polygon drawing (1/16 px)
@@ -101,13 +101,13 @@ class Look:
 def load_look(path: str | Path = DEFAULT_SCENE) -> Look:
     """Read the scene appearance file (markers/scene.toml)."""
     path = Path(path)
-    top = _Table(path, "", _read_toml(path))
+    top = TomlTable(path, "", read_toml(path))
     top.check_keys({"table", "bodies", "esd", "marker", "exposure", "illumination", "sensor", "recording"},
                    {"units", "note"})
     t, b, e, m = top.sub("table"), top.sub("bodies"), top.sub("esd"), top.sub("marker")
     x, il, se, rc = top.sub("exposure"), top.sub("illumination"), top.sub("sensor"), top.sub("recording")
 
-    def whole(tab: _Table, key: str, lo: int) -> int:
+    def whole(tab: TomlTable, key: str, lo: int) -> int:
         v = tab.data.get(key)
         if not isinstance(v, int) or isinstance(v, bool) or v < lo:
             raise InputError(path, tab.name(key), f"expected a whole number >= {lo}, got {v!r}")
@@ -910,28 +910,3 @@ def still_frame(scene: Scene, poses: np.ndarray, noise: float = 0.0, seed: int =
     return finish(scene, img, (0.0, 0.0), noise, None if noise == 0 else
                   np.random.default_rng(seed).standard_normal((1,) + tuple(s + 16 for s in img.shape),
                                                               dtype=np.float32), np.random.default_rng(seed))
-
-
-def bench(frames: int = 600, attitude: str = "attitude1", out_dir: str | Path | None = None,
-          progress: bool = True) -> dict:
-    """Measure the renderer: frames per second rendering a ``frames``-frame clip of
-    ``attitude`` with the default camera realism, and the centre exactness (px; worst and RMS
-    over every marker in view) of a noiseless still frame at the start of the clip. Prints and
-    returns {"frames", "seconds", "fps", "centre_max_px", "centre_rms_px", "markers"}."""
-    arm = load_manipulator()
-    am = dy.build(arm)
-    att = _resolve_attitude(attitude, arm)
-    with tempfile.TemporaryDirectory() as tmp:
-        out = Path(out_dir or tmp) / "bench.mp4"
-        res = render(att, out_path=out, duration=frames / 1000.0, progress=progress)
-    scene = build_scene(am, att.q, rig.load_camera(), rig.load_layout(), load_look())
-    axes = dy.reference_axes(am, att.q)
-    P = dy.body_poses(am, dy.configuration(att.q), axes)[[g.body for g in scene.groups]]
-    errs = centre_errors(scene, P, still_frame(scene, P))
-    e = np.array(list(errs.values()))
-    out = {"frames": res.frames, "seconds": res.seconds, "fps": res.fps,
-           "centre_max_px": float(e.max()), "centre_rms_px": float(np.sqrt(np.mean(e ** 2))), "markers": len(e)}
-    print(f"render: {res.frames} frames in {res.seconds:.1f} s = {res.fps:.1f} frames/s; "
-          f"marker centres: worst {out['centre_max_px']:.4f} px, rms {out['centre_rms_px']:.4f} px "
-          f"over {len(e)} markers")
-    return out

@@ -28,7 +28,8 @@ import pandas as pd
 
 from pipeline import report as rp
 from pipeline.errors import InputError, PipelineError
-from pipeline.model.data import (DEFAULT_ATTITUDES, DEFAULT_MODEL, PROJECT_ROOT, Attitude,
+from pipeline.common import PROJECT_ROOT
+from pipeline.model.data import (DEFAULT_ATTITUDES, DEFAULT_MODEL, Attitude,
                                  check_joints, load_attitudes, load_manipulator)
 
 DEFAULT_OUT = PROJECT_ROOT / "reports"
@@ -638,7 +639,7 @@ def write_campaign(results: list[TestResult], folder: Path, rel: dict[str, str])
 
 
 def summary_rows(results: list[TestResult]) -> str:
-    from pipeline.summary import fmt, table
+    from pipeline.common.console import fmt, table
 
     rows = []
     for r in results:

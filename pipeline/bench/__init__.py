@@ -10,14 +10,14 @@ import time
 
 import numpy as np
 
-from pipeline.summary import fmt, table
+from pipeline.common.console import fmt, table
 
 def bench_model() -> dict:
     """Effective-mass throughput, theory vs simulation for the five attitudes, timing."""
     from pipeline.model import dynamics, simulate, theory
     from pipeline.model.data import DEFAULT_ATTITUDES, load_attitudes, load_manipulator
 
-    from pipeline import paper
+    from pipeline.report import paper
 
     arm = load_manipulator()
     am = dynamics.build(arm)
@@ -73,7 +73,8 @@ def bench_calibrate(true_B: float = 6.0, model_B: float = 4.8, folder: str | Non
     import tempfile
     from pathlib import Path
 
-    from pipeline import calibrate, render
+    from pipeline import render
+    from pipeline.workflow import damping as calibrate
     from pipeline.model.data import DEFAULT_ATTITUDES, DEFAULT_MODEL, load_attitudes, load_manipulator
 
     root = Path(folder or tempfile.mkdtemp(prefix="pipeline-bench-calibrate-"))
@@ -100,7 +101,7 @@ def bench_calibrate(true_B: float = 6.0, model_B: float = 4.8, folder: str | Non
 
 
 def bench_render() -> dict:
-    from pipeline import render
+    from pipeline.bench import render
 
     return render.bench()
 

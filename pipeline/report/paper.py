@@ -9,14 +9,14 @@ from __future__ import annotations
 from functools import lru_cache
 from pathlib import Path
 
-from pipeline.model.data import PROJECT_ROOT, _read_toml
+from pipeline.common import PROJECT_ROOT, read_toml
 
 PAPER_FILE = PROJECT_ROOT / "model" / "paper.toml"
 
 
 @lru_cache(maxsize=None)
 def _tables(path: str) -> dict:
-    return _read_toml(Path(path))
+    return read_toml(Path(path))
 
 
 def table_iii(path: Path = PAPER_FILE) -> dict:

@@ -1,7 +1,6 @@
-"""The ChArUco calibration board: its description file, and a synthetic calibration clip.
+"""A synthetic ChArUco calibration clip (the board is described by :mod:`pipeline.rig.board`).
 
-``markers/board.toml`` describes the printed board (dictionary, squares across and down,
-square and marker side in mm). :func:`render_board_clip` draws the board moved through the
+:func:`render_board_clip` draws the board moved through the
 view of a known camera, for checking the calibration against exact ground truth:
 
 - board poses are tilted up to ~45 deg and spread over the image on a shuffled grid of cells;
@@ -27,65 +26,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from pipeline.errors import InputError
-from pipeline.model.data import MM, PROJECT_ROOT, _Table, _read_toml
-from pipeline.rig import Camera, aruco_dictionary, write_camera
-
-DEFAULT_BOARD = PROJECT_ROOT / "markers" / "board.toml"
+from pipeline.common import MM, TomlTable, read_toml
+from pipeline.rig import Board, Camera, write_camera
 
 #: undistortPoints iterates to convergence with these (its default is 5 fixed iterations).
 UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
-
-
-@dataclass(frozen=True)
-class Board:
-    """A ChArUco board: ArUco dictionary name, squares (across, down), square side (m),
-    marker side (m)."""
-
-    dictionary: str
-    squares: tuple[int, int]
-    square: float
-    marker: float
-    source: str = ""
-
-    def cv(self) -> cv2.aruco.CharucoBoard:
-        """The OpenCV board, in metres."""
-        d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
-        return cv2.aruco.CharucoBoard(self.squares, self.square, self.marker, d)
-
-    def corners(self) -> np.ndarray:
-        """Chessboard (ChArUco) corners in the board frame, (N, 3) m, in OpenCV's id order."""
-        return np.asarray(self.cv().getChessboardCorners(), float).reshape(-1, 3)
-
-    @property
-    def extent(self) -> tuple[float, float]:
-        """Board width and height (m)."""
-        return self.squares[0] * self.square, self.squares[1] * self.square
-
-
-def load_board(path: str | Path = DEFAULT_BOARD) -> Board:
-    """Read a board file (see markers/board.toml for the format)."""
-    path = Path(path)
-    top = _Table(path, "", _read_toml(path))
-    top.check_keys({"dictionary", "squares_x", "squares_y", "square_mm", "marker_mm"}, {"units", "note"})
-    name = aruco_dictionary(top)
-    squares = []
-    for key in ("squares_x", "squares_y"):
-        v = top.data[key]
-        if not isinstance(v, int) or isinstance(v, bool) or v < 3:
-            raise InputError(path, key, f"expected a whole number of squares >= 3, got {v!r}")
-        squares.append(v)
-    square = top.number("square_mm", positive=True) * MM
-    marker = top.number("marker_mm", positive=True) * MM
-    if marker >= square:
-        raise InputError(path, "marker_mm", f"the marker ({marker / MM} mm) must be smaller than the square "
-                                            f"({square / MM} mm)")
-    d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, name))
-    n_markers = squares[0] * squares[1] // 2
-    if n_markers > d.bytesList.shape[0]:
-        raise InputError(path, "dictionary", f"{name} holds {d.bytesList.shape[0]} markers; the board needs "
-                                             f"{n_markers}: use a larger dictionary")
-    return Board(name, (squares[0], squares[1]), square, marker, str(path))
 
 
 # --------------------------------------------------------------------------------------------
@@ -274,6 +219,6 @@ def load_views(folder: str | Path) -> list[dict]:
     """The true views of a rendered clip: [{"frame": name, "rvec": (3,) rad, "tvec": (3,) m,
     "blur": px}, ...] from ``folder/views.toml``."""
     path = Path(folder) / "views.toml"
-    top = _Table(path, "", _read_toml(path))
+    top = TomlTable(path, "", read_toml(path))
     return [dict(frame=t.string("frame"), rvec=t.vector("rvec_rad", 3), tvec=t.vector("tvec_mm", 3) * MM,
                  blur=t.number("blur_px")) for t in top.tables("view")]

@@ -34,7 +34,7 @@ import numpy as np
 import pandas as pd
 
 from pipeline import report as rp
-from pipeline import run as rn
+from pipeline.workflow import run as rn
 from pipeline.errors import InputError, PipelineError
 from pipeline.model import dynamics
 from pipeline.model import simulate as sim
@@ -320,7 +320,7 @@ def _write_page(folder: Path, result: CalibrationResult, truth: float | None) ->
 
 
 def summary(result: CalibrationResult) -> str:
-    from pipeline.summary import fmt, table
+    from pipeline.common.console import fmt, table
 
     return table(["estimate", "grid", "refined"],
                  [["joint series after t_r (calibrated B)", fmt(result.B_grid_joints, 2), fmt(result.B, 4)],

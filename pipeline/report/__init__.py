@@ -1,0 +1,21 @@
+"""Report stage: Table III / IV style comparisons, figures, HTML and PDF pages.
+
+``tables`` (tidy DataFrames from typed results, edge units in the column names), ``figures``
+(matplotlib Figures), ``frame`` (the annotated frame and contact sheet), ``pages`` (jinja2
+HTML and WeasyPrint PDF), ``paper`` (the paper's Tables III/IV as labelled references).
+"""
+
+from pipeline.report.figures import (fig_angular_velocity, fig_base_velocity, fig_calibration, fig_image,
+                                     fig_joints, fig_tracking_quality, save_figure)
+from pipeline.report.pages import Table, render_html, write_page, write_pdf, write_tables
+from pipeline.report.tables import (COVERAGE_K, MASS_SETS, REPORT_JOINTS, THEORY_UNCERTAINTY, attitude_table,
+                                    campaign_table_iii, campaign_table_iv, check_measured, load_json, mass_table,
+                                    measured_attitude_deg, metadata_table, paper_iv_rows, paper_table_iii,
+                                    paper_table_iv, table_iii, table_iv, unc)
+
+__all__ = ["COVERAGE_K", "MASS_SETS", "REPORT_JOINTS", "THEORY_UNCERTAINTY", "Table", "attitude_table",
+           "campaign_table_iii", "campaign_table_iv", "check_measured", "fig_angular_velocity",
+           "fig_base_velocity", "fig_calibration", "fig_image", "fig_joints", "fig_tracking_quality", "load_json",
+           "mass_table", "measured_attitude_deg", "metadata_table", "paper_iv_rows", "paper_table_iii",
+           "paper_table_iv", "render_html", "save_figure", "table_iii", "table_iv", "unc", "write_page",
+           "write_pdf", "write_tables"]

@@ -1,0 +1,90 @@
+"""The report's pages: tables and figures into HTML (jinja2 templates in
+``pipeline/report/templates/``) and the same HTML into PDF (WeasyPrint)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from pipeline.errors import PipelineError
+
+
+TEMPLATES = Path(__file__).resolve().parent / "templates"
+
+
+# --------------------------------------------------------------------------------------------
+# HTML and PDF
+
+
+@dataclass(frozen=True)
+class Table:
+    """A table for the page: caption, the DataFrame, decimals per column, a note."""
+
+    name: str
+    caption: str
+    frame: pd.DataFrame
+    digits: dict = field(default_factory=dict)
+    note: str = ""
+
+    def headers(self) -> list[str]:
+        return list(self.frame.columns)
+
+    def rows(self) -> list[list[str]]:
+        out = []
+        for rec in self.frame.itertuples(index=False):
+            out.append([_cell(v, self.digits.get(c, 3)) for c, v in zip(self.frame.columns, rec)])
+        return out
+
+
+def _cell(v, digits: int) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, (bool, np.bool_)):
+        return "yes" if v else "no"
+    if isinstance(v, (float, np.floating)):
+        return "-" if math.isnan(v) else f"{v:.{digits}f}"
+    return str(v)
+
+
+def environment():
+    import jinja2
+
+    return jinja2.Environment(loader=jinja2.FileSystemLoader(TEMPLATES),
+                              autoescape=jinja2.select_autoescape(["html", "j2"]),
+                              undefined=jinja2.StrictUndefined)
+
+
+def render_html(template: str, **context) -> str:
+    return environment().get_template(template).render(**context)
+
+
+def write_pdf(html: str, path: Path, base_url: Path) -> None:
+    import logging
+
+    from weasyprint import HTML
+
+    logging.getLogger("weasyprint").setLevel(logging.ERROR)
+    logging.getLogger("fontTools").setLevel(logging.ERROR)
+    HTML(string=html, base_url=str(base_url)).write_pdf(str(path))
+
+
+def write_tables(folder: Path, tables: list[Table]) -> None:
+    for t in tables:
+        t.frame.to_csv(folder / f"{t.name}.csv", index=False)
+
+
+def write_page(folder: Path, template: str, stem: str, **context) -> tuple[Path, Path]:
+    """Render ``template`` to ``stem``.html and the same content to ``stem``.pdf in ``folder``."""
+    html = render_html(template, **context)
+    page = folder / f"{stem}.html"
+    page.write_text(html)
+    pdf = folder / f"{stem}.pdf"
+    try:
+        write_pdf(html, pdf, folder)
+    except Exception as exc:  # WeasyPrint failure is ours, not the user's input
+        raise PipelineError(f"{pdf}: PDF rendering failed ({type(exc).__name__}: {exc})") from exc
+    return page, pdf

@@ -1,0 +1,72 @@
+"""Camera file: pinhole intrinsics, OpenCV distortion and the camera's pose over the table."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.common import MM, PROJECT_ROOT, TomlTable, read_toml
+
+__all__ = ["Camera", "DEFAULT_CAMERA", "load_camera", "write_camera"]
+
+DEFAULT_CAMERA = PROJECT_ROOT / "markers" / "camera.toml"
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Pinhole camera with OpenCV distortion, posed over the table.
+
+    ``K`` (3, 3) px; ``dist`` (5,) [k1, k2, p1, p2, k3]; ``size`` (width, height) px;
+    ``rvec``, ``tvec`` map world (m) to camera: X_cam = R(rvec) X_world + tvec.
+    """
+
+    K: np.ndarray
+    dist: np.ndarray
+    size: tuple[int, int]
+    rvec: np.ndarray
+    tvec: np.ndarray
+    source: str = ""
+
+    def project(self, world_xyz: np.ndarray) -> np.ndarray:
+        """Pixel coordinates (N, 2) of world points (N, 3) in metres, with distortion."""
+        import cv2
+
+        pts = np.asarray(world_xyz, float).reshape(-1, 1, 3)
+        px, _ = cv2.projectPoints(pts, self.rvec, self.tvec, self.K, self.dist)
+        return px.reshape(-1, 2)
+
+
+def load_camera(path: str | Path = DEFAULT_CAMERA) -> Camera:
+    """Read a camera file: ``[intrinsics]`` fx_px, fy_px, cx_px, cy_px, width_px, height_px;
+    ``[distortion]`` k1, k2, p1, p2, k3 (OpenCV model, dimensionless); ``[pose]`` rvec_rad
+    (3, Rodrigues world->camera) and tvec_mm (3)."""
+    path = Path(path)
+    top = TomlTable(path, "", read_toml(path))
+    top.check_keys({"intrinsics", "distortion", "pose"}, {"units", "note"})
+    it = top.sub("intrinsics")
+    it.check_keys({"fx_px", "fy_px", "cx_px", "cy_px", "width_px", "height_px"})
+    K = np.array([[it.number("fx_px", positive=True), 0.0, it.number("cx_px")],
+                  [0.0, it.number("fy_px", positive=True), it.number("cy_px")], [0.0, 0.0, 1.0]])
+    size = (int(it.number("width_px", positive=True)), int(it.number("height_px", positive=True)))
+    ds = top.sub("distortion")
+    ds.check_keys({"k1", "k2", "p1", "p2", "k3"})
+    dist = np.array([ds.number(k) for k in ("k1", "k2", "p1", "p2", "k3")])
+    po = top.sub("pose")
+    po.check_keys({"rvec_rad", "tvec_mm"})
+    return Camera(K, dist, size, po.vector("rvec_rad", 3), po.vector("tvec_mm", 3) * MM, str(path))
+
+
+def write_camera(camera: Camera, path: str | Path, note: str = "") -> None:
+    """Write ``camera`` in the format :func:`load_camera` reads."""
+    K, d = camera.K, camera.dist
+    r, t = camera.rvec, camera.tvec / MM
+    text = (f'units = "px; distortion dimensionless; rvec rad (Rodrigues, world->camera); tvec mm"\n'
+            f'note = "{note}"\n\n[intrinsics]\nfx_px = {float(K[0, 0])!r}\nfy_px = {float(K[1, 1])!r}\n'
+            f'cx_px = {float(K[0, 2])!r}\ncy_px = {float(K[1, 2])!r}\nwidth_px = {camera.size[0]}\n'
+            f'height_px = {camera.size[1]}\n\n[distortion]\n'
+            + "".join(f"{k} = {float(v)!r}\n" for k, v in zip(("k1", "k2", "p1", "p2", "k3"), d))
+            + f"\n[pose]\nrvec_rad = [{', '.join(repr(float(v)) for v in r)}]\n"
+            f"tvec_mm = [{', '.join(repr(float(v)) for v in t)}]\n")
+    Path(path).write_text(text)
