@@ -70,7 +70,7 @@ def test_model_table_with_joints_and_damping(capsys):
 
 
 def test_track_command_prints_the_measurement(capsys, tmp_path):
-    from pipeline.model.data import PROJECT_ROOT
+    from pipeline.common import PROJECT_ROOT
 
     video = PROJECT_ROOT / "videos" / "attitude1.mp4"
     assert main(["track", str(video), "--out", str(tmp_path / "t")]) == 0

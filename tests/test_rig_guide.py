@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline.model.data import PROJECT_ROOT
+from pipeline.common import PROJECT_ROOT
 
 GUIDE = PROJECT_ROOT / "docs" / "rig-setup.md"
 
@@ -40,7 +40,8 @@ def scratch(tmp_path_factory):
     """A project-like folder: markers/{board,layout}.toml, videos/board/ (board clip of the rig
     camera), videos/attitude1.mp4 + sidecar (rendered at rest), model/."""
     from pipeline import render
-    from pipeline.board import load_board, render_board_clip
+    from pipeline.rig import load_board
+    from pipeline.render.board import render_board_clip
     from pipeline.rig import load_camera
 
     root = tmp_path_factory.mktemp("guide")

@@ -31,7 +31,7 @@ def checked_file(path: str | Path, *, max_bytes: int | None = MAX_TEXT_BYTES, wh
     try:
         st = os.stat(path)
     except FileNotFoundError:
-        raise InputError(path, field, f"{what} not found") from None
+        raise InputError(path, field, "file not found") from None
     except PermissionError:
         raise InputError(path, field, "permission denied") from None
     except OSError as exc:

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -69,7 +70,11 @@ def write_pdf(html: str, path: Path, base_url: Path) -> None:
 
     logging.getLogger("weasyprint").setLevel(logging.ERROR)
     logging.getLogger("fontTools").setLevel(logging.ERROR)
-    HTML(string=html, base_url=str(base_url)).write_pdf(str(path))
+    with warnings.catch_warnings():
+        # WeasyPrint's own advice about optional system libraries is not the user's business
+        warnings.simplefilter("ignore", DeprecationWarning)
+        warnings.simplefilter("ignore", UserWarning)
+        HTML(string=html, base_url=str(base_url)).write_pdf(str(path))
 
 
 def write_tables(folder: Path, tables: list[Table]) -> None:

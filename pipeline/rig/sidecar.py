@@ -160,6 +160,7 @@ def load_sidecar(path: str | Path, video: str | Path | None = None) -> Sidecar:
     top.check_keys({"capture_fps"}, {"units", "video", "frames", "start_time_s", "layout", "camera", "model",
                                      "attitude", "joints_deg", "frame_times", "truth", "render", "note"})
     folder = path.resolve().parent
+    clip = _video(top, folder, video)
     frames = top.integer("frames", minimum=1) if "frames" in top.data else None
     joints = None
     if "joints_deg" in top.data:
@@ -179,7 +180,7 @@ def load_sidecar(path: str | Path, video: str | Path | None = None) -> Sidecar:
     render = dict(top.sub("render").data) if "render" in top.data else None
     rig = {k: (_file(top, k, folder, MAX_RIG_FILE) if k in top.data else v.resolve()) for k, v in _DEFAULTS.items()}
     frame_times = _file(top, "frame_times", folder, MAX_FRAME_TIMES) if "frame_times" in top.data else None
-    return Sidecar(_video(top, folder, video), top.number("capture_fps", positive=True), frames,
+    return Sidecar(clip, top.number("capture_fps", positive=True), frames,
                    top.number("start_time_s") if "start_time_s" in top.data else None,
                    rig["layout"], rig["camera"], rig["model"], attitude, joints, damping, render, str(path),
                    frame_times)

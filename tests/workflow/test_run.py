@@ -17,7 +17,7 @@ from pathlib import Path
 import pytest
 
 import fakes
-from pipeline import run as rn
+from pipeline.workflow import run as rn
 from pipeline.errors import InputError
 from pipeline.model import theory
 from pipeline.model.data import load_manipulator

@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 
 import fakes
-from pipeline import calibrate as cal
-from pipeline import run as rn
+from pipeline.workflow import damping as cal
+from pipeline.workflow import run as rn
 from pipeline.errors import InputError
 from pipeline.model import theory
 from pipeline.model.data import DEFAULT_ATTITUDES, load_attitudes, load_manipulator

@@ -21,10 +21,11 @@ import pytest
 from pipeline import rig, track
 from pipeline.errors import InputError, PipelineError
 from pipeline.model import dynamics
-from pipeline.track import detect, events, frames, joints, poses, synth
-from pipeline.track.benchmark import DEGRADED, SAMPLE, TARGETS
+from pipeline.render import quads as synth
+from pipeline.track import detect, events, frames, joints, poses
+from pipeline.bench.track import DEGRADED, SAMPLE, TARGETS
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 # --------------------------------------------------------------------------------------------
@@ -373,7 +374,7 @@ def other_clip(tmp_path_factory):
 
 
 def _check_against_truth(video: Path, k: float, tmp_path: Path):
-    from pipeline.track.benchmark import truth_at_end
+    from pipeline.bench.track import truth_at_end
 
     truth = json.loads(video.with_suffix(".truth.json").read_text())
     r = track.track(video, out_dir=tmp_path, progress=False)

@@ -20,7 +20,7 @@ from pipeline.model import dynamics
 from pipeline.model.data import Friction, load_manipulator
 from pipeline.model.simulate import FLIGHT, RAIL, simulate
 
-PLANAR3 = Path(__file__).parent / "data" / "planar3.toml"
+PLANAR3 = Path(__file__).parents[1] / "data" / "planar3.toml"
 NAMES = [f"attitude{i}" for i in range(1, 6)]
 T_MAX = 10.0  # s; attitudes 1 and 2 settle just after 5 s
 

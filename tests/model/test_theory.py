@@ -16,7 +16,7 @@ import pipeline.model.dynamics as dy
 from pipeline.model import theory as th
 from pipeline.model.data import DEFAULT_ATTITUDES, load_attitudes, load_manipulator
 
-PLANAR3 = Path(__file__).parent / "data" / "planar3.toml"
+PLANAR3 = Path(__file__).parents[1] / "data" / "planar3.toml"
 
 #: Table III, theory column: ejection time (s) per attitude. References, not results.
 TABLE_III_EJECTION_TIME = {"attitude1": 0.272, "attitude2": 0.225, "attitude3": 0.228,

@@ -21,24 +21,25 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline import board as bd
-from pipeline import calibration as cal
+from pipeline import rig
+from pipeline.render import board as bd
+from pipeline.camera import calibrate as cal
 from pipeline.errors import PipelineError
-from pipeline.layoutcheck import check_layout
+from pipeline.camera.layoutcheck import check_layout
 from pipeline.rig import DEFAULT_CAMERA, DEFAULT_LAYOUT, Camera, load_camera, write_camera
 
 # A camera with stronger distortion than the rig's (so the distortion model is exercised).
 TRUE = Camera(np.array([[1500.0, 0.0, 641.3], [0.0, 1503.0, 509.7], [0.0, 0.0, 1.0]]),
               np.array([-0.15, 0.10, 0.0005, -0.0003, 0.0]), (1280, 1024), np.zeros(3), np.zeros(3))
 N_CAL, N_HOLD, N_BLURRED = 30, 8, 3
-BOARD = bd.DEFAULT_BOARD
+BOARD = rig.DEFAULT_BOARD
 
 
 @pytest.fixture(scope="module")
 def clip(tmp_path_factory):
     """(calibration folder, hold-out folder, true views by frame name)."""
     root = tmp_path_factory.mktemp("board")
-    folder = bd.render_board_clip(TRUE, bd.load_board(BOARD), root / "all", n_views=N_CAL + N_HOLD, seed=7,
+    folder = bd.render_board_clip(TRUE, rig.load_board(BOARD), root / "all", n_views=N_CAL + N_HOLD, seed=7,
                                   ss=2, blurred=N_BLURRED)
     views = {v["frame"]: v for v in bd.load_views(folder)}
     names = sorted(views)
@@ -75,7 +76,7 @@ def test_calibration_recovers_the_known_camera(calibrated, clip):
 def test_independent_views_reproject_within_0p2_px(calibrated, clip):
     """Hold-out views: pose fitted with the recovered camera, its corners reprojected, against
     the true camera's projection of the true pose."""
-    board = bd.load_board(BOARD)
+    board = rig.load_board(BOARD)
     det, obj = cal.charuco_detector(board), board.corners()
     cam = calibrated.camera
     d2 = []
@@ -204,7 +205,7 @@ def test_unknown_dictionary_names_file_and_field(source, tmp_path):
     from pipeline.errors import InputError
     from pipeline.rig import load_layout
 
-    original, loader = (BOARD, bd.load_board) if source == "board" else (DEFAULT_LAYOUT, load_layout)
+    original, loader = (BOARD, rig.load_board) if source == "board" else (DEFAULT_LAYOUT, load_layout)
     text = Path(original).read_text()
     bad = tmp_path / f"{source}.toml"
     bad.write_text(re.sub(r'(?m)^dictionary = ".*"$', 'dictionary = "DICT_9X9_7"', text))

@@ -8,7 +8,8 @@ import cv2
 import numpy as np
 import pytest
 
-from pipeline import render, rig
+from pipeline import rig
+from pipeline.render import clip as render
 from pipeline.errors import InputError
 from pipeline.model import dynamics as dy
 from pipeline.model.data import DEFAULT_ATTITUDES, load_attitudes, load_manipulator

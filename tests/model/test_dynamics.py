@@ -58,7 +58,7 @@ def paper_inertia_matrix(arm, base, q):
     return H
 
 
-PLANAR3 = Path(__file__).parent / "data" / "planar3.toml"
+PLANAR3 = Path(__file__).parents[1] / "data" / "planar3.toml"
 
 
 @pytest.fixture(params=["paper", "planar3"])
