@@ -126,7 +126,101 @@ def effective_mass(am: ArmModel, q_joints: Sequence[float], free: Iterable[int])
 
 
 def effective_masses(am: ArmModel, Q: np.ndarray, free: Iterable[int]) -> np.ndarray:
-    """Batched :func:`effective_mass`: ``Q`` has shape (N, n_joints) in rad; returns (N,) kg."""
+    """Batched :func:`effective_mass`: ``Q`` has shape (N, n_joints) in rad; returns (N,) kg.
+
+    Vectorised over the N configurations with numpy (:func:`rail_inertia_batch`: forward
+    kinematics and composite inertias of the serial chain, the CRBA identities); the same
+    numbers as pinocchio's CRBA per configuration to rounding (~1e-13 relative)."""
+    Q = np.atleast_2d(np.asarray(Q, float))
+    idx = [j - 1 for j in sorted(free)]
+    if not _chain_is_revolute_z(am):
+        return _effective_masses_crba(am, Q, free)
+    out = np.empty(len(Q))
+    for start in range(0, len(Q), _BATCH):
+        mzz, h, H = rail_inertia_batch(am, Q[start:start + _BATCH])
+        if not idx:
+            out[start:start + len(mzz)] = mzz
+            continue
+        hf = h[:, idx]
+        x = np.linalg.solve(H[:, idx][:, :, idx], hf[..., None])[..., 0]
+        out[start:start + len(mzz)] = mzz - np.einsum("ni,ni->n", hf, x)
+    return out
+
+
+#: Configurations per vectorised block (keeps the temporaries in cache).
+_BATCH = 4096
+
+
+def _chain_is_revolute_z(am: ArmModel) -> bool:
+    names = [am.model.joints[i].shortname() for i in range(1, am.model.njoints)]
+    return (names[:N_BASE] == ["JointModelPX", "JointModelPZ", "JointModelRY"]
+            and all(n == "JointModelRZ" for n in names[N_BASE:])
+            and list(am.model.parents[N_BASE + 1:]) == list(range(N_BASE, am.model.njoints - 1)))
+
+
+def rail_inertia_batch(am: ArmModel, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rail-phase inertia blocks at N attitudes, vectorised: ``Q`` (N, n) rad. Returns
+    (M_zz (N,) kg, h (N, n) kg m: the rail/joint coupling row, H (N, n, n) kg m^2: the joint
+    block), i.e. the [z, q_1..q_n] block of :func:`mass_matrix` with the base at rest at the
+    origin. World frame of this module; joint j turns about the z axis Z_j of its frame
+    through its origin p_j. For a unit rate of joint j the subtree beyond it (mass m_j,
+    first moment s_j about the world origin, inertia I_j about the origin) has linear
+    momentum P_j = Z_j x (s_j - m_j p_j) and angular momentum about the origin
+    L_j = I_j Z_j + s_j x (p_j x Z_j); then H_ij = Z_i . L_j + (p_i x Z_i) . P_j (i <= j) and
+    h_j = e_z . P_j. Arrays are laid out with the configuration index last (contiguous
+    vectors of length N) so that every step is a few vector operations."""
+    Q = np.atleast_2d(np.asarray(Q, float))
+    model = am.model
+    N, n = Q.shape
+    Qt = np.ascontiguousarray(Q.T)
+    R = np.zeros((3, 3, N))
+    R[0, 0] = R[1, 1] = R[2, 2] = 1.0
+    p = np.zeros((3, N))
+    Rs, ps = [R], [p]
+    for j in range(n):
+        M = model.jointPlacements[N_BASE + 1 + j]
+        Rp = np.einsum("ikn,kj->ijn", R, M.rotation)
+        p = p + np.einsum("ikn,k->in", R, M.translation)
+        c, s = np.cos(Qt[j]), np.sin(Qt[j])
+        R = np.empty((3, 3, N))
+        R[:, 0] = c * Rp[:, 0] + s * Rp[:, 1]
+        R[:, 1] = c * Rp[:, 1] - s * Rp[:, 0]
+        R[:, 2] = Rp[:, 2]
+        Rs.append(R)
+        ps.append(p)
+    # composite (subtree) mass, first moment and inertia about the origin, tip to base
+    eye = np.eye(3)[:, :, None]
+    m_sub = np.empty(n + 1)
+    s_sub: list = [None] * (n + 1)
+    I_sub: list = [None] * (n + 1)
+    m_acc, s_acc, I_acc = 0.0, 0.0, 0.0
+    for k in range(n, -1, -1):
+        Y = model.inertias[N_BASE + k]  # the base body sits on the yaw joint, link k on joint k
+        c = ps[k] + np.einsum("ikn,k->in", Rs[k], Y.lever)
+        Ic = np.einsum("ibn,jbn->ijn", np.einsum("ian,ab->ibn", Rs[k], Y.inertia), Rs[k])
+        m_acc = m_acc + Y.mass
+        s_acc = s_acc + Y.mass * c
+        I_acc = I_acc + Ic + Y.mass * ((c * c).sum(0) * eye - c[:, None] * c[None])
+        m_sub[k], s_sub[k], I_sub[k] = m_acc, s_acc, I_acc
+    Z = np.stack([Rs[j][:, 2] for j in range(1, n + 1)])  # (n, 3, N)
+    P0 = np.stack(ps[1:])
+    S = np.stack(s_sub[1:])
+    vO = _cross3(P0, Z)                                     # joint twist: velocity at the origin
+    lin = _cross3(Z, S - m_sub[1:, None, None] * P0)        # P_j
+    ang = np.einsum("jabn,jbn->jan", np.stack(I_sub[1:]), Z) + _cross3(S, vO)  # L_j
+    H = np.einsum("ian,jan->nij", Z, ang) + np.einsum("ian,jan->nij", vO, lin)
+    H = np.triu(H) + np.swapaxes(np.triu(H, 1), 1, 2)  # rows i <= j hold the CRBA identity
+    return np.full(N, float(m_sub[0])), np.ascontiguousarray(lin[:, 2].T), H
+
+
+def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Cross products of (m, 3, N) vector stacks along axis 1."""
+    return np.stack([a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1], a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2],
+                     a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]], axis=1)
+
+
+def _effective_masses_crba(am: ArmModel, Q: np.ndarray, free: Iterable[int]) -> np.ndarray:
+    """:func:`effective_masses` with one pinocchio CRBA per configuration (any joint model)."""
     Q = np.atleast_2d(np.asarray(Q, float))
     idx = [am.joint_index(j) for j in sorted(free)]
     data = am.model.createData()
