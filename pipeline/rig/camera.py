@@ -8,8 +8,9 @@ from pathlib import Path
 import numpy as np
 
 from pipeline.common import MM, PROJECT_ROOT, TomlTable, read_toml
+from pipeline.errors import InputError
 
-__all__ = ["Camera", "DEFAULT_CAMERA", "load_camera", "write_camera"]
+__all__ = ["Camera", "DEFAULT_CAMERA", "load_camera", "require_pose", "write_camera"]
 
 DEFAULT_CAMERA = PROJECT_ROOT / "markers" / "camera.toml"
 
@@ -19,7 +20,8 @@ class Camera:
     """Pinhole camera with OpenCV distortion, posed over the table.
 
     ``K`` (3, 3) px; ``dist`` (5,) [k1, k2, p1, p2, k3]; ``size`` (width, height) px;
-    ``rvec``, ``tvec`` map world (m) to camera: X_cam = R(rvec) X_world + tvec.
+    ``rvec``, ``tvec`` map world (m) to camera: X_cam = R(rvec) X_world + tvec (both zero: the
+    pose is not located yet, :attr:`located`).
     """
 
     K: np.ndarray
@@ -37,14 +39,36 @@ class Camera:
         px, _ = cv2.projectPoints(pts, self.rvec, self.tvec, self.K, self.dist)
         return px.reshape(-1, 2)
 
+    @property
+    def located(self) -> bool:
+        """True if the file carries a pose (``pipeline camera locate`` was run)."""
+        return bool(np.any(self.tvec) or np.any(self.rvec))
+
+    @property
+    def centre(self) -> np.ndarray:
+        """The camera centre in the world (3,) m (meaningless unless :attr:`located`)."""
+        import cv2
+
+        R, _ = cv2.Rodrigues(np.asarray(self.rvec, float))
+        return -R.T @ np.asarray(self.tvec, float)
+
+
+def require_pose(camera: Camera, why: str = "the camera-model mapping") -> None:
+    """InputError (one line, naming the file and the fix) if ``camera`` has no located pose."""
+    if not camera.located:
+        raise InputError(camera.source or None, "pose",
+                         f"no camera pose, which {why} needs: run `pipeline camera locate VIDEO --layout FILE "
+                         f"--camera {camera.source or 'FILE'}` on footage showing the reference markers")
+
 
 def load_camera(path: str | Path = DEFAULT_CAMERA) -> Camera:
     """Read a camera file: ``[intrinsics]`` fx_px, fy_px, cx_px, cy_px, width_px, height_px;
     ``[distortion]`` k1, k2, p1, p2, k3 (OpenCV model, dimensionless); ``[pose]`` rvec_rad
-    (3, Rodrigues world->camera) and tvec_mm (3)."""
+    (3, Rodrigues world->camera) and tvec_mm (3); without ``[pose]`` (a camera calibrated but
+    not located) both are zero and :attr:`Camera.located` is False."""
     path = Path(path)
     top = TomlTable(path, "", read_toml(path))
-    top.check_keys({"intrinsics", "distortion", "pose"}, {"units", "note"})
+    top.check_keys({"intrinsics", "distortion"}, {"units", "note", "pose"})
     it = top.sub("intrinsics")
     it.check_keys({"fx_px", "fy_px", "cx_px", "cy_px", "width_px", "height_px"})
     K = np.array([[it.number("fx_px", positive=True), 0.0, it.number("cx_px")],
@@ -53,6 +77,8 @@ def load_camera(path: str | Path = DEFAULT_CAMERA) -> Camera:
     ds = top.sub("distortion")
     ds.check_keys({"k1", "k2", "p1", "p2", "k3"})
     dist = np.array([ds.number(k) for k in ("k1", "k2", "p1", "p2", "k3")])
+    if "pose" not in top.data:
+        return Camera(K, dist, size, np.zeros(3), np.zeros(3), str(path))
     po = top.sub("pose")
     po.check_keys({"rvec_rad", "tvec_mm"})
     return Camera(K, dist, size, po.vector("rvec_rad", 3), po.vector("tvec_mm", 3) * MM, str(path))

@@ -1,5 +1,6 @@
 """Marker corners through a clip: the tracking loop (decode in a background thread, search in
-predicted windows, template fit), and the corners' image -> marker-plane mapping.
+predicted windows, template fit), the corners' image -> table mapping (camera model or
+homography, :mod:`pipeline.track.plane`) and what it implies, and the group fits.
 
 Array form: ``corners`` (F, M, 4, 2) px for the layout's M marker ids in a fixed order, NaN
 where a marker was not found in a frame.
@@ -19,6 +20,9 @@ import numpy as np
 from pipeline.rig import Camera, Layout, square_corners
 from pipeline.track import detect as dt
 from pipeline.track import plane as pl
+
+__all__ = ["GroupPoses", "MAPPINGS", "MappingInfo", "MarkerTracks", "PlanePoints", "choose_mapping", "fit_groups",
+           "mapping_info", "to_plane", "track_markers"]
 
 
 @dataclass(frozen=True)
@@ -93,13 +97,14 @@ def _predict(last: np.ndarray | None, prev: np.ndarray | None) -> np.ndarray | N
 
 def track_markers(frames: Iterable[np.ndarray], layout: Layout, *, refine: str = "template",
                   progress: bool = True, total: int | None = None, desc: str = "tracking",
-                  camera: Camera | None = None) -> MarkerTracks:
+                  camera: Camera | None = None, mapping: str = "auto") -> MarkerTracks:
     """Corners of the layout's markers in every frame of ``frames`` (grey (H, W) uint8).
 
     ``refine``: "template" (the batched template fit, detect.fit_batch), or a detector
     refinement ("none", "subpix", "contour") alone. With ``camera``, each frame's corners are
-    also mapped to the marker plane as they come (:func:`to_plane` then uses that work: the
-    tracking loop does it while it waits for frames). Raises ValueError if there are no frames.
+    also mapped to the table as they come, through ``mapping`` (:func:`to_plane` then uses that
+    work: the tracking loop does it while it waits for frames). Raises ValueError if there are
+    no frames; InputError if the camera model is asked for and the camera has no pose.
     """
     from tqdm import tqdm
 
@@ -108,7 +113,7 @@ def track_markers(frames: Iterable[np.ndarray], layout: Layout, *, refine: str =
     finder = dt.Finder(det, layout.dictionary, frozenset(ids), templates=refine == "template")
     assert finder.order == ids
     none = np.full((len(ids), 4, 2), np.nan)
-    mapper = None if camera is None else _PlaneMap(ids, layout, camera)
+    mapper = None if camera is None else _PlaneMap(ids, layout, camera, choose_mapping(camera, mapping))
     rows, unknown, change, previous, last, prev, plane = [], set(), [], None, None, None, []
     bar = tqdm(total=total, desc=desc, unit="frame", disable=not progress, leave=False)
     threads = cv2.getNumThreads()
@@ -140,77 +145,245 @@ def track_markers(frames: Iterable[np.ndarray], layout: Layout, *, refine: str =
         raise ValueError("no frames")
     done = None
     if mapper is not None:
-        points, res, n_refs = zip(*plane)
-        done = (mapper.key, np.stack(points), np.array(res), np.array(n_refs))
+        done = (mapper.key, *_stack(plane, len(mapper.body_cols)))
     return MarkerTracks(ids, np.stack(rows), frozenset(unknown), np.array(change), done)
 
 
 # --------------------------------------------------------------------------------------------
-# image -> marker plane
+# image -> table
+
+
+#: The mappings (see pipeline.track.plane); "auto": the camera model when the camera file
+#: carries a pose, else the homography.
+MAPPINGS = ("auto", "camera model", "homography")
+
+
+def choose_mapping(camera: Camera, mapping: str = "auto") -> str:
+    """"camera model" or "homography" for ``mapping`` (one of MAPPINGS; "camera" means
+    "camera model"). InputError (one line) if the camera model is asked for and the camera
+    file has no pose; ValueError for an unknown name."""
+    from pipeline.rig.camera import require_pose
+
+    name = "camera model" if mapping == "camera" else mapping
+    if name not in MAPPINGS:
+        raise ValueError(f"mapping must be one of {', '.join(MAPPINGS)}, got {mapping!r}")
+    if name == "auto":
+        return "camera model" if camera.located else "homography"
+    if name == "camera model":
+        require_pose(camera)
+    return name
 
 
 @dataclass(frozen=True)
 class PlanePoints:
-    """Body-marker corners in the marker plane: ``ids`` (Mb,), ``points`` (F, Mb, 4, 2) m
-    (NaN where not seen or where the frame had too few reference markers), the homography's
-    rms residual per frame (F,) m and the reference markers used per frame (F,)."""
+    """Body-marker corners on the table: ``ids`` (Mb,), ``points`` (F, Mb, 4, 2) world (x, z) m
+    of each corner at its marker's height (camera model) or in the references' plane
+    (homography); NaN where not seen or where the frame had too few reference markers. Per
+    frame (F,): the mapping fit's rms residual (m on the table; the camera model's pixel
+    residual scaled by the references' depth), the reference markers used; ``params`` (F, 9):
+    the shake rotation (3 rad, then zeros) or the homography (row-major, undistorted px -> m);
+    ``kind``: "camera model" or "homography"."""
 
     ids: tuple[int, ...]
     points: np.ndarray
     residual: np.ndarray
     n_references: np.ndarray
+    kind: str = "homography"
+    params: np.ndarray | None = field(default=None, repr=False, compare=False)
+
+
+@dataclass(frozen=True)
+class _FrameMap:
+    """One frame's mapping: body corners (Mb, 4, 2) m, rms residual (m), references used, the
+    parameters (9,), and (with ``detail``) the standard uncertainty (m) of each seen body
+    corner's table position due to the fit (Mb * 4,) and the fit's rms in px."""
+
+    points: np.ndarray
+    residual: float
+    n_refs: int
+    params: np.ndarray
+    unc: np.ndarray | None = None
+    rms_px: float = math.nan
 
 
 class _PlaneMap:
     """:func:`to_plane`, one frame at a time."""
 
-    def __init__(self, ids: tuple[int, ...], layout: Layout, camera: Camera, min_references: int = 2):
-        refs = {r.id: (r.position, r.angle) for r in layout.references}
+    def __init__(self, ids: tuple[int, ...], layout: Layout, camera: Camera, kind: str,
+                 min_references: int | None = None):
+        from pipeline.rig.layout import check_heights
+
+        refs = {r.id: r for r in layout.references}
+        heights = layout.marker_heights()
         self.ref_cols = [i for i, m in enumerate(ids) if m in refs]
         self.ref_ids = [ids[c] for c in self.ref_cols]
         self.body_ids = tuple(m.id for m in layout.markers)
         self.body_cols = [ids.index(m) for m in self.body_ids]
-        self.ref_plane = {m: square_corners(p, a, layout.side) for m, (p, a) in refs.items()}
-        self.camera, self.min_references = camera, min_references
-        self.key = (ids, layout, camera, min_references)
+        self.ref_plane = {m: square_corners(r.position, r.angle, layout.side) for m, r in refs.items()}
+        self.ref_world = {m: np.column_stack([c[:, 0], np.full(4, heights[m]), c[:, 1]])
+                          for m, c in self.ref_plane.items()}
+        self.body_heights = np.repeat([heights[m] for m in self.body_ids], 4)
+        self.camera, self.kind = camera, kind
+        self.pose = pl.CameraPose.of(camera) if kind == "camera model" else None
+        if self.pose is not None:
+            check_heights(layout, float(self.pose.centre[1]), camera.source)
+            ref_depth = [float((self.pose.R @ w.mean(0) + self.pose.t)[2]) for w in self.ref_world.values()]
+            self.m_per_px = float(np.mean(ref_depth)) / self.pose.f if ref_depth else math.nan
+        # the camera model holds with one reference marker (8 equations, 3 unknowns)
+        self.min_references = min_references or (1 if kind == "camera model" else 2)
+        self.key = (ids, layout, camera, kind, self.min_references)
 
-    def frame(self, C: np.ndarray) -> tuple[np.ndarray, float, int]:
-        """Corners (M, 4, 2) px of one frame -> (body-marker plane corners (Mb, 4, 2) m, the
-        homography's rms residual m, the reference markers seen)."""
-        seen = np.all(np.isfinite(C[self.ref_cols]), axis=(1, 2))  # (R,)
-        n_refs = int(seen.sum())
+    def _refs(self, C: np.ndarray) -> tuple[list[int], int]:
+        seen = np.all(np.isfinite(C[self.ref_cols]), axis=(1, 2))
+        return [k for k in range(len(self.ref_cols)) if seen[k]], int(seen.sum())
+
+    def frame(self, C: np.ndarray, detail: bool = False) -> _FrameMap:
+        """Corners (M, 4, 2) px of one frame -> its :class:`_FrameMap`."""
+        use, n_refs = self._refs(C)
         out = np.full((len(self.body_cols), 4, 2), np.nan)
         if n_refs < self.min_references:
-            return out, math.nan, n_refs
-        und = pl.undistort(C.reshape(-1, 2), self.camera).reshape(C.shape)
-        und[~np.isfinite(C)] = np.nan
-        cols = [c for k, c in enumerate(self.ref_cols) if seen[k]]
-        img = np.concatenate([und[c] for c in cols])
-        world = np.concatenate([self.ref_plane[self.ref_ids[k]] for k in range(len(self.ref_cols)) if seen[k]])
-        H, res = pl.fit_homography(img, world)
-        pts = und[self.body_cols].reshape(-1, 2)
+            return _FrameMap(out, math.nan, n_refs, np.full(9, np.nan))
+        pts = C[self.body_cols].reshape(-1, 2)
         ok = np.all(np.isfinite(pts), axis=1)
-        mapped = np.full_like(pts, np.nan)
+        ref_px = np.concatenate([C[self.ref_cols[k]] for k in use])
+        if self.kind == "camera model":
+            return self._camera_frame(ref_px, use, pts, ok, out, n_refs, detail)
+        return self._homography_frame(ref_px, use, pts, ok, out, n_refs, detail)
+
+    def _camera_frame(self, ref_px, use, pts, ok, out, n_refs, detail) -> _FrameMap:
+        world = np.concatenate([self.ref_world[self.ref_ids[k]] for k in use])
+        omega, rms_px, cov = pl.fit_shake(self.pose, world, pl.normalised(ref_px, self.camera))
+        pose = pl.shaken(self.pose, omega)
+        mapped = np.full((len(pts), 2), np.nan)
+        unc = None
         if ok.any():
-            mapped[ok] = pl.apply(H, pts[ok])
-        return mapped.reshape(len(self.body_cols), 4, 2), res, n_refs
+            norm = pl.normalised(pts[ok], self.camera)
+            mapped[ok] = pl.table_points(pose, norm, self.body_heights[ok])
+            if detail:
+                J = pl.table_points_jacobian(pose, norm, self.body_heights[ok])
+                unc = np.sqrt(np.einsum("nik,kl,nil->n", J, cov, J))
+        params = np.concatenate([omega, np.zeros(6)])
+        return _FrameMap(mapped.reshape(out.shape), rms_px * self.m_per_px, n_refs, params, unc, rms_px)
+
+    def _homography_frame(self, ref_px, use, pts, ok, out, n_refs, detail) -> _FrameMap:
+        img = pl.undistort(ref_px, self.camera)
+        world = np.concatenate([self.ref_plane[self.ref_ids[k]] for k in use])
+        H, res = pl.fit_homography(img, world)
+        mapped = np.full((len(pts), 2), np.nan)
+        unc = None
+        if ok.any() and np.all(np.isfinite(H)):
+            und = pl.undistort(pts[ok], self.camera)
+            mapped[ok] = pl.apply(H, und)
+            if detail:
+                Jr = pl.homography_jacobian(H, img).reshape(-1, 8)
+                cov = res**2 * np.linalg.pinv(Jr.T @ Jr)
+                J = pl.homography_jacobian(H, und)
+                unc = np.sqrt(np.einsum("nik,kl,nil->n", J, cov, J))
+        scale = float(np.sqrt(abs(np.linalg.det(H[:2, :2])))) if np.all(np.isfinite(H)) else math.nan
+        return _FrameMap(mapped.reshape(out.shape), res, n_refs, H.ravel(), unc,
+                         res / scale if scale > 0 else math.nan)
 
 
-def to_plane(tracks: MarkerTracks, layout: Layout, camera: Camera, min_references: int = 2) -> PlanePoints:
-    """Map body-marker corners to the marker plane through each frame's homography from its
-    reference markers. Raises ValueError if no frame shows ``min_references`` references."""
-    mapper = _PlaneMap(tracks.ids, layout, camera, min_references)
+def to_plane(tracks: MarkerTracks, layout: Layout, camera: Camera, min_references: int | None = None,
+             mapping: str = "auto") -> PlanePoints:
+    """Map body-marker corners to the table, every frame (see :mod:`pipeline.track.plane`):
+    ``mapping`` one of MAPPINGS. Raises ValueError if no frame shows ``min_references``
+    references (default: 1 for the camera model, 2 for the homography)."""
+    kind = choose_mapping(camera, mapping)
+    mapper = _PlaneMap(tracks.ids, layout, camera, kind, min_references)
     done = tracks.plane
-    if done is not None and len(done[0]) == 4 and all(a is b for a, b in zip(done[0], mapper.key)):
-        out, res, n_refs = done[1:]
+    if done is not None and len(done[0]) == len(mapper.key) and all(a is b or (type(a) in (str, int) and a == b)
+                                                                     for a, b in zip(done[0], mapper.key)):
+        out, res, n_refs, params = done[1:]
     else:
-        per_frame = [mapper.frame(c) for c in tracks.corners]
-        out = np.stack([p[0] for p in per_frame]) if per_frame else np.full((0, len(mapper.body_cols), 4, 2), np.nan)
-        res = np.array([p[1] for p in per_frame], float)
-        n_refs = np.array([p[2] for p in per_frame], int)
-    if not np.any(n_refs >= min_references):
-        raise ValueError(f"no frame shows {min_references} of the reference markers")
-    return PlanePoints(mapper.body_ids, out, res, n_refs)
+        out, res, n_refs, params = _stack([mapper.frame(c) for c in tracks.corners], len(mapper.body_cols))
+    if not np.any(n_refs >= mapper.min_references):
+        raise ValueError(f"no frame shows {mapper.min_references} of the reference markers")
+    return PlanePoints(mapper.body_ids, out, res, n_refs, kind, params)
+
+
+def _stack(per_frame: list[_FrameMap], n_body: int):
+    if not per_frame:
+        return np.full((0, n_body, 4, 2), np.nan), np.zeros(0), np.zeros(0, int), np.zeros((0, 9))
+    return (np.stack([p.points for p in per_frame]), np.array([p.residual for p in per_frame], float),
+            np.array([p.n_refs for p in per_frame], int), np.stack([p.params for p in per_frame]))
+
+
+@dataclass(frozen=True)
+class MappingInfo:
+    """Which mapping the track stage used and what it implies where the arm is.
+
+    ``kind``: "camera model" or "homography"; ``references``: median reference markers used
+    per frame; ``reference_rms_px``: median rms of the reference corners about the fitted
+    mapping (px; well above the corner noise, ~0.05 px, says the camera file or the layout is
+    off); ``position_unc`` (m): standard uncertainty of a body-marker corner's table position
+    from the per-frame mapping fit alone, worst corner seen, median over frames (the
+    homography's grows where the arm leaves the references' hull; calibration error of the
+    camera file is not in it); ``one_plane_error``: the homography's relative scale error from
+    marker heights unlike the references' (worst marker; None if the camera has no pose to
+    say, 0 on the camera model, which projects every marker at its height)."""
+
+    kind: str
+    references: float
+    reference_rms_px: float
+    position_unc: float
+    one_plane_error: float | None
+
+    def message(self) -> str:
+        """One line for the report."""
+        text = (f"image -> table through the {self.kind} ({self.references:g} reference markers per frame, "
+                f"rms {self.reference_rms_px:.3f} px): +/-{self.position_unc * 1e3:.2f} mm at the arm's markers "
+                f"from the per-frame fit")
+        if self.kind == "homography":
+            text += ("; marker heights ignored (one plane)" if self.one_plane_error is None else
+                     f"; one-plane scale error up to {100 * self.one_plane_error:.2f} % from marker heights")
+        return text
+
+    def finding(self):
+        """The same as a :class:`pipeline.common.Finding` (code ``mapping``; "warning" for a
+        homography whose one-plane scale error exceeds 0.1 %, else "info"), value in mm."""
+        from pipeline.common import Finding
+
+        bad = self.kind == "homography" and (self.one_plane_error or 0.0) > 1e-3
+        return Finding("mapping", self.message(), "warning" if bad else "info", None,
+                       float(self.position_unc * 1e3), "mm")
+
+    def to_json(self) -> dict:
+        return {"kind": self.kind, "references": self.references, "reference_rms_px": self.reference_rms_px,
+                "position_unc_mm": self.position_unc * 1e3, "one_plane_error": self.one_plane_error}
+
+
+def mapping_info(tracks: MarkerTracks, pp: PlanePoints, layout: Layout, camera: Camera,
+                 samples: int = 25) -> MappingInfo:
+    """:class:`MappingInfo` for ``pp`` (the mapping :func:`to_plane` made of ``tracks``), from
+    up to ``samples`` frames spread over the clip that show the arm."""
+    mapper = _PlaneMap(tracks.ids, layout, camera, pp.kind)
+    usable = np.flatnonzero((pp.n_references >= mapper.min_references)
+                            & np.any(np.isfinite(pp.points[..., 0]), axis=(1, 2)))
+    pick = usable[np.unique(np.linspace(0, len(usable) - 1, min(samples, len(usable))).round().astype(int))] \
+        if len(usable) else usable
+    worst, rms = [], []
+    for f in pick:
+        fm = mapper.frame(tracks.corners[f], detail=True)
+        if fm.unc is not None and len(fm.unc):
+            worst.append(float(np.max(fm.unc)))
+            rms.append(fm.rms_px)
+    return MappingInfo(pp.kind, float(np.median(pp.n_references)) if len(pp.n_references) else 0.0,
+                       float(np.median(rms)) if rms else math.nan, float(np.median(worst)) if worst else math.nan,
+                       _one_plane_error(layout, camera, pp.kind))
+
+
+def _one_plane_error(layout: Layout, camera: Camera, kind: str) -> float | None:
+    """Worst relative scale error (dimensionless) of taking body markers to lie in the
+    references' plane, seen from the camera centre's height."""
+    if kind == "camera model":
+        return 0.0
+    if not camera.located:
+        return None
+    heights = layout.marker_heights()
+    ref = float(np.mean([heights[r.id] for r in layout.references]))
+    top = float(camera.centre[1])
+    return max((abs(heights[m.id] - ref) / (top - heights[m.id]) for m in layout.markers), default=0.0)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,176 @@
+"""The image -> table mappings (camera model with shake, homography), markers at their own
+heights, what the mapping implies, and the bad-input lines (issue 14). Synthetic corners from
+the camera file's projection: no rendering, fast."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from pipeline.errors import InputError
+from pipeline.rig import Camera, load_camera, load_layout, square_corners
+from pipeline.track import markers as mk
+from pipeline.track import plane as pl
+
+TILT = math.radians(2.2)
+
+
+def tilted_camera(dist=(-0.035, 0.008, 0.0, 0.0, 0.0)) -> Camera:
+    """The rig camera 7 m above the table, tilted 2.2 deg, with barrel distortion."""
+    R0 = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])  # looking down, image y along +z
+    R = cv2.Rodrigues(np.array([TILT, 0.0, 0.0]))[0] @ R0
+    centre = np.array([0.0, 7.25, 1.6])
+    K = np.array([[1020.0, 0, 641.3], [0, 1020.0, 509.2], [0, 0, 1]])
+    return Camera(K, np.array(dist, float), (1280, 1024), cv2.Rodrigues(R)[0].ravel(), -R @ centre, "cam.toml")
+
+
+def write_layout(path, heights: str = "", refs=((-300, -705), (300, -705), (-3900, -1050), (3650, 1500))) -> None:
+    text = ['dictionary = "DICT_4X4_50"', "marker_side_mm = 190.0", "plane_height_mm = 250.0", heights]
+    for i, (x, z) in enumerate(refs):
+        text += ["[[reference]]", f"id = {i}", f"world_mm = [{x}, {z}]"]
+    for i, (body, u, w) in enumerate([("base", -250, -360), ("base", 250, -30), ("link2", 420, 0),
+                                      ("link2", 1320, 0), ("link4", 500, 0), ("link4", 1700, 0)]):
+        text += ["[[marker]]", f"id = {10 + i}", f'body = "{body}"', f"position_mm = [{u}, {w}]"]
+    path.write_text("\n".join(text) + "\n")
+
+
+HEIGHTS = "[height_mm]\nbase = 400.0\nlink2 = 300.0\nlink4 = 330.0\nreferences = 250.0\n"
+POSES = {"base": (0.0, 0.3, 0.1), "link2": (0.2, 0.4, -0.6), "link4": (1.6, 2.6, 0.9)}
+
+
+def scene_corners(layout, camera: Camera, shake=np.zeros(3)):
+    """Image corners (M, 4, 2) px in the layout's sorted id order, the camera turned by
+    ``shake`` (rad, camera frame), and the true world (x, z) corners of the body markers."""
+    from pipeline.rig import planar_to_world
+
+    S = cv2.Rodrigues(shake.reshape(3, 1))[0]
+    R = S @ cv2.Rodrigues(camera.rvec)[0]
+    cam = Camera(camera.K, camera.dist, camera.size, cv2.Rodrigues(R)[0].ravel(), S @ camera.tvec)
+    heights = layout.marker_heights()
+    ids = tuple(sorted(layout.ids()))
+    out, truth = np.full((len(ids), 4, 2), np.nan), {}
+    for r in layout.references:
+        xz = square_corners(r.position, r.angle, layout.side)
+        out[ids.index(r.id)] = cam.project(np.column_stack([xz[:, 0], np.full(4, heights[r.id]), xz[:, 1]]))
+    for m in layout.markers:
+        xz = planar_to_world(np.array(POSES[m.body]), square_corners(m.position, m.angle, layout.side))
+        truth[m.id] = xz
+        out[ids.index(m.id)] = cam.project(np.column_stack([xz[:, 0], np.full(4, heights[m.id]), xz[:, 1]]))
+    return ids, out, truth
+
+
+def tracks_of(ids, corners):
+    return mk.MarkerTracks(ids, corners[None], frozenset(), np.array([math.nan]))
+
+
+def errors(pp, truth):
+    return np.array([np.max(np.hypot(*(pp.points[0, k] - truth[m]).T)) for k, m in enumerate(pp.ids)])
+
+
+def test_camera_model_holds_beyond_the_references_with_heights_and_shake(tmp_path):
+    write_layout(tmp_path / "layout.toml", HEIGHTS)
+    layout, camera = load_layout(tmp_path / "layout.toml"), tilted_camera()
+    shake = np.array([4e-4, -9e-4, 2e-4])  # about 1 px at the image centre
+    ids, corners, truth = scene_corners(layout, camera, shake)
+    pp = mk.to_plane(tracks_of(ids, corners), layout, camera, mapping="camera model")
+    assert pp.kind == "camera model"
+    assert np.max(errors(pp, truth)) < 1e-6
+    assert np.allclose(pp.params[0, :3], shake, atol=1e-9)
+    # the one-plane homography extrapolates and ignores the heights: millimetres off
+    hp = mk.to_plane(tracks_of(ids, corners), layout, camera, mapping="homography")
+    assert np.max(errors(hp, truth)) > 5e-3
+
+
+def test_camera_model_with_one_reference_and_the_implied_accuracy(tmp_path):
+    write_layout(tmp_path / "layout.toml", HEIGHTS)
+    layout, camera = load_layout(tmp_path / "layout.toml"), tilted_camera()
+    ids, corners, truth = scene_corners(layout, camera)
+    rng = np.random.default_rng(1)
+    noisy = corners + rng.normal(0, 0.05, corners.shape)
+    one = noisy.copy()
+    one[[1, 2, 3]] = np.nan  # only reference 0 seen
+    tr = tracks_of(ids, one)
+    pp = mk.to_plane(tr, layout, camera)  # auto: the camera is located
+    assert pp.kind == "camera model" and pp.n_references[0] == 1
+    assert np.max(errors(pp, truth)) < 5e-3
+    info = mk.mapping_info(tr, pp, layout, camera)
+    assert info.kind == "camera model" and info.one_plane_error == 0.0
+    assert 0 < info.reference_rms_px < 0.1 and 0 < info.position_unc < 5e-3
+    f = info.finding()
+    assert f.code == "mapping" and f.unit == "mm" and "camera model" in f.message
+    hinfo = mk.mapping_info(tracks_of(ids, noisy), mk.to_plane(tracks_of(ids, noisy), layout, camera,
+                                                               mapping="homography"), layout, camera)
+    # 400 mm base against 250 mm references from 7 m: ~2 % one-plane scale error
+    assert hinfo.kind == "homography" and 0.015 < hinfo.one_plane_error < 0.03
+    assert hinfo.finding().severity == "warning"
+
+
+def test_one_plane_layout_keeps_the_homography_exact_on_an_undistorted_untilted_view(tmp_path):
+    write_layout(tmp_path / "layout.toml")
+    layout = load_layout(tmp_path / "layout.toml")
+    assert layout.one_plane() and layout.height_of(layout.markers[0]) == pytest.approx(0.25)
+    camera = tilted_camera(dist=(0, 0, 0, 0, 0))
+    ids, corners, truth = scene_corners(layout, camera)
+    for kind in ("homography", "camera model"):
+        assert np.max(errors(mk.to_plane(tracks_of(ids, corners), layout, camera, mapping=kind), truth)) < 1e-6
+
+
+def test_table_points_inverts_the_projection():
+    camera = tilted_camera()
+    pose = pl.CameraPose.of(camera)
+    world = np.array([[0.5, 0.3, 1.0], [-2.0, 0.45, 3.5], [3.0, 0.1, -1.0]])
+    norm = pl.normalised(camera.project(world), camera)
+    assert np.allclose(pl.table_points(pose, norm, world[:, 1]), world[:, [0, 2]], atol=1e-9)
+
+
+def test_heights_per_marker_body_and_references(tmp_path):
+    write_layout(tmp_path / "layout.toml", HEIGHTS)
+    text = (tmp_path / "layout.toml").read_text().replace('position_mm = [1700, 0]',
+                                                          'position_mm = [1700, 0]\nheight_mm = 345.0')
+    (tmp_path / "layout.toml").write_text(text)
+    h = load_layout(tmp_path / "layout.toml").marker_heights()
+    assert h[10] == pytest.approx(0.4) and h[12] == pytest.approx(0.3) and h[14] == pytest.approx(0.33)
+    assert h[15] == pytest.approx(0.345) and h[0] == pytest.approx(0.25)
+
+
+def test_the_committed_layout_keeps_one_plane():
+    layout = load_layout()
+    assert layout.one_plane() and np.allclose(list(layout.marker_heights().values()), 0.25)
+
+
+def test_marker_above_the_camera_is_one_line(tmp_path):
+    write_layout(tmp_path / "layout.toml", "[height_mm]\nlink4 = 9000.0\n")
+    layout = load_layout(tmp_path / "layout.toml")
+    ids, corners, _ = scene_corners(load_layout(tmp_path / "layout.toml"), tilted_camera(dist=(0, 0, 0, 0, 0)))
+    with pytest.raises(InputError) as e:
+        mk.to_plane(tracks_of(ids, corners), layout, tilted_camera(), mapping="camera model")
+    msg = str(e.value)
+    assert "\n" not in msg and "layout.toml" in msg and "marker id 14 height_mm" in msg and "below the camera" in msg
+
+
+def test_collinear_references_are_one_line(tmp_path):
+    write_layout(tmp_path / "layout.toml", refs=((-3000, -700), (0, -700), (3000, -700)))
+    with pytest.raises(InputError) as e:
+        load_layout(tmp_path / "layout.toml")
+    msg = str(e.value)
+    assert "\n" not in msg and "layout.toml" in msg and "one line" in msg and "move" in msg
+
+
+def test_camera_without_pose_is_one_line_when_the_camera_model_is_asked(tmp_path):
+    from pipeline.rig import write_camera
+
+    cam = tilted_camera()
+    path = tmp_path / "camera.toml"
+    write_camera(Camera(cam.K, cam.dist, cam.size, np.zeros(3), np.zeros(3)), path)
+    text = path.read_text()
+    path.write_text(text[:text.index("[pose]")])  # a calibrated camera, never located
+    loaded = load_camera(path)
+    assert not loaded.located
+    assert mk.choose_mapping(loaded) == "homography"
+    with pytest.raises(InputError) as e:
+        mk.choose_mapping(loaded, "camera model")
+    msg = str(e.value)
+    assert "\n" not in msg and "camera.toml" in msg and "pipeline camera locate" in msg
