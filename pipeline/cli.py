@@ -14,23 +14,66 @@ from pathlib import Path
 from pipeline.errors import PipelineError
 
 
+#: Exit codes (README): 0 done; 1 done, but a test failed or a check found problems; 2 bad
+#: input or a caller's mistake (one line on stderr); 130 interrupted (Ctrl-C); 143 terminated.
+EXIT_OK, EXIT_FAILED, EXIT_INPUT, EXIT_INTERRUPTED, EXIT_TERMINATED = 0, 1, 2, 130, 143
+
+
+class _Terminated(BaseException):
+    """SIGTERM (kill, timeout, CI), unwound like Ctrl-C so temporary folders are removed."""
+
+
+def _on_sigterm(signum, frame):
+    raise _Terminated()
+
+
+def _quiet_libraries() -> None:
+    """Keep other programs' messages off the user's terminal: FFmpeg and OpenCV log only
+    errors they cannot recover from... not even those (our own line says what failed), and a
+    Python warning prints as one of our lines, not in Python's raw format."""
+    import os
+    import warnings
+
+    os.environ.setdefault("OPENCV_FFMPEG_LOGLEVEL", "-8")
+    os.environ.setdefault("OPENCV_LOG_LEVEL", "OFF")
+    os.environ.setdefault("OPENCV_VIDEOIO_DEBUG", "0")
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        print(f"pipeline: warning: {message}", file=sys.stderr)
+
+    warnings.showwarning = show
+
+
 def main(argv: list[str] | None = None) -> int:
+    import signal
+
     parser = _parser()
     args = parser.parse_args(argv)
     if not hasattr(args, "func"):
         parser.print_help()
-        return 2
+        return EXIT_INPUT
+    _quiet_libraries()
+    previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
-        return args.func(args) or 0
+        return args.func(args) or EXIT_OK
     except PipelineError as exc:
         print(f"pipeline {args.command}: error: {exc}", file=sys.stderr)
         return exc.exit_code
     except KeyboardInterrupt:
-        print(f"pipeline {args.command}: interrupted", file=sys.stderr)
-        return 130
+        print(f"pipeline {args.command}: interrupted; nothing half-written was left", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except _Terminated:
+        print(f"pipeline {args.command}: terminated; nothing half-written was left", file=sys.stderr)
+        return EXIT_TERMINATED
     except BrokenPipeError:  # output piped into a pager or head that closed early
         sys.stderr.close()
-        return 0
+        return EXIT_OK
+    except OSError as exc:  # the operating system refused: name the path and the cause
+        where = exc.filename or "a file"
+        print(f"pipeline {args.command}: error: {where}: {exc.strerror or exc}", file=sys.stderr)
+        return EXIT_INPUT
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -50,7 +93,9 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--sidecar", type=Path, default=None, metavar="FILE", help="default: VIDEO's .toml beside it")
     t.add_argument("--fps", type=float, default=None, metavar="F", help="capture rate (1/s) if there is no sidecar")
     t.add_argument("--out", type=Path, default=None, metavar="DIR",
-                   help="output folder (default: reports/<video stem>.track)")
+                   help="output folder (default: reports/<video stem>.track in the working directory)")
+    t.add_argument("--force", action="store_true", help="replace an existing track record")
+    t.add_argument("--model", type=Path, default=None, metavar="FILE", help="model file instead of the sidecar's")
     t.set_defaults(func=_cmd_track)
 
     ru = sub.add_parser("run", help="the main job: footage -> test report (track, model, compare)")
@@ -59,6 +104,8 @@ def _parser() -> argparse.ArgumentParser:
     ru.add_argument("--force", action="store_true", help="replace existing report folders")
     ru.add_argument("--fps", type=float, default=None, metavar="F", help="capture rate (1/s) for videos without a sidecar")
     ru.add_argument("--model", type=Path, default=None, metavar="FILE", help="model file instead of the sidecar's")
+    ru.add_argument("--skip-existing", action="store_true",
+                    help="leave tests that already have a report as they are (resume a campaign)")
     ru.set_defaults(func=_cmd_run)
 
     ca = sub.add_parser("calibrate", help="least-squares joint damping B over a campaign")
@@ -132,16 +179,12 @@ def _model_args(p: argparse.ArgumentParser) -> None:
 
 def resolve_attitude(arm, name: str | None, joints: str | None):
     """The Attitude a command line names (``--attitude`` or ``--joints``)."""
-    from pipeline.errors import InputError
-    from pipeline.model.data import DEFAULT_ATTITUDES, attitude_from_joints_deg, load_attitudes
+    from pipeline.model.data import attitude_from_joints_deg
+    from pipeline.model.data import resolve_attitude as resolve
 
     if joints is not None:
         return attitude_from_joints_deg(joints, arm)
-    attitudes = load_attitudes(DEFAULT_ATTITUDES, arm)
-    if name not in attitudes:
-        raise InputError(DEFAULT_ATTITUDES, "--attitude",
-                         f"unknown attitude {name!r}; expected one of {', '.join(attitudes)}")
-    return attitudes[name]
+    return resolve(name, None, arm, "--attitude")
 
 
 def _cmd_model(args) -> int:
@@ -167,28 +210,30 @@ def _cmd_model(args) -> int:
 
 
 def _cmd_track(args) -> int:
-    from pipeline import track
-    from pipeline.common import PROJECT_ROOT
     from pipeline.common.console import fmt, table
+    from pipeline.workflow import run
 
-    out = args.out or PROJECT_ROOT / "reports" / f"{args.video.stem}.track"
-    m = track.track(args.video, sidecar=args.sidecar, fps=args.fps, out_dir=out).measured
+    folder, result = run.track_record(args.video, out=args.out, sidecar=args.sidecar, fps=args.fps,
+                                      model=args.model, force=args.force)
+    m = result.measured
     rows = [["ejection time (s)", fmt(m["ejection_time_s"], 5), fmt(m["ejection_time_s_unc"], 5)],
             ["ejection velocity (mm/s)", fmt(m["ejection_velocity_mm_s"], 1), fmt(m["ejection_velocity_mm_s_unc"], 1)]]
     for j, v in m["joint_change_at_separation_deg"].items():
         rows.append([f"joint {j} change at separation (deg)", fmt(v, 3),
                      fmt(m["joint_change_at_separation_deg_unc"][j], 3)])
     rows.append(["angular velocity (deg/s)", fmt(m["angular_velocity_deg_s"], 2), fmt(m["angular_velocity_deg_s_unc"], 2)])
-    print(table(["measured", "value", "std. uncertainty"], rows, title=f"tracked {args.video} -> {out}"))
+    print(table(["measured", "value", "std. uncertainty"], rows, title=f"tracked {args.video} -> {folder}"))
+    for f in result.findings:
+        print(f"[{f.severity}] {f.message}")
     return 0
 
 
 def _cmd_run(args) -> int:
     from pipeline.workflow import run
 
-    run.run(args.videos, out=args.out, force=args.force, fps=args.fps, model=args.model,
-            argv=["pipeline", *sys.argv[1:]])
-    return 0
+    outcome = run.run(args.videos, out=args.out, force=args.force, fps=args.fps, model=args.model,
+                      argv=["pipeline", *sys.argv[1:]], skip_existing=args.skip_existing)
+    return EXIT_OK if outcome.ok else EXIT_FAILED
 
 
 def _cmd_calibrate(args) -> int:
@@ -241,7 +286,7 @@ def _cmd_layout_check(args) -> int:
 
     check = check_layout(args.video, args.layout, args.camera, args.out)
     print("\n".join(check.lines()))
-    return 0 if check.ok else 1
+    return EXIT_OK if check.ok else EXIT_FAILED
 
 
 def _cmd_bench(args) -> int:

@@ -15,12 +15,10 @@ the combined uncertainty if |test - theory| <= k sqrt(u_test^2 + u_theory^2), k 
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
-from pipeline.errors import InputError
 
 
 COVERAGE_K = 2.0
@@ -44,17 +42,6 @@ MASS_SETS = (
 # inputs
 
 
-def load_json(path: Path) -> dict:
-    import json
-
-    try:
-        return json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        raise InputError(path, "", "file not found") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise InputError(path, "", f"not valid JSON ({exc})") from None
-
-
 def unc(measured: dict, key: str, joint: int | None = None) -> float:
     """Standard uncertainty of ``measured[key]`` (edge units): ``key + '_unc'``; NaN if absent."""
     u = measured.get(key + "_unc")
@@ -63,32 +50,10 @@ def unc(measured: dict, key: str, joint: int | None = None) -> float:
     return float(u) if isinstance(u, (int, float)) and not isinstance(u, bool) else math.nan
 
 
-def check_measured(measured: dict, path) -> dict:
-    """Raise InputError unless ``measured`` has what Table IV needs (edge units)."""
-    for key in ("ejection_time_s", "ejection_velocity_mm_s", "joint_change_at_separation_deg"):
-        if key not in measured:
-            raise InputError(path, key, "missing key")
-    if not isinstance(measured["joint_change_at_separation_deg"], dict):
-        raise InputError(path, "joint_change_at_separation_deg", "expected a table joint -> deg")
-    return measured
-
-
 def measured_attitude_deg(measured: dict) -> dict[int, float]:
-    """The attitude tracking measured from the first frames: joint -> q (deg). Accepts a list of
-    all joints or a table {joint: deg} under the first key present."""
-    for key in ("attitude_from_frames_deg", "initial_joints_measured_deg", "initial_joints_deg",
-                "attitude_joints_deg", "joints_deg", "initial_attitude_deg"):
-        value = measured.get(key)
-        if isinstance(value, dict) and "joints_deg" in value:
-            value = value["joints_deg"]
-        if isinstance(value, list):
-            return {i + 1: float(v) for i, v in enumerate(value) if v is not None}
-        if isinstance(value, dict):
-            return {int(j): float(v) for j, v in value.items() if v is not None}
-    value = measured.get("initial_attitude")
-    if isinstance(value, dict):
-        return measured_attitude_deg({"joints_deg": value.get("joints_deg", value)})
-    return {}
+    """The attitude the tracker measured from the frames at rest: joint -> q (deg), from
+    measured.json's ``attitude_from_frames_deg`` (all joints, in order)."""
+    return {i + 1: float(v) for i, v in enumerate(measured.get("attitude_from_frames_deg") or []) if v is not None}
 
 
 def paper_table_iv() -> dict:

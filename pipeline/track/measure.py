@@ -179,6 +179,7 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     signals = {"travel": travel, "velocity": velocity}
     for i, k in enumerate(groups.joints):
         signals[f"joint{k}"] = q_att[k - 1] + changes[:, i]
+        signals[f"joint{k}_change"] = changes[:, i]  # from the rest value the tracker measured
         signals[f"joint{k}_rate"] = rates[:, i]
     extra = dict(angular_velocity_momentum=(w_momentum, w_momentum_unc),
                  angular_velocity_slope=(w_slope, w_slope_unc), locked_inertia=inertia,

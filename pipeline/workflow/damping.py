@@ -25,7 +25,6 @@ from __future__ import annotations
 import json
 import math
 import re
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,7 +33,11 @@ import numpy as np
 import pandas as pd
 
 from pipeline import report as rp
+from pipeline.rig import sidecar_path
 from pipeline.workflow import run as rn
+from pipeline.workflow.atomic import atomic_folder
+from pipeline.workflow.job import SIDECAR_HELP, Test
+from pipeline.workflow.provenance import sha256
 from pipeline.errors import InputError, PipelineError
 from pipeline.model import dynamics
 from pipeline.model import simulate as sim
@@ -233,69 +236,78 @@ def write_calibrated_model(source: Path, B: float, dest: Path) -> Path:
     return dest
 
 
-def _reusable_track(job: rn.Job) -> Path | None:
-    """An existing report folder of this very video (same hash) whose track outputs can be reused."""
-    prov = job.target / "provenance.json"
-    if not prov.exists() or not (job.target / "signals.csv").exists():
+def _reusable_track(test: Test):
+    """The track record of an existing report of this very footage (same hash), reopened, or None."""
+    from pipeline.track.record import read_record
+
+    prov = test.target / "provenance.json"
+    if not prov.exists() or not (test.target / "signals.csv").exists():
         return None
     try:
         recorded = json.loads(prov.read_text())["inputs"]["video"]["sha256"]
     except (KeyError, ValueError, TypeError):
         return None
-    return job.target if recorded == rn.sha256(job.video) else None
+    if recorded != sha256(test.video):
+        return None
+    try:
+        return read_record(test.target)
+    except InputError:
+        return None
 
 
 def calibrate(videos, *, B0: float = 4.8, dB: float = 0.2, steps: int = 20, out=None, fps=None,
               model=None, window: float | None = None, progress: bool = True, regenerate: bool = True,
               reuse: bool = True, tracked: dict | None = None, argv=None, truth: float | None = None
               ) -> CalibrationResult:
-    """Track every video (or reuse an earlier report's track outputs of the same footage),
+    """Track every video (or reuse an earlier report's track record of the same footage),
     estimate B both ways, write the calibration folder and regenerate the reports with B."""
     from tqdm import tqdm
 
     grid(B0, dB, steps)  # check the grid before any work
-    jobs = rn.prepare(videos, out=out, fps=fps, model=model, check_target=False)
-    models = {str(j.model) for j in jobs}
+    tests, failures, _ = rn.prepare(videos, out=out, fps=fps, model=model, check_target=False)
+    if failures:
+        raise PipelineError(f"{failures[0].reason}")
+    models = {str(t.model_path) for t in tests}
     if len(models) > 1:
-        raise InputError(jobs[0].video, "model", f"the tests name different model files ({', '.join(sorted(models))}); "
+        raise InputError(tests[0].video, "model", f"the tests name different model files ({', '.join(sorted(models))}); "
                          "calibrate one model at a time (--model)")
-    model_path = jobs[0].model
-    arm = load_manipulator(model_path)
+    model_path = tests[0].model_path
+    arm = tests[0].arm
     out_root = Path(out) if out is not None else rn.DEFAULT_OUT
-    with tempfile.TemporaryDirectory(prefix="pipeline-calibrate-") as scratch:
-        folders, tests = dict(tracked or {}), []
-        for job in tqdm(jobs, desc="calibrate: tests", disable=not progress or len(jobs) < 2):
-            key = str(job.video)
-            if key not in folders and reuse and (found := _reusable_track(job)) is not None:
-                folders[key] = found
-            tr = (rn.load_tracked(Path(folders[key]), job) if key in folders
-                  else rn.run_track(job, Path(scratch) / job.stem, progress))
-            folders[key] = tr.folder
-            att = job.attitude
-            if att is None:
-                raise InputError(job.video, "", "calibrate needs the test's attitude: "
-                                 + rn.SIDECAR_HELP.format(toml=rn.sidecar_path(job.video).name).replace("\n", "; "))
-            tests.append(cal_test(job.stem, rn._attitude_label(job), att.q, tr.measured, tr.signals, arm.plane_joints))
-        est, curves, notes = calibrate_core(arm, tests, B0=B0, dB=dB, steps=steps, window=window, progress=progress)
-        name = time.strftime("calibration-%Y%m%d-%H%M%S")
-        target = out_root / name
-        reports: list[str] = []
-        with rn.atomic_folder(target, False) as folder:
-            calibrated = write_calibrated_model(model_path, est["B"], folder / "manipulator.calibrated.toml")
-            curves.to_csv(folder / "objective.csv", index=False)
-            result = CalibrationResult(B=est["B"], B_paper_objective=est["B_paper_objective"],
-                                       B_grid_joints=est["B_grid_joints"], B_grid_paper=est["B_grid_paper"],
-                                       B0=B0, dB=dB, curves=curves, tests=tuple(t.name for t in tests),
-                                       input_model=str(model_path), notes=tuple(notes))
-            if regenerate:
-                written = rn.run([j.video for j in jobs], out=folder / "reports", fps=fps, model=calibrated,
-                                 progress=progress, argv=argv, tracked={k: str(v) for k, v in folders.items()},
-                                 campaign_name="campaign", print_summary=False)
-                reports = [str(target / p.relative_to(folder)) for p in written]
-            result = CalibrationResult(**{**result.__dict__, "calibrated_model": str(target / calibrated.name),
-                                          "folder": str(target), "reports": tuple(reports)})
-            _write_page(folder, result, truth)
-            (folder / "calibration.json").write_text(json.dumps(result.to_json(), indent=2))
+    results, cal = dict(tracked or {}), []
+    for test in tqdm(tests, desc="calibrate: tests", disable=not progress or len(tests) < 2):
+        key = str(test.video)
+        if key not in results and reuse and (found := _reusable_track(test)) is not None:
+            results[key] = found
+        if key not in results:
+            results[key] = rn.run_track(test, progress)
+        tr = results[key]
+        if test.attitude is None:
+            raise InputError(test.video, "", "calibrate needs the test's attitude: "
+                             + SIDECAR_HELP.format(toml=sidecar_path(test.video).name))
+        cal.append(cal_test(test.stem, test.label, test.attitude.q, tr.measured, tr.signals, arm.plane_joints))
+    est, curves, notes = calibrate_core(arm, cal, B0=B0, dB=dB, steps=steps, window=window, progress=progress)
+    name = time.strftime("calibration-%Y%m%d-%H%M%S")
+    target = out_root / name
+    reports: list[str] = []
+    with atomic_folder(target, False) as folder:
+        calibrated = write_calibrated_model(model_path, est["B"], folder / "manipulator.calibrated.toml")
+        curves.to_csv(folder / "objective.csv", index=False)
+        result = CalibrationResult(B=est["B"], B_paper_objective=est["B_paper_objective"],
+                                   B_grid_joints=est["B_grid_joints"], B_grid_paper=est["B_grid_paper"],
+                                   B0=B0, dB=dB, curves=curves, tests=tuple(t.name for t in cal),
+                                   input_model=str(model_path), notes=tuple(notes))
+        if regenerate:
+            outcome = rn.run([t.video for t in tests], out=folder / "reports", fps=fps, model=calibrated,
+                             progress=progress, argv=argv, tracked=results, campaign_name="campaign",
+                             print_summary=False)
+            if outcome.failures:
+                raise PipelineError(outcome.failures[0].reason)
+            reports = [str(target / p.relative_to(folder)) for p in outcome.folders]
+        result = CalibrationResult(**{**result.__dict__, "calibrated_model": str(target / calibrated.name),
+                                      "folder": str(target), "reports": tuple(reports)})
+        _write_page(folder, result, truth)
+        (folder / "calibration.json").write_text(json.dumps(result.to_json(), indent=2))
     return result
 
 
