@@ -1,0 +1,300 @@
+"""Parameter uncertainties as data, sampling, JCGM 101 stopping, Monte Carlo against the
+closed form, sensitivity coefficients, V&V 20 glue."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pipeline.common import DEG, PROJECT_ROOT
+from pipeline.errors import InputError, PipelineError
+from pipeline.executor import Executor, ExecutorConfig
+from pipeline.model import uncertainty as unc
+from pipeline.model.data import load_manipulator
+
+PLANAR3 = PROJECT_ROOT / "tests" / "data" / "planar3.toml"
+#: The rigid arm separates at 0.15 s and never sticks: a short flight keeps the tests quick.
+SHORT = unc.Numerics(t_flight=0.3, t_max=0.3)
+
+#: Only the rail's closed-form inputs uncertain: springs, stroke, masses (centroids stay on
+#: the rail line, so the straight frictionless arm stays rigid).
+CLOSED_FORM = """
+[esd.stiffness_per_spring_N_m]
+u = 10.0
+distribution = "normal"
+note = "2 % of 500 N/m"
+[esd.compression_mm]
+u = 1.0
+distribution = "uniform"
+note = "2 % of 50 mm"
+[friction.static_Nm]
+u = 0.0
+distribution = "normal"
+note = "frictionless"
+[friction.coulomb_Nm]
+u = 0.0
+distribution = "normal"
+note = "frictionless"
+[friction.damping_Nms_rad]
+u = 0.0
+distribution = "normal"
+note = "frictionless"
+[body.default.mass_kg]
+u = 0.05
+distribution = "normal"
+note = "per body"
+[body.default.centroid_mm]
+u = 0.0
+distribution = "normal"
+note = "on the rail line"
+[body.default.inertia_rel]
+u = 0.0
+distribution = "normal"
+note = "does not enter the rigid push"
+[initial_joints.q_deg]
+u = 0.0
+distribution = "normal"
+note = "straight arm"
+"""
+
+
+@pytest.fixture(scope="module")
+def threads():
+    with Executor(ExecutorConfig(workers=1, processes=False)) as ex:
+        yield ex
+
+
+@pytest.fixture(scope="module")
+def rigid(tmp_path_factory):
+    """The 3R test arm straight along the rail, frictionless: a rigid body on the spring pair."""
+    path = tmp_path_factory.mktemp("unc") / "closed.toml"
+    path.write_text(CLOSED_FORM)
+    arm = load_manipulator(PLANAR3).without_friction()
+    return unc.load_uncertainties(arm, (0.0, 0.0, 0.0), path)
+
+
+def closed_form(inputs):
+    """v = l sqrt(2k/m), t = pi/2 sqrt(m/2k) and their first-order standard uncertainties."""
+    arm = inputs.arm
+    k, l, m = arm.esd.stiffness, arm.esd.compression, arm.total_mass
+    p = {q.name: q for q in inputs.parameters}
+    u_k = p["esd.stiffness_per_spring"].u
+    u_l = p["esd.compression"].u
+    u_m = math.sqrt(sum(q.u**2 for q in inputs.parameters if q.kind == "mass"))
+    v, t = l * math.sqrt(2 * k / m), math.pi / 2 * math.sqrt(m / (2 * k))
+    u_v = v * math.sqrt((u_k / (2 * k))**2 + (u_l / l)**2 + (u_m / (2 * m))**2)
+    u_t = t * math.sqrt((u_k / (2 * k))**2 + (u_m / (2 * m))**2)
+    return v, t, u_v, u_t
+
+
+# -- the data file ---------------------------------------------------------------------------
+
+
+def test_default_file_covers_every_measured_parameter(arm, attitudes):
+    inputs = unc.load_uncertainties(arm, attitudes["attitude1"].q)
+    names = set(inputs.names)
+    assert {"esd.stiffness_per_spring", "esd.compression", "friction.static", "friction.coulomb",
+            "friction.damping"} <= names
+    for b in arm.bodies:
+        assert {f"body.{b.name}.mass", f"body.{b.name}.inertia"} | {f"body.{b.name}.centroid_{a}" for a in "xyz"} <= names
+    assert {f"joint{j}.q0" for j in arm.plane_joints} <= names
+    for p in inputs.parameters:
+        assert p.u > 0 and p.distribution in unc.DISTRIBUTIONS and p.assumption
+    table = unc.input_table(inputs)
+    assert len(table) == len(inputs.parameters) and table["assumption"].str.len().min() > 0
+
+
+def test_overrides_and_tracker(arm, attitudes):
+    q0 = attitudes["attitude3"].q
+    inputs = unc.load_uncertainties(arm, q0, joints_unc={2: 0.05 * DEG},
+                                    overrides={"friction.damping": (6.0, 0.1)})
+    p = dict(zip(inputs.names, inputs.parameters))
+    assert (p["friction.damping"].nominal, p["friction.damping"].u, p["friction.damping"].source) == (6.0, 0.1, "override")
+    assert p["joint2.q0"].u == pytest.approx(0.05 * DEG) and p["joint2.q0"].source.startswith("tracker")
+    assert p["joint4.q0"].u == pytest.approx(0.2 * DEG)        # the file's default
+    nominal_arm, q = inputs.apply(inputs.nominal)
+    assert nominal_arm.friction.damping == 6.0 and np.allclose(q, q0)
+    assert unc.joints_unc_from_measured({"initial_joints_measured_deg_unc": {"2": 0.1}}) == {2: pytest.approx(0.1 * DEG)}
+    with pytest.raises(InputError, match="unknown parameter"):
+        unc.load_uncertainties(arm, q0, overrides={"friction.B": (6.0, 0.1)})
+
+
+def test_apply_builds_the_perturbed_arm(arm, attitudes):
+    inputs = unc.load_uncertainties(arm, attitudes["attitude1"].q)
+    v = inputs.nominal.copy()
+    names = list(inputs.names)
+    v[names.index("esd.stiffness_per_spring")] = 800.0
+    v[names.index("body.link2.mass")] = 35.0
+    v[names.index("body.link2.centroid_y")] = -0.5
+    v[names.index("body.link2.inertia")] = 1.1
+    v[names.index("joint4.q0")] += 0.01
+    v[names.index("friction.coulomb")] = -1.0
+    a, q = inputs.apply(v)
+    assert a.esd.stiffness == 800.0 and a.bodies[2].mass == 35.0 and a.bodies[2].centroid[1] == -0.5
+    assert np.allclose(a.bodies[2].inertia, 1.1 * arm.bodies[2].inertia)
+    assert q[3] == pytest.approx(attitudes["attitude1"].q[3] + 0.01)
+    assert a.friction.coulomb == 0.0                                   # clipped
+    assert arm.bodies[2].mass == 34.83                                 # the original is untouched
+
+
+BAD = [
+    ("u = 8.0", "u = -1.0", "esd.stiffness_per_spring_N_m.u", ">= 0"),
+    ("u = 8.0", "u = nan", "esd.stiffness_per_spring_N_m.u", "finite"),
+    ('u = 0.5\ndistribution = "uniform"', 'u = 0.5\ndistribution = "gamma"', "esd.compression_mm.distribution",
+     "unknown distribution"),
+]
+
+
+@pytest.mark.parametrize("old,new,field,problem", BAD)
+def test_bad_file_is_one_line_input_error(tmp_path, arm, attitudes, old, new, field, problem):
+    text = unc.DEFAULT_UNCERTAINTY.read_text()
+    assert old in text
+    path = tmp_path / "bad.toml"
+    path.write_text(text.replace(old, new, 1))
+    with pytest.raises(InputError) as err:
+        unc.load_uncertainties(arm, attitudes["attitude1"].q, path)
+    msg = str(err.value)
+    assert "\n" not in msg and str(path) in msg and field in msg and problem in msg
+
+
+def test_bad_override_and_tracker_values(arm, attitudes):
+    q0 = attitudes["attitude1"].q
+    with pytest.raises(InputError, match="friction.damping"):
+        unc.load_uncertainties(arm, q0, overrides={"friction.damping": (6.0, -0.1)})
+    with pytest.raises(InputError, match="initial_joints_measured_deg_unc"):
+        unc.load_uncertainties(arm, q0, joints_unc={2: math.nan})
+
+
+# -- sampling and stopping ---------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("dist", unc.DISTRIBUTIONS)
+def test_distributions_have_unit_standard_deviation(dist):
+    x = unc.standard_ppf(dist, unc.unit_samples(1, 4000, seed=1)[:, 0])
+    assert abs(x.mean()) < 0.01 and x.std() == pytest.approx(1.0, rel=0.01)
+
+
+def test_samples_are_seeded_and_batches_independent():
+    a = unc.unit_samples(5, 64, seed=3, batch=0)
+    assert np.array_equal(a, unc.unit_samples(5, 64, seed=3, batch=0))
+    assert not np.allclose(a, unc.unit_samples(5, 64, seed=3, batch=1))
+    s = unc.unit_samples(5, 64, seed=3, method="sobol")
+    assert s.shape == (64, 5) and (s > 0).all() and (s < 1).all()
+    with pytest.raises(PipelineError, match="power of 2"):
+        unc.unit_samples(5, 60, seed=3, method="sobol")
+
+
+def test_jcgm_tolerance_and_stopping_rule():
+    # u = 0.0123 written to 2 digits is 12 x 10^-3: delta = 0.5e-3
+    assert unc.jcgm_tolerance(np.array([0.0123]), 2)[0] == pytest.approx(0.5e-3)
+    assert unc.jcgm_tolerance(np.array([5.2]), 1)[0] == pytest.approx(0.5)
+    rng = np.random.default_rng(0)
+    h = 10
+    stds = 0.0123 + rng.normal(0, 1e-4, (h, 2))      # sd of the average: 3e-5 -> 2 sd << delta
+    stds[:, 1] = 0.0123 + rng.normal(0, 3e-3, h)     # sd of the average ~1e-3 -> 2 sd > delta
+    means = 1.0 + rng.normal(0, 1e-5, (h, 2))
+    assert unc.jcgm_stable(means, stds, 2).tolist() == [True, False]
+    assert not unc.jcgm_stable(means[:1], stds[:1], 2).any()          # one batch: never
+
+
+# -- propagation --------------------------------------------------------------------------------
+
+
+def test_monte_carlo_matches_first_order_on_the_closed_form(rigid, threads):
+    """Theory only (fast): MC std of v and t against first-order propagation of
+    v = l sqrt(2k/m), t = pi/2 sqrt(m/2k); and the sensitivity coefficients agree too."""
+    v, t, u_v, u_t = closed_form(rigid)
+    nominal = unc.evaluate(*rigid.apply(rigid.nominal), models=("theory",))[0]
+    assert nominal[1] == pytest.approx(v, rel=1e-9) and nominal[0] == pytest.approx(t, rel=1e-9)
+    mc = unc.monte_carlo(rigid, threads, unc.MCSettings(samples=64, batch_size=32, seed=7), models=("theory",),
+                         numerics=SHORT)
+    assert mc.n == 64 and mc.batches == (32, 32) and not mc.failures
+    u = mc.u()[0]
+    assert u[1] == pytest.approx(u_v, rel=0.1)
+    assert u[0] == pytest.approx(u_t, rel=0.1)
+    sens = unc.sensitivity_coefficients(rigid, threads, models=("theory",), numerics=SHORT)
+    assert sens.u_first_order[0, 1] == pytest.approx(u_v, rel=0.01)
+    assert sens.u_first_order[0, 0] == pytest.approx(u_t, rel=0.01)
+    table = sens.table()
+    top = table[(table.quantity == "ejection_velocity_mm_s")].sort_values("share").iloc[-1]
+    assert top.parameter == "esd.compression"          # 2 % on l counts fully, 2 % on k by half
+
+
+def test_monte_carlo_is_reproducible(rigid, threads):
+    s = unc.MCSettings(samples=8, batch_size=4, seed=11)
+    a = unc.monte_carlo(rigid, threads, s, models=("theory",), numerics=SHORT)
+    b = unc.monte_carlo(rigid, threads, s, models=("theory",), numerics=SHORT)
+    assert np.array_equal(a.values, b.values) and np.array_equal(a.outputs, b.outputs, equal_nan=True)
+
+
+def test_unreachable_scheduler_fails_before_any_work(rigid, tmp_path):
+    with pytest.raises(PipelineError) as err:
+        unc.propagate(rigid.arm, rigid.q0, uncertainty_file=tmp_path / "missing.toml",
+                      executor=ExecutorConfig(scheduler="tcp://127.0.0.1:9", connect_timeout=0.3))
+    assert "missing.toml" in str(err.value)                 # bad input first, no cluster needed
+    path = tmp_path / "closed.toml"
+    path.write_text(CLOSED_FORM)
+    with pytest.raises(PipelineError) as err:
+        unc.propagate(rigid.arm, rigid.q0, uncertainty_file=path,
+                      executor=ExecutorConfig(scheduler="tcp://127.0.0.1:9", connect_timeout=0.3))
+    assert "cannot reach" in str(err.value) and "\n" not in str(err.value)
+    assert [p.name for p in tmp_path.iterdir()] == ["closed.toml"]          # nothing written
+
+
+def test_vv20_glue_and_figure(rigid, threads):
+    from matplotlib.figure import Figure
+
+    from pipeline.validation import validation_table, verdict
+
+    study = unc.numerical_uncertainty(rigid, SHORT)
+    assert study.u_num.shape == (2, len(study.quantities)) and np.all(study.u_num[np.isfinite(study.u_num)] >= 0)
+    mc = unc.monte_carlo(rigid, threads, unc.MCSettings(samples=8, batch_size=4), numerics=SHORT)
+    v = study.S[1, 1]
+    rows, pairs = unc.comparisons(study, mc, {"ejection_velocity": (v * 0.95, 0.002)})
+    df = validation_table(rows)
+    assert list(df.model) == ["theory", "simulation"] and df.disagrees.all()
+    assert "simulation disagrees" in verdict(rows, pairs)
+    sens = unc.sensitivity_coefficients(rigid, threads, models=("theory",), numerics=SHORT)
+    fig = unc.sensitivity_figure(sens.table(), quantities_shown=["ejection_velocity_mm_s", "ejection_time_s"])
+    assert isinstance(fig, Figure) and len(fig.axes) == 2
+
+
+@pytest.mark.slow
+def test_closed_form_theory_and_simulation_on_processes(rigid):
+    """Both models, 400 samples on a local process cluster: MC std within 5 % of first order."""
+    _, _, u_v, u_t = closed_form(rigid)
+    with Executor(ExecutorConfig(workers=2)) as ex:
+        mc = unc.monte_carlo(rigid, ex, unc.MCSettings(samples=400, batch_size=100, seed=5))
+    u = mc.u()
+    for m in range(2):
+        assert u[m, 1] == pytest.approx(u_v, rel=0.05)
+        assert u[m, 0] == pytest.approx(u_t, rel=0.05)
+
+
+@pytest.mark.slow
+def test_adaptive_stopping_converges_on_the_closed_form(rigid):
+    with Executor(ExecutorConfig(workers=2)) as ex:
+        mc = unc.monte_carlo(rigid, ex, unc.MCSettings(batch_size=50, max_samples=3000, n_dig=1,
+                                                       stop_on=("ejection_velocity", "ejection_time")),
+                             models=("theory",))
+    assert mc.converged and mc.n < 3000 and mc.n % 50 == 0
+
+
+@pytest.mark.slow
+def test_sobol_indices_on_the_closed_form(rigid):
+    with Executor(ExecutorConfig(workers=2)) as ex:
+        res = unc.sobol_indices(rigid, ex, models=("theory",), n=128, seed=2)
+    t = res.table
+    v = t[t.quantity == "ejection_velocity_mm_s"].set_index("group")
+    p = {q.name: q for q in rigid.parameters}
+    arm = rigid.arm
+    shares = {"ESD stroke": (p["esd.compression"].u / arm.esd.compression) ** 2,
+              "spring stiffness": (p["esd.stiffness_per_spring"].u / (2 * arm.esd.stiffness)) ** 2,
+              "masses": sum(q.u**2 for q in rigid.parameters if q.kind == "mass") / (2 * arm.total_mass) ** 2}
+    total = sum(shares.values())
+    assert v.loc["ESD stroke", "ST"] > v.loc["spring stiffness", "ST"] > v.loc["masses", "ST"]
+    for group, share in shares.items():
+        assert v.loc[group, "S1"] == pytest.approx(share / total, abs=0.1)
