@@ -129,22 +129,38 @@ def effective_masses(am: ArmModel, Q: np.ndarray, free: Iterable[int]) -> np.nda
     """Batched :func:`effective_mass`: ``Q`` has shape (N, n_joints) in rad; returns (N,) kg.
 
     Vectorised over the N configurations with numpy (:func:`rail_inertia_batch`: forward
-    kinematics and composite inertias of the serial chain, the CRBA identities); the same
-    numbers as pinocchio's CRBA per configuration to rounding (~1e-13 relative)."""
+    kinematics and composite inertias of the serial chain, the CRBA identities), the Schur
+    complement by a vectorised Cholesky factor H_FF = L L^T: m = M_zz - |L^-1 h_F|^2. The
+    same numbers as pinocchio's CRBA per configuration to rounding (~1e-13 relative)."""
     Q = np.atleast_2d(np.asarray(Q, float))
     idx = [j - 1 for j in sorted(free)]
     if not _chain_is_revolute_z(am):
         return _effective_masses_crba(am, Q, free)
     out = np.empty(len(Q))
     for start in range(0, len(Q), _BATCH):
-        mzz, h, H = rail_inertia_batch(am, Q[start:start + _BATCH])
-        if not idx:
-            out[start:start + len(mzz)] = mzz
-            continue
-        hf = h[:, idx]
-        x = np.linalg.solve(H[:, idx][:, :, idx], hf[..., None])[..., 0]
-        out[start:start + len(mzz)] = mzz - np.einsum("ni,ni->n", hf, x)
+        mzz, h, H = _rail_blocks(am, Q[start:start + _BATCH])
+        out[start:start + len(mzz)] = mzz - _schur_term(h[idx], H[np.ix_(idx, idx)])
     return out
+
+
+def _schur_term(h: np.ndarray, H: np.ndarray) -> np.ndarray:
+    """h^T H^-1 h for stacks laid out configuration-last: ``h`` (k, N), ``H`` (k, k, N) SPD;
+    Cholesky column by column, then forward substitution, all as vector operations."""
+    k = len(h)
+    if k == 0:
+        return np.zeros(h.shape[1] if h.ndim == 2 else 0)
+    L = np.zeros_like(H)
+    for j in range(k):
+        d = H[j, j] - np.einsum("mn,mn->n", L[j, :j], L[j, :j]) if j else H[j, j].copy()
+        L[j, j] = np.sqrt(d)
+        for i in range(j + 1, k):
+            off = H[i, j] - (np.einsum("mn,mn->n", L[i, :j], L[j, :j]) if j else 0.0)
+            L[i, j] = off / L[j, j]
+    y = np.empty_like(h)
+    for i in range(k):
+        acc = h[i] - (np.einsum("mn,mn->n", L[i, :i], y[:i]) if i else 0.0)
+        y[i] = acc / L[i, i]
+    return np.einsum("mn,mn->n", y, y)
 
 
 #: Configurations per vectorised block (keeps the temporaries in cache).
@@ -159,10 +175,16 @@ def _chain_is_revolute_z(am: ArmModel) -> bool:
 
 
 def rail_inertia_batch(am: ArmModel, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Rail-phase inertia blocks at N attitudes, vectorised: ``Q`` (N, n) rad. Returns
-    (M_zz (N,) kg, h (N, n) kg m: the rail/joint coupling row, H (N, n, n) kg m^2: the joint
-    block), i.e. the [z, q_1..q_n] block of :func:`mass_matrix` with the base at rest at the
-    origin. World frame of this module; joint j turns about the z axis Z_j of its frame
+    """Rail-phase inertia blocks at N attitudes ``Q`` (N, n) rad: (M_zz (N,) kg, h (N, n)
+    kg m, H (N, n, n) kg m^2), the [z, q_1..q_n] block of :func:`mass_matrix` with the base at
+    rest at the origin (see :func:`_rail_blocks` for the method)."""
+    mzz, h, H = _rail_blocks(am, Q)
+    return mzz, np.ascontiguousarray(h.T), np.ascontiguousarray(np.moveaxis(H, 2, 0))
+
+
+def _rail_blocks(am: ArmModel, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rail-phase inertia blocks at N attitudes, vectorised, configuration index last:
+    (M_zz (N,), h (n, N), H (n, n, N)). World frame of this module; joint j turns about the z axis Z_j of its frame
     through its origin p_j. For a unit rate of joint j the subtree beyond it (mass m_j,
     first moment s_j about the world origin, inertia I_j about the origin) has linear
     momentum P_j = Z_j x (s_j - m_j p_j) and angular momentum about the origin
@@ -208,9 +230,10 @@ def rail_inertia_batch(am: ArmModel, Q: np.ndarray) -> tuple[np.ndarray, np.ndar
     vO = _cross3(P0, Z)                                     # joint twist: velocity at the origin
     lin = _cross3(Z, S - m_sub[1:, None, None] * P0)        # P_j
     ang = np.einsum("jabn,jbn->jan", np.stack(I_sub[1:]), Z) + _cross3(S, vO)  # L_j
-    H = np.einsum("ian,jan->nij", Z, ang) + np.einsum("ian,jan->nij", vO, lin)
-    H = np.triu(H) + np.swapaxes(np.triu(H, 1), 1, 2)  # rows i <= j hold the CRBA identity
-    return np.full(N, float(m_sub[0])), np.ascontiguousarray(lin[:, 2].T), H
+    H = np.einsum("ian,jan->ijn", Z, ang) + np.einsum("ian,jan->ijn", vO, lin)
+    upper = np.triu(np.ones((n, n), bool))[:, :, None]  # rows i <= j hold the CRBA identity
+    H = np.where(upper, H, np.swapaxes(H, 0, 1))
+    return np.full(N, float(m_sub[0])), lin[:, 2].copy(), H
 
 
 def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:

@@ -667,3 +667,91 @@ def predict_space(sm: SpaceModel, attitude: Attitude, *, support_mass: float = m
     mass = dy.effective_mass(am, attitude.q, range(1, sm.arm.n_joints + 1))
     return SpacePrediction(attitude, mass, space_theory(sm, attitude.q), simulate_space(sm, attitude.q),
                            support_mass)
+
+
+# --------------------------------------------------------------------------------------------
+# terminal summary and benchmark
+
+
+def space_table(d: dict) -> str:
+    """Plain-text summary of a :meth:`SpacePrediction.to_json` dictionary."""
+    from pipeline.common.console import fmt, table
+
+    name = d["attitude"] or "joints " + ", ".join(f"{v:g}" for v in d["joints_deg"])
+    th, si = d["theory"], d["simulation"]
+
+    def vec(v, digits=1):
+        return "(" + ", ".join(fmt(x, digits) for x in v) + ")"
+
+    rows = [["ejection time t_r (s)", fmt(th["ejection_time_s"], 4), fmt(si["ejection_time_s"], 4)],
+            ["base velocity at t_r (mm/s, x y z)", vec(th["base_velocity_mm_s"]), vec(si["base_velocity_mm_s"])]]
+    for j in th["joint_change_at_separation_deg"]:
+        rows.append([f"joint {j} change at t_r (deg)", fmt(th["joint_change_at_separation_deg"][j], 3),
+                     fmt(si["joint_change_at_separation_deg"][j], 3)])
+    rows.append(["stable instant t_s (s)", fmt(th["stable_time_s"], 3), fmt(si["stable_time_s"], 3)])
+    for j in th["joint_change_at_separation_deg"]:
+        a, b = th["joint_change_at_stable_deg"], si["joint_change_at_stable_deg"]
+        rows.append([f"joint {j} change at t_s (deg)", fmt(a[j] if a else None, 3), fmt(b[j] if b else None, 3)])
+    rows += [["base velocity at t_s (mm/s)", vec(th["base_velocity_stable_mm_s"]), vec(si["base_velocity_stable_mm_s"])],
+             ["final spin (deg/s, x y z)", vec(th["spin_deg_s"], 2), vec(si["spin_deg_s"], 2)],
+             ["final spin magnitude (deg/s)", fmt(th["spin_magnitude_deg_s"], 2), fmt(si["spin_magnitude_deg_s"], 2)],
+             ["centre-of-mass velocity (mm/s)", vec(th["com_velocity_mm_s"]), vec(si["com_velocity_mm_s"])]]
+    head = (f"{name}: space state (flight arm, supports removed: {d['support_mass_removed_kg']:.2f} kg), "
+            f"all joints free; effective mass along the rail {d['effective_mass_kg']['space']:.2f} kg")
+    return head + "\n\n" + table(["characteristic (world frame)", "theory", "simulation"], rows)
+
+
+def bench(n_random: int = 5) -> dict:
+    """Space-state figures: flight-arm effective masses beside Table III's Space column (a
+    labelled reference), theory against simulation at the five attitudes and at ``n_random``
+    non-planar attitudes, and the time of one simulation to the stable state. Prints a table
+    and returns the worst figures."""
+    import time
+
+    from pipeline.common import PROJECT_ROOT, read_toml
+    from pipeline.common.console import fmt, table
+    from pipeline.model.data import DEFAULT_ATTITUDES, load_attitudes
+    from pipeline.model.flight import load_flight
+
+    fl = load_flight()
+    sm = build_space(fl.space)
+    am = dy.build(fl.space)
+    paper = read_toml(PROJECT_ROOT / "model" / "paper.toml").get("table_iii", {})
+    cases = [(n, a.q) for n, a in load_attitudes(DEFAULT_ATTITUDES, fl.plane).items()]
+    rng = np.random.default_rng(11)
+    lo = np.array([j.lower for j in fl.space.joints])
+    hi = np.array([j.upper for j in fl.space.joints])
+    cases += [(f"random{k + 1}", tuple(rng.uniform(lo, hi))) for k in range(n_random)]
+    rows, sim_times, worst = [], [], dict(t=0.0, v=0.0)
+    for name, q in cases:
+        m = dy.effective_mass(am, q, range(1, fl.space.n_joints + 1))
+        ref = paper.get(name, {}).get("mass_kg", {}).get("space")
+        t0 = time.perf_counter()
+        th = space_theory(sm, q).characteristics
+        t_th = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        si = simulate_space(sm, q).characteristics
+        t_si = time.perf_counter() - t0
+        sim_times.append(t_si)
+        dt = th.ejection_time / si.ejection_time - 1
+        dv = th.ejection_velocity / si.ejection_velocity - 1
+        worst = dict(t=max(worst["t"], abs(dt)), v=max(worst["v"], abs(dv)))
+        rows.append([name, fmt(m, 2), f"{ref} ({100 * (m / ref - 1):+.1f}%)" if ref else "",
+                     fmt(th.ejection_time, 4), fmt(si.ejection_time, 4), f"{100 * dt:+.2f}%",
+                     fmt(th.ejection_velocity * 1e3, 1), fmt(si.ejection_velocity * 1e3, 1), f"{100 * dv:+.2f}%",
+                     fmt(th.stable_time, 2), fmt(si.stable_time, 2),
+                     fmt(math.degrees(np.linalg.norm(th.spin)), 2), fmt(math.degrees(np.linalg.norm(si.spin)), 2),
+                     f"{t_th:.3f}/{t_si:.3f}"])
+    print(table(["attitude", "m space kg", "paper Space (diff)", "t_r th", "t_r sim", "diff", "v th", "v sim",
+                 "diff", "t_s th", "t_s sim", "|spin| th", "|spin| sim", "time th/sim s"], rows,
+                title=f"space state: flight arm of {fl.source} ({fl.space.total_mass:.2f} kg, "
+                      f"{fl.support_mass:.2f} kg of supports removed), all joints free"))
+    Q = rng.uniform(lo, hi, (20000, fl.space.n_joints))
+    t0 = time.perf_counter()
+    dy.effective_masses(am, Q, range(1, fl.space.n_joints + 1))
+    rate = len(Q) / (time.perf_counter() - t0)
+    print(f"\nworst theory-simulation difference at separation: t_r {100 * worst['t']:.2f} %, "
+          f"velocity {100 * worst['v']:.2f} %")
+    print(f"space simulation to the stable state: max {max(sim_times):.3f} s (target 0.5 s)")
+    print(f"effective mass, flight arm, all joints free: {rate:,.0f} evaluations/s (batched)")
+    return dict(worst=worst, sim_time=max(sim_times), rate=rate)
