@@ -4,7 +4,6 @@ video, a sidecar, a camera and a layout file."""
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
@@ -52,32 +51,36 @@ def write_video(path: Path, frames: int = 12, size=(320, 240)) -> None:
     w.release()
 
 
-def fake_track_outputs(folder: Path, arm, q0, *, B: float | None = None, fps: float = 250.0,
-                       duration: float = 1.2, noise_deg: float = 0.0, seed: int = 0,
-                       velocity_noise_mm_s: float = 0.0) -> dict:
-    """Write signals.csv, tracks.csv, measured.json as a tracker would from footage of the
-    simulated motion with damping ``B``; returns measured."""
-    folder.mkdir(parents=True, exist_ok=True)
+def fake_track_result(arm, q0, *, B: float | None = None, fps: float = 250.0, duration: float = 1.2,
+                      noise_deg: float = 0.0, seed: int = 0, velocity_noise_mm_s: float = 0.0, findings=()):
+    """A TrackResult as the tracker would make it from footage of the simulated motion with
+    damping ``B``, its tables built from the record's declared columns (SI), one frame kept."""
+    from pipeline.track import TrackResult
+    from pipeline.track.record import SIGNAL_COLUMNS, TRACK_COLUMNS
+
     a = arm.with_damping(B) if B is not None else arm
     am = dynamics.build(a)
     s = sim.simulate(am, q0)
     t = np.arange(0.0, duration, 1.0 / fps)
     smp = s.sample(t)
     rng = np.random.default_rng(seed)
-    sig = {"t_s": t, "base_velocity_mm_s": smp.v[:, dynamics.IZ] * 1e3,
-           "base_angular_velocity_deg_s": np.degrees(smp.v[:, dynamics.IYAW])}
+    travel = smp.q[:, dynamics.IZ]
+    sig = {"t_s": t, "base_travel_m": travel, "base_velocity_m_s": smp.v[:, dynamics.IZ]}
     for j in arm.plane_joints:
-        sig[f"joint{j}_deg"] = np.degrees(smp.q[:, am.joint_index(j)]) + rng.normal(0, noise_deg, len(t))
-    pd.DataFrame(sig).to_csv(folder / "signals.csv", index=False)
+        q = smp.q[:, am.joint_index(j)] + np.radians(rng.normal(0, noise_deg, len(t)))
+        sig[f"joint{j}_rad"] = q
+        sig[f"joint{j}_change_rad"] = q - q0[j - 1]
+        sig[f"joint{j}_rate_rad_s"] = smp.v[:, am.joint_index(j)]
+    fixed = [c for c in SIGNAL_COLUMNS if "<k>" not in c]
+    per = [c.replace("<k>", str(j)) for j in arm.plane_joints for c in SIGNAL_COLUMNS if "<k>" in c]
+    signals = pd.DataFrame(sig)[fixed + per]
     rows = []
-    groups = arm.rigid_groups()
     for k, ti in enumerate(t):
-        for g in groups:
-            b = g[0]
-            x, z, h = smp.bodies[k, b]
-            rows.append({"frame": k, "t_s": ti, "body": arm.bodies[b].name, "x_mm": 1e3 * x, "z_mm": 1e3 * z,
-                         "angle_deg": math.degrees(h), "markers": 2, "residual_mm": 0.1, "filled": False})
-    pd.DataFrame(rows).to_csv(folder / "tracks.csv", index=False)
+        for g in arm.rigid_groups():
+            x, z, h = smp.bodies[k, g[0]]
+            rows.append({"frame": k, "t_s": ti, "body": arm.bodies[g[0]].name, "x_m": x, "z_m": z,
+                         "heading_rad": h, "markers": 2, "residual_m": 1e-4, "filled": False})
+    tracks = pd.DataFrame(rows)[TRACK_COLUMNS]
     m = s.characteristics.to_json()
     m["ejection_velocity_mm_s"] += rng.normal(0, velocity_noise_mm_s) if velocity_noise_mm_s else 0.0
     m["ejection_velocity_mm_s_unc"] = max(2.0, velocity_noise_mm_s)
@@ -85,9 +88,12 @@ def fake_track_outputs(folder: Path, arm, q0, *, B: float | None = None, fps: fl
     m["joint_change_at_separation_deg_unc"] = {str(j): 0.05 for j in arm.plane_joints}
     m["angular_velocity_deg_s_unc"] = 0.2
     m["attitude_from_frames_deg"] = [math.degrees(v) + 0.01 for v in q0]
+    m["capture_rate_hz"] = fps
     m["frames"] = len(t)
-    (folder / "measured.json").write_text(json.dumps(m, indent=2))
-    return m
+    m["findings"] = [f.to_json() for f in findings]
+    frame = len(t) // 3
+    image = np.full((240, 320), 60, np.uint8)
+    return TrackResult(tracks, signals, m, tuple(findings), len(t), None, {frame: image})
 
 
 def write_test_inputs(folder: Path, name: str, attitude: str, frames: int = 300,

@@ -66,14 +66,14 @@ def render_html(template: str, **context) -> str:
 def write_pdf(html: str, path: Path, base_url: Path) -> None:
     import logging
 
-    from weasyprint import HTML
-
     logging.getLogger("weasyprint").setLevel(logging.ERROR)
     logging.getLogger("fontTools").setLevel(logging.ERROR)
     with warnings.catch_warnings():
-        # WeasyPrint's own advice about optional system libraries is not the user's business
-        warnings.simplefilter("ignore", DeprecationWarning)
-        warnings.simplefilter("ignore", UserWarning)
+        # WeasyPrint's own advice about optional system libraries (at import and while
+        # writing) is not the user's business
+        warnings.simplefilter("ignore")
+        from weasyprint import HTML
+
         HTML(string=html, base_url=str(base_url)).write_pdf(str(path))
 
 

@@ -19,7 +19,7 @@ from pipeline.errors import InputError, PipelineError
 from pipeline.model import dynamics as dy
 from pipeline.model import simulate, space
 from pipeline.model.data import Attitude
-from pipeline.model.flight import DEFAULT_FLIGHT, Support, load_flight, point_inertia, remove_supports
+from pipeline.model.flight import DEFAULT_FLIGHT, load_flight, point_inertia
 
 DEG = math.pi / 180
 NON_PLANAR = np.array([30.0, -40.0, 20.0, -90.0, 10.0, 30.0, 45.0]) * DEG

@@ -4,7 +4,6 @@ closed form, sensitivity coefficients, V&V 20 glue."""
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -257,6 +256,11 @@ def test_vv20_glue_and_figure(rigid, threads):
     df = validation_table(rows)
     assert list(df.model) == ["theory", "simulation"] and df.disagrees.all()
     assert "simulation disagrees" in verdict(rows, pairs)
+    measured = {"ejection_velocity_mm_s": v * 1e3, "ejection_velocity_mm_s_unc": 2.0,
+                "joint_change_at_separation_deg": {"1": 0.0, "2": 0.0, "3": 0.0},
+                "joint_change_at_separation_deg_unc": {"1": 0.1, "2": 0.1, "3": 0.1}}
+    table, text = unc.validate(unc.UncertaintyStudy(study, mc, None, 1), measured)
+    assert len(table) == 2 * 4 and not table.disagrees.any() and "agree within" in text
     sens = unc.sensitivity_coefficients(rigid, threads, models=("theory",), numerics=SHORT)
     fig = unc.sensitivity_figure(sens.table(), quantities_shown=["ejection_velocity_mm_s", "ejection_time_s"])
     assert isinstance(fig, Figure) and len(fig.axes) == 2

@@ -11,19 +11,36 @@ from __future__ import annotations
 
 import json
 import math
-import warnings
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 
-from pipeline import rig, track
+from pipeline import rig
 from pipeline.errors import InputError, PipelineError
 from pipeline.model import dynamics
 from pipeline.render import quads as synth
 from pipeline.track import detect, events, frames, joints, poses
 from pipeline.bench.track import DEGRADED, SAMPLE, TARGETS
+from pipeline.track.record import SIGNAL_FILE, TRACK_FILE, write_record
+from pipeline.workflow.job import make_test
+from pipeline.workflow.run import run_track
+
+
+def track_file(video, *, sidecar=None, fps=None, out_dir=None, model=None, progress=False):
+    """Track ``video`` the way ``pipeline track`` does (one Test, the track stage, the record
+    written to ``out_dir`` if given)."""
+    test = make_test(video, out=Path(video).parent, fps=fps, model=model, sidecar=sidecar)
+    result = run_track(test, progress)
+    if out_dir is not None:
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        write_record(Path(out_dir), result)
+    return result
+
+
+def messages(result) -> list[str]:
+    return [f.message for f in result.findings]
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -100,34 +117,34 @@ def test_unreadable_video_is_one_line_error(tmp_path):
     bad = tmp_path / "clip.mp4"
     bad.write_bytes(b"this is not a video" * 100)
     with pytest.raises(InputError, match="clip.mp4") as e:
-        track.track(bad, fps=1000.0, progress=False)
+        track_file(bad, fps=1000.0, progress=False)
     assert "\n" not in str(e.value)
 
 
 def test_empty_folder_and_empty_file(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(InputError, match="no image frames"):
-        track.track(tmp_path / "empty", fps=1000.0, progress=False)
+        track_file(tmp_path / "empty", fps=1000.0, progress=False)
     (tmp_path / "zero.mp4").write_bytes(b"")
     with pytest.raises(InputError, match="zero.mp4"):
-        track.track(tmp_path / "zero.mp4", fps=1000.0, progress=False)
+        track_file(tmp_path / "zero.mp4", fps=1000.0, progress=False)
 
 
 def test_missing_file(tmp_path):
     with pytest.raises(InputError, match="not found"):
-        track.track(tmp_path / "nothing.mp4", fps=1000.0, progress=False)
+        track_file(tmp_path / "nothing.mp4", fps=1000.0, progress=False)
 
 
 def test_no_sidecar_and_no_fps(synthetic):
     folder, _ = synthetic
     with pytest.raises(InputError, match="--fps"):
-        track.track(folder, progress=False)
+        track_file(folder, progress=False)
 
 
 @pytest.mark.parametrize("fps", [0.0, -5.0, math.nan])
 def test_bad_fps(synthetic, fps):
     with pytest.raises(InputError, match="--fps"):
-        track.track(synthetic[0], fps=fps, progress=False)
+        track_file(synthetic[0], fps=fps, progress=False)
 
 
 # --------------------------------------------------------------------------------------------
@@ -267,12 +284,11 @@ def _sidecar(folder: Path, truth: dict, attitude, **change) -> Path:
 
 def test_synthetic_clip_measured(synthetic, tmp_path, attitudes):
     folder, truth = synthetic
-    with warnings.catch_warnings(record=True) as log:
-        warnings.simplefilter("always")
-        r = track.track(folder, fps=truth["fps"], out_dir=tmp_path, progress=False)
-    # the one warning: the marker the layout does not know
-    assert [str(w.message) for w in log] == list(r.warnings)
-    assert len(log) == 1 and "[45]" in str(log[0].message) and "not in the layout" in str(log[0].message)
+    r = track_file(folder, fps=truth["fps"], out_dir=tmp_path, progress=False)
+    # the one finding: the marker the layout does not know
+    said = [f.message for f in r.findings if f.severity != "info" or f.code == "unknown_markers"]
+    assert len(said) == 1 and "[45]" in said[0] and "not in the layout" in said[0]
+    assert json.loads((tmp_path / "measured.json").read_text())["findings"][0]["code"] == "unknown_markers"
     m = r.measured
     # one frame is 2 ms here; the start fit is good to a fraction of it
     assert abs(m["ejection_time_s"] - truth["ejection_time"]) < 0.5 / truth["fps"]
@@ -282,11 +298,11 @@ def test_synthetic_clip_measured(synthetic, tmp_path, attitudes):
     assert abs(m["angular_velocity_deg_s"]) < TARGETS["w_deg_s"]
     assert set(json.loads((tmp_path / "measured.json").read_text())) == set(m)
     tracks_csv = (tmp_path / "tracks.csv").read_text().splitlines()
-    assert tracks_csv[0] == ",".join(track.TRACK_COLUMNS)
+    assert tracks_csv[0] == ",".join(TRACK_FILE)
     assert len(tracks_csv) == 1 + 4 * truth["n"]
     sig = (tmp_path / "signals.csv").read_text().splitlines()[0].split(",")
-    assert sig[:3] == ["t_s", "base_travel_mm", "base_velocity_mm_s"]
-    assert {"joint2_deg", "joint4_rate_deg_s", "joint6_deg"} <= set(sig)
+    assert sig[:3] == SIGNAL_FILE[:3] == ["t_s", "base_travel_mm", "base_velocity_mm_s"]
+    assert {"joint2_deg", "joint2_change_deg", "joint4_rate_deg_s", "joint6_deg"} <= set(sig)
     for key in ("ejection_time_s", "ejection_velocity_mm_s", "joint_change_at_separation_deg",
                 "stable_time_s", "joint_change_at_stable_deg", "angular_velocity_deg_s"):
         assert key in m and key + "_unc" in m
@@ -297,11 +313,9 @@ def test_synthetic_clip_measured(synthetic, tmp_path, attitudes):
 
 
 def _tracked(*args, **kwargs):
-    """track() with its TrackWarnings recorded: (result, messages)."""
-    with warnings.catch_warnings(record=True) as log:
-        warnings.simplefilter("always")
-        r = track.track(*args, progress=False, **kwargs)
-    return r, [str(w.message) for w in log]
+    """The track stage's result and its findings' messages."""
+    r = track_file(*args, progress=False, **kwargs)
+    return r, messages(r)
 
 
 def test_sidecar_attitude_and_frame_count(synthetic, attitudes):
@@ -309,7 +323,7 @@ def test_sidecar_attitude_and_frame_count(synthetic, attitudes):
     att = attitudes["attitude1"]
     good = _sidecar(folder, truth, att)
     r, said = _tracked(folder, sidecar=good)
-    assert len(said) == 1  # marker 45 only
+    assert [f.code for f in r.findings if f.severity != "info"] == []  # nothing but notes
     for j, v in r.measured["initial_joints_measured_deg"].items():
         assert abs(v - math.degrees(att.q[int(j) - 1])) < 0.02
     assert r.measured["initial_joints_sidecar_deg"]["4"] == pytest.approx(math.degrees(att.q[3]))
@@ -321,22 +335,20 @@ def test_sidecar_attitude_and_frame_count(synthetic, attitudes):
     assert any("truncated" in w for w in said)
     with pytest.raises(InputError, match="frames"):
         _tracked(folder, sidecar=_sidecar(folder, truth, att, frames=truth["n"] - 7))
-    _, said = _tracked(folder, sidecar=good, fps=truth["fps"] * 2)
-    assert any("overrides" in w for w in said)
 
 
 def test_base_markers_never_found(tmp_path, am, attitudes):
     folder = tmp_path / "clip"
     make_clip(folder, am, attitudes["attitude1"], drop_bodies=("base",), duration=0.04)
     with pytest.raises(InputError, match="base markers"):
-        track.track(folder, fps=500.0, progress=False)
+        track_file(folder, fps=500.0, progress=False)
 
 
 def test_no_push_in_clip(tmp_path, am, attitudes):
     folder = tmp_path / "clip"
     make_clip(folder, am, attitudes["attitude1"], duration=0.03)
     with pytest.raises(PipelineError, match="never travels"):
-        track.track(folder, fps=500.0, progress=False)
+        track_file(folder, fps=500.0, progress=False)
 
 
 # --------------------------------------------------------------------------------------------
@@ -377,9 +389,9 @@ def _check_against_truth(video: Path, k: float, tmp_path: Path):
     from pipeline.bench.track import truth_at_end
 
     truth = json.loads(video.with_suffix(".truth.json").read_text())
-    r = track.track(video, out_dir=tmp_path, progress=False)
+    r = track_file(video, out_dir=tmp_path, progress=False)
     m = r.measured
-    fps = r.clip.fps
+    fps = r.measured["capture_rate_hz"]
     assert abs(m["ejection_time_s"] - truth["ejection_time_s"]) * fps <= k * TARGETS["t_frames"]
     assert abs(m["ejection_velocity_mm_s"] / truth["ejection_velocity_mm_s"] - 1) <= k * TARGETS["v_pct"] / 100
     for j, v in truth["joint_change_at_separation_deg"].items():
@@ -399,7 +411,7 @@ def test_sample_clip_against_truth(sample_clip, tmp_path):
 
 def test_other_attitude_against_truth(other_clip, tmp_path):
     r = _check_against_truth(other_clip, 1.0, tmp_path)
-    assert not r.warnings
+    assert not [f for f in r.findings if f.severity != "info"]
 
 
 def test_without_a_start_time_the_push_start_is_measured(sample_clip, tmp_path):
@@ -412,8 +424,8 @@ def test_without_a_start_time_the_push_start_is_measured(sample_clip, tmp_path):
     rig.write_sidecar(replace(side, video=video, start_time=None), video.with_suffix(".toml"))
     assert "start_time_s" not in video.with_suffix(".toml").read_text()
     truth = json.loads(sample_clip.with_suffix(".truth.json").read_text())
-    r = track.track(video, out_dir=tmp_path / "out", progress=False)
-    fps = r.clip.fps
+    r = track_file(video, out_dir=tmp_path / "out", progress=False)
+    fps = r.measured["capture_rate_hz"]
     # the push-start fit adds its own error (up to 1.6 frames on the bench's attitude 5)
     assert abs(r.measured["ejection_time_s"] - truth["ejection_time_s"]) * fps <= 2 * TARGETS["t_frames"]
     assert abs(r.measured["ejection_velocity_mm_s"] / truth["ejection_velocity_mm_s"] - 1) <= TARGETS["v_pct"] / 100
@@ -421,28 +433,27 @@ def test_without_a_start_time_the_push_start_is_measured(sample_clip, tmp_path):
 
 
 def test_degraded_clip_against_truth(degraded_clip, tmp_path):
-    with pytest.warns(track.TrackWarning, match="recorder repeated"):
-        r = _check_against_truth(degraded_clip, 2.0, tmp_path)
+    r = _check_against_truth(degraded_clip, 2.0, tmp_path)
+    assert any("recorder repeated" in w for w in messages(r))
     tracks = r.tracks
     # marker 12 (on the base) hidden for 50 ms: the base is still measured from the other three
     base = tracks[tracks.body == "base"]
     hidden = (base.t_s >= 0.245) & (base.t_s <= 0.285)
     assert (base.markers[hidden] == 3).all()
-    assert base.x_mm.notna().all()
+    assert base.x_m.notna().all()
 
 
 def test_truncated_video_is_reported(sample_clip, tmp_path):
+    """A video cut to two thirds of its bytes decodes to fewer frames than its sidecar declares:
+    the record says so (a degraded finding) and measures the frames there are, or, where the
+    separation is lost with the tail, refuses in one line."""
     data = sample_clip.read_bytes()
     cut = tmp_path / "cut.mp4"
     cut.write_bytes(data[: len(data) * 2 // 3])
     side = rig.load_sidecar(sample_clip.with_suffix(".toml"))
     rig.write_sidecar(rig.Sidecar(cut, side.capture_fps, side.frames, side.start_time, side.layout,
                                   side.camera, side.model, side.attitude, side.joints), cut.with_suffix(".toml"))
-    with warnings.catch_warnings(record=True) as log:
-        warnings.simplefilter("always")
-        try:
-            track.track(cut, progress=False)
-        except InputError as e:  # the container index may be lost with its tail: unreadable
-            assert "cut.mp4" in str(e) and "\n" not in str(e)
-            return
-    assert any("truncated" in str(w.message) for w in log)
+    r = track_file(cut)
+    truncated = [f for f in r.findings if f.code == "truncated"]
+    assert len(truncated) == 1 and truncated[0].severity == "degraded"
+    assert r.n_frames < side.frames

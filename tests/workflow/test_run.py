@@ -18,14 +18,13 @@ import pytest
 
 import fakes
 from pipeline.workflow import run as rn
-from pipeline.errors import InputError
 from pipeline.model import theory
 from pipeline.model.data import load_manipulator
+from pipeline.workflow.provenance import sha256
 
 
-def _fake_track(job, work, progress):
-    fakes.fake_track_outputs(work, load_manipulator(job.model), job.attitude.q, duration=1.2)
-    return rn.load_tracked(work, job)
+def _fake_track(test, progress):
+    return fakes.fake_track_result(test.arm, test.attitude.q, duration=1.2)
 
 
 @pytest.fixture(scope="module")
@@ -42,8 +41,9 @@ def campaign(tmp_path_factory, patched):
     videos = [fakes.write_test_inputs(root / "videos", "a3_trial1", "attitude3"),
               fakes.write_test_inputs(root / "videos", "a3_trial2", "attitude3"),
               fakes.write_test_inputs(root / "videos", "a4", "attitude4")]
-    folders = rn.run(videos, out=root / "reports", progress=False, print_summary=False)
-    return root, videos, folders
+    outcome = rn.run(videos, out=root / "reports", progress=False, print_summary=False)
+    assert outcome.ok
+    return root, videos, list(outcome.folders)
 
 
 def _tree(folder: Path) -> dict:
@@ -59,8 +59,9 @@ def test_each_test_gets_a_complete_report_folder(campaign):
                  "fig_joints.svg", "fig_angular_velocity.png", "fig_tracking_quality.png", "fig_frame.png"):
         assert (a3 / name).is_file(), name
     prov = json.loads((a3 / "provenance.json").read_text())
-    assert prov["inputs"]["video"]["sha256"] == rn.sha256(videos[0])
-    assert prov["inputs"]["model"]["sha256"] == rn.sha256(load_manipulator().source)
+    assert prov["inputs"]["video"] == {"path": "a3_trial1.mp4", "sha256": sha256(videos[0])}
+    assert prov["inputs"]["model"]["sha256"] == sha256(load_manipulator().source)
+    assert str(root) not in (a3 / "provenance.json").read_text()  # a report folder can be shared
     assert prov["model_parameters"]["friction"]["damping_Nms_rad"] == 5.4
     assert len(prov["model_parameters"]["bodies"]) == 8 and prov["software"]["numpy"]
     theory_json = json.loads((a3 / "theory.json").read_text())
@@ -84,10 +85,14 @@ def test_campaign_report_groups_repeated_trials_and_shows_the_paper(campaign):
 def test_existing_report_folder_is_refused_and_untouched(campaign):
     root, videos, _ = campaign
     before = _tree(root / "reports" / "a4")
-    with pytest.raises(InputError, match="report folder exists; pass --force") as e:
-        rn.run([videos[2]], out=root / "reports", progress=False, print_summary=False)
-    assert "a4" in str(e.value) and "\n" not in str(e.value)
+    outcome = rn.run([videos[2]], out=root / "reports", progress=False, print_summary=False)
+    (failure,) = outcome.failures
+    assert "a4" in failure.reason and "report folder exists; pass --force" in failure.reason
+    assert "\n" not in failure.reason
     assert _tree(root / "reports" / "a4") == before
+    # --skip-existing resumes a campaign: the finished test is left as it is, no failure
+    outcome = rn.run([videos[2]], out=root / "reports", progress=False, print_summary=False, skip_existing=True)
+    assert outcome.ok and outcome.skipped == (root / "reports" / "a4",) and _tree(root / "reports" / "a4") == before
 
 
 def test_failed_or_interrupted_run_leaves_no_half_report(campaign, monkeypatch):
@@ -119,17 +124,58 @@ def test_force_replaces_a_report(campaign, tmp_path):
 # bad input: one line naming the file, nothing written
 
 
+def _only_failure(videos, out, **kw) -> str:
+    outcome = rn.run(videos, out=out, progress=False, print_summary=False, **kw)
+    assert not outcome.results
+    (failure,) = outcome.failures
+    assert "\n" not in failure.reason
+    return failure.reason
+
+
 def test_missing_video(tmp_path):
-    with pytest.raises(InputError, match="nope.mp4: file not found"):
-        rn.run([tmp_path / "nope.mp4"], out=tmp_path / "r", progress=False)
-    assert not (tmp_path / "r").exists()
+    assert "nope.mp4: file not found" in _only_failure([tmp_path / "nope.mp4"], tmp_path / "r")
+    assert not [p for p in (tmp_path / "r").glob("*") if p.name != ".probe"]
+
+
+def test_one_bad_video_does_not_stop_a_campaign(tmp_path, patched):
+    good = [fakes.write_test_inputs(tmp_path / "v", n, "attitude3") for n in ("c1", "c2", "c4")]
+    bad = tmp_path / "v" / "bad.mp4"
+    bad.write_bytes(b"not a video")
+    outcome = rn.run([good[0], good[1], bad, good[2]], out=tmp_path / "r", progress=False, print_summary=False)
+    assert [r.test.stem for r in outcome.results] == ["c1", "c2", "c4"]
+    (failure,) = outcome.failures
+    assert failure.video == bad and "bad" in failure.reason
+    campaign = outcome.folders[-1]
+    assert "bad.mp4" in (campaign / "campaign.html").read_text()  # the campaign lists the failure
+    assert "FAILED" in rn.summary(outcome)
+
+
+def test_model_option_is_used_by_every_stage(tmp_path, monkeypatch):
+    """``--model X``: the prediction and the track stage's arm model are the same X."""
+    seen = {}
+
+    def spy(test, progress):
+        seen["track_arm_base_mass"] = test.am.arm.bodies[0].mass
+        return fakes.fake_track_result(test.arm, test.attitude.q, duration=1.2)
+
+    monkeypatch.setattr(rn, "run_track", spy)
+    monkeypatch.setattr(theory, "predict", fakes.fake_theory_predict)
+    heavy = tmp_path / "heavy.toml"
+    text = Path(load_manipulator().source).read_text()
+    base_mass = load_manipulator().bodies[0].mass
+    heavy.write_text(text.replace(f"mass_kg = {base_mass}", f"mass_kg = {base_mass * 2}", 1))
+    video = fakes.write_test_inputs(tmp_path / "v", "m", "attitude3")
+    outcome = rn.run([video], out=tmp_path / "r", model=heavy, progress=False, print_summary=False)
+    assert outcome.ok
+    assert seen["track_arm_base_mass"] == pytest.approx(2 * base_mass)
+    prov = json.loads((tmp_path / "r" / "m" / "provenance.json").read_text())
+    assert prov["model_parameters"]["bodies"][0]["mass_kg"] == pytest.approx(2 * base_mass)
+    assert prov["inputs"]["model"]["sha256"] == sha256(heavy)
 
 
 def test_video_without_sidecar_or_fps_says_how_to_write_one(tmp_path):
     fakes.write_video(tmp_path / "clip.mp4", 5)
-    with pytest.raises(InputError) as e:
-        rn.run([tmp_path / "clip.mp4"], out=tmp_path / "r", progress=False)
-    msg = str(e.value)
+    msg = _only_failure([tmp_path / "clip.mp4"], tmp_path / "r")
     assert "clip.mp4" in msg and "no sidecar clip.toml" in msg and "capture_fps" in msg and "--fps" in msg
     assert "\n" not in msg
 
@@ -138,15 +184,8 @@ def test_truncated_video(tmp_path):
     video = fakes.write_test_inputs(tmp_path, "cut", "attitude3", frames=60)
     data = video.read_bytes()
     video.write_bytes(data[: len(data) // 2])  # mp4v from OpenCV: the index (moov) is at the end
-    with pytest.raises(InputError, match="cut.mp4: .*(cannot open|no frame)"):
-        rn.run([video], out=tmp_path / "r", progress=False)
-
-
-def test_fewer_frames_tracked_than_the_sidecar_declares(tmp_path, patched):
-    video = fakes.write_test_inputs(tmp_path, "short", "attitude4", frames=20, sidecar_frames=5000)
-    with pytest.raises(InputError, match="short.mp4: truncated: 300 frames decoded, the sidecar says 5000"):
-        rn.run([video], out=tmp_path / "r", progress=False)
-    assert [p for p in (tmp_path / "r").iterdir()] == []
+    reason = _only_failure([video], tmp_path / "r")
+    assert "cut.mp4" in reason and ("cannot open" in reason or "no frame" in reason)
 
 
 def test_broken_model_value(tmp_path):
@@ -154,15 +193,15 @@ def test_broken_model_value(tmp_path):
     broken.write_text(load_manipulator().source and Path(load_manipulator().source).read_text()
                       .replace("damping_Nms_rad = 5.4", 'damping_Nms_rad = "five"'))
     video = fakes.write_test_inputs(tmp_path, "b", "attitude3", frames=5, model=broken)
-    with pytest.raises(InputError, match=r"broken.toml: friction.damping_Nms_rad: expected a number"):
-        rn.run([video], out=tmp_path / "r", progress=False)
+    assert "broken.toml: friction.damping_Nms_rad: expected a number" in _only_failure([video], tmp_path / "r")
 
 
 def test_command_line_error_is_one_line_without_traceback(tmp_path):
     r = subprocess.run([sys.executable, "-m", "pipeline.cli", "run", str(tmp_path / "missing.mp4"), "--out", str(tmp_path)],
                        capture_output=True, text=True, timeout=120)
-    assert r.returncode == 2
-    assert r.stderr.strip().splitlines() == [f"pipeline run: error: {tmp_path / 'missing.mp4'}: file not found"]
+    assert r.returncode == 1
+    assert r.stderr.strip() == ""
+    assert f"FAILED {tmp_path / 'missing.mp4'}: {tmp_path / 'missing.mp4'}: file not found" in r.stdout
 
 
 # --------------------------------------------------------------------------------------------
