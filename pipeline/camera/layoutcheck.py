@@ -7,6 +7,13 @@ marker plane; body markers from their group's pose at rest, i.e. the sidecar att
 Detected corners are OpenCV's ArUco detector's on the first frame, template-fitted as the
 track stage does (pipeline.track.detect.refine_ecc).
 
+Heights. Every marker is predicted at its own height (the layout's ``height_mm``). A marker
+whose face stands higher than the layout says appears farther from the camera's nadir (the
+image of the point straight below the camera), by r dh / (D - h) px at r px from the nadir
+with the camera D above the origin: the check splits each detected-minus-predicted centre
+offset into its radial part (along the ray from the nadir) and the rest, and turns the radial
+part into the height error it implies, dh = radial (D - h) / r (where r > NADIR_PX).
+
 Pose rule (what the track stage needs): a body's pose takes 2 markers seen, or 1 marker whose
 4 corners are used - the track stage fits all 4 corners of every marker, so one marker gives a
 pose, but its heading lever arm is only the marker side. Bodies with fewer than 2 markers seen
@@ -21,11 +28,18 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from pipeline.camera.calibrate import detect_markers, reference_world_corners
+from pipeline.camera.calibrate import detect_markers
 from pipeline.errors import InputError, PipelineError
 from pipeline.rig import Camera, Layout, load_camera, load_layout, planar_to_world, square_corners
+from pipeline.rig.camera import require_pose
+from pipeline.rig.layout import check_heights
+
+__all__ = ["HEIGHT_FLAG", "LayoutCheck", "MIN_MARKERS", "NADIR_PX", "check_layout", "draw", "predicted_corners",
+           "radial_offsets", "rest_joints"]
 
 MIN_MARKERS = 2  # markers a body's pose needs (1 will do when its 4 corners are used)
+NADIR_PX = 80.0  # markers nearer the nadir than this (px) give no height reading
+HEIGHT_FLAG = 0.010  # implied height errors larger than this (m) are listed
 
 
 @dataclass(frozen=True)
@@ -34,7 +48,9 @@ class LayoutCheck:
     seen but not in the layout; ``missing``: in the layout, never seen; ``bodies``: (name,
     markers in the layout, markers seen) per rigid group; ``short``: the groups with fewer than
     MIN_MARKERS seen; ``offsets_px``: id -> largest predicted-vs-detected corner distance (px);
-    ``references_seen``: how many reference markers were seen."""
+    ``references_seen``: how many reference markers were seen; ``radial``: id -> (radial
+    offset px, across offset px, implied height error m or None) of the detected centre
+    against the predicted one (see the module doc)."""
 
     picture: str
     seen: tuple[int, ...]
@@ -44,6 +60,7 @@ class LayoutCheck:
     short: tuple[str, ...]
     offsets_px: dict
     references_seen: int
+    radial: dict = None
 
     @property
     def ok(self) -> bool:
@@ -63,8 +80,23 @@ class LayoutCheck:
         if worst:
             out.append(f"predicted vs detected corners: worst {worst[1]:.1f} px (id {worst[0]}), "
                        f"median {np.median(list(self.offsets_px.values())):.1f} px")
+        out += self.height_lines()
         out.append(f"rule: a body's pose needs {MIN_MARKERS} markers, or 1 marker with its 4 corners used")
         out.append("layout check: " + ("ok" if self.ok else "PROBLEMS (see above)"))
+        return out
+
+
+    def height_lines(self) -> list[str]:
+        """The height check: the worst implied height error, and each one over HEIGHT_FLAG."""
+        known = {i: v for i, v in (self.radial or {}).items() if v[2] is not None}
+        if not known:
+            return ["heights: no marker far enough from the camera's nadir to check"]
+        worst = max(known, key=lambda i: abs(known[i][2]))
+        out = [f"heights (radial offsets from the camera's nadir): worst id {worst}, radial {known[worst][0]:+.2f} px "
+               f"(across {known[worst][1]:+.2f} px) -> face {known[worst][2] * 1e3:+.0f} mm from its height_mm"]
+        for i, (rad, across, dh) in sorted(known.items()):
+            if abs(dh) > HEIGHT_FLAG and i != worst:
+                out.append(f"  id {i}: radial {rad:+.2f} px (across {across:+.2f} px) -> {dh * 1e3:+.0f} mm")
         return out
 
 
@@ -108,17 +140,40 @@ def predicted_corners(layout: Layout, camera: Camera, q: np.ndarray, model: Path
         pose = poses[names.index(m.body)]
         group_pose[m.body] = pose
         xz = planar_to_world(pose, square_corners(m.position, m.angle, layout.side))
-        world = np.column_stack([xz[:, 0], np.full(4, layout.plane_height), xz[:, 1]])
+        world = np.column_stack([xz[:, 0], np.full(4, layout.height_of(m)), xz[:, 1]])
         out[m.id] = camera.project(world)
-    for mid, world in reference_world_corners(layout).items():
-        out[mid] = camera.project(world)
+    for r in layout.references:
+        xz = square_corners(r.position, r.angle, layout.side)
+        out[r.id] = camera.project(np.column_stack([xz[:, 0], np.full(4, layout.height_of(r)), xz[:, 1]]))
     return out, group_pose
 
 
-def draw(gray: np.ndarray, predicted: dict, detected: dict, layout: Layout) -> np.ndarray:
+def radial_offsets(predicted: dict, detected: dict, layout: Layout, camera: Camera) -> dict:
+    """id -> (radial px, across px, implied height error m or None) for every marker both
+    predicted and detected: the detected-minus-predicted centre offset split along and across
+    the ray from the camera's nadir (projected at the marker's height) to the predicted centre."""
+    C = camera.centre
+    heights = layout.marker_heights()
+    out = {}
+    for mid in sorted(set(predicted) & set(detected)):
+        h = heights.get(mid, layout.plane_height)
+        nadir = camera.project(np.array([[C[0], h, C[2]]]))[0]
+        p = predicted[mid].mean(axis=0)
+        d = detected[mid].mean(axis=0) - p
+        r = float(np.hypot(*(p - nadir)))
+        if r < 1e-6:
+            continue
+        e = (p - nadir) / r
+        rad, across = float(d @ e), float(d[0] * -e[1] + d[1] * e[0])
+        out[mid] = (rad, across, rad * (C[1] - h) / r if r > NADIR_PX else None)
+    return out
+
+
+def draw(gray: np.ndarray, predicted: dict, detected: dict, layout: Layout, radial: dict | None = None) -> np.ndarray:
     """BGR picture: ``gray`` frame, predicted markers (magenta, thin, "id" below) and their
     bodies (lines between a body's marker centres, name at the first), detected markers
-    (green, with id above); a legend at the top."""
+    (green, with id above), the radial part of each centre offset 20 times enlarged (orange
+    arrow, with the implied height error in mm); a legend at the top."""
     img = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR)
     h = img.shape[0]
     scale = max(0.4, h / 1400)
@@ -139,7 +194,20 @@ def draw(gray: np.ndarray, predicted: dict, detected: dict, layout: Layout) -> n
         cv2.circle(img, tuple(np.rint(c[0]).astype(int)), 3, green, -1, cv2.LINE_AA)
         cv2.putText(img, str(mid), (int(c[:, 0].min()), int(c[:, 1].min()) - 4), cv2.FONT_HERSHEY_SIMPLEX,
                     scale * 0.8, green, 1, cv2.LINE_AA)
-    cv2.putText(img, "green: detected (dot = corner 0)   magenta: predicted from layout + camera + sidecar",
+    orange = (0, 140, 255)
+    for mid, (rad, _, dh) in (radial or {}).items():
+        p = predicted[mid].mean(axis=0)
+        d = detected[mid].mean(axis=0) - p
+        n = float(np.hypot(*d))
+        if n > 0:
+            tip = p + 20 * d * (abs(rad) / n)
+            cv2.arrowedLine(img, tuple(np.rint(p).astype(int)), tuple(np.rint(tip).astype(int)), orange, 2,
+                            cv2.LINE_AA, tipLength=0.3)
+        if dh is not None and abs(dh) > HEIGHT_FLAG:
+            cv2.putText(img, f"{dh * 1e3:+.0f} mm", tuple(np.rint(p + [8, 16]).astype(int)), cv2.FONT_HERSHEY_SIMPLEX,
+                        scale * 0.8, orange, 1, cv2.LINE_AA)
+    cv2.putText(img, "green: detected (dot = corner 0)   magenta: predicted from layout + camera + sidecar"
+                "   orange: radial offset x20 (height error)",
                 (10, int(24 * scale) + 6), cv2.FONT_HERSHEY_SIMPLEX, scale, (255, 255, 255), 1, cv2.LINE_AA)
     return img
 
@@ -153,8 +221,8 @@ def check_layout(video: str | Path, layout_path: str | Path, camera_path: str | 
     video, out_png = Path(video), Path(out_png)
     layout = load_layout(layout_path)
     camera = load_camera(camera_path)
-    if not np.any(camera.tvec):
-        raise PipelineError(f"{camera_path}: the camera pose is not located; run `pipeline camera locate` first")
+    require_pose(camera, "the layout check")
+    check_heights(layout, float(camera.centre[1]), camera.source)
     q, model = rest_joints(video)
     first = next(iter(open_frames(video)), None)
     if first is None:
@@ -163,8 +231,9 @@ def check_layout(video: str | Path, layout_path: str | Path, camera_path: str | 
     from pipeline.track.detect import Templates, detector
 
     detected = detect_markers(first, detector(layout.dictionary, "subpix"), Templates(layout.dictionary))
+    radial = radial_offsets(predicted, detected, layout, camera)
     out_png.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(out_png), draw(first, predicted, detected, layout)):
+    if not cv2.imwrite(str(out_png), draw(first, predicted, detected, layout, radial)):
         raise PipelineError(f"{out_png}: cannot write the picture (use a .png name in a writable folder)")
     known = layout.ids()
     bodies = []
@@ -176,4 +245,4 @@ def check_layout(video: str | Path, layout_path: str | Path, camera_path: str | 
     return LayoutCheck(str(out_png), tuple(sorted(detected)), tuple(sorted(set(detected) - known)),
                        tuple(sorted(known - set(detected))), tuple(bodies),
                        tuple(n for n, _, s in bodies if s < MIN_MARKERS), offsets,
-                       sum(1 for r in layout.references if r.id in detected))
+                       sum(1 for r in layout.references if r.id in detected), radial)

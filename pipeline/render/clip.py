@@ -96,6 +96,12 @@ class Look:
     gop_frames: int
     shake_hz: tuple[float, float]
     source: str = ""
+    flicker_depth: float = 0.08  # [realism] relative peak illumination swing of mains lights
+    vignetting: float = 0.25  # [realism] extra light lost at the image corners (fraction)
+    defocus_px: float = 0.7  # [realism] Gaussian sigma of a slight defocus (px)
+    glint_grey: float = 140.0  # [realism] peak grey of a specular glint
+    glint_radius: float = 0.020  # [realism] its 1/e radius on the marker (m)
+    glint_s: tuple[float, float] = (0.0, 0.2)  # [realism] push-clock times it crosses the marker (s)
 
 
 def load_look(path: str | Path = DEFAULT_SCENE) -> Look:
@@ -103,7 +109,7 @@ def load_look(path: str | Path = DEFAULT_SCENE) -> Look:
     path = Path(path)
     top = TomlTable(path, "", read_toml(path))
     top.check_keys({"table", "bodies", "esd", "marker", "exposure", "illumination", "sensor", "recording"},
-                   {"units", "note"})
+                   {"units", "note", "realism"})
     t, b, e, m = top.sub("table"), top.sub("bodies"), top.sub("esd"), top.sub("marker")
     x, il, se, rc = top.sub("exposure"), top.sub("illumination"), top.sub("sensor"), top.sub("recording")
 
@@ -133,11 +139,66 @@ def load_look(path: str | Path = DEFAULT_SCENE) -> Look:
         il.number("centre_gain", positive=True), il.number("falloff"), il.number("tilt"),
         se.number("noise_grey", nonnegative=True), se.number("read_offset_grey"),
         rc.number("preroll_s", nonnegative=True), rc.number("flight_s", positive=True), whole(rc, "gop_frames", 1),
-        tuple(rc.vector("shake_hz", 2)), str(path))
+        tuple(rc.vector("shake_hz", 2)), str(path), **_realism_look(top))
+
+
+def _realism_look(top: TomlTable) -> dict:
+    """The optional ``[realism]`` table of the scene file as Look fields (SI)."""
+    if "realism" not in top.data:
+        return {}
+    r = top.sub("realism")
+    r.check_keys(set(), {"flicker_depth", "vignetting", "defocus_px", "glint_grey", "glint_radius_mm", "glint_s"})
+    out = {}
+    for key in ("flicker_depth", "vignetting", "defocus_px", "glint_grey"):
+        if key in r.data:
+            out[key] = r.number(key, nonnegative=True)
+    if "glint_radius_mm" in r.data:
+        out["glint_radius"] = r.number("glint_radius_mm", positive=True) * MM
+    if "glint_s" in r.data:
+        out["glint_s"] = tuple(float(v) for v in r.vector("glint_s", 2))
+    return out
 
 
 # --------------------------------------------------------------------------------------------
 # options
+
+
+@dataclass(frozen=True)
+class Realism:
+    """Render options that make the rig harder the way real ones are (all off by default).
+
+    ``references``: ids of the layout's reference markers drawn (None: all; few and clustered
+    ones are a layout choice, this only hides some); ``flicker_hz``: mains-light flicker
+    frequencies (Hz; 100 for 50 Hz mains, 120 for 60 Hz), each modulating the illumination by
+    the scene's ``flicker_depth``; ``vignetting``: the scene's corner light loss on top of its
+    illumination falloff; ``defocus``: the scene's slight defocus blur; ``glint``: a marker id
+    a specular glint crosses (centre to edge along its image x axis, over the scene's
+    ``glint_s``), None for none."""
+
+    references: tuple[int, ...] | None = None
+    flicker_hz: tuple[float, ...] = ()
+    vignetting: bool = False
+    defocus: bool = False
+    glint: int | None = None
+
+    def describe(self) -> str:
+        """One line for the sidecar ("none" when all are off)."""
+        parts = ([f"references {','.join(map(str, self.references))}"] if self.references is not None else []) +             ([f"flicker {','.join(f'{f:g}' for f in self.flicker_hz)} Hz"] if self.flicker_hz else []) +             (["vignetting"] if self.vignetting else []) + (["defocus"] if self.defocus else []) +             ([f"glint on {self.glint}"] if self.glint is not None else [])
+        return "; ".join(parts) or "none"
+
+    @classmethod
+    def harsh(cls, glint: int | None = None) -> "Realism":
+        """Flicker at 100 and 120 Hz, vignetting, defocus, and a glint on marker ``glint``."""
+        return cls(None, (100.0, 120.0), True, True, glint)
+
+
+def flicker_gain(t: float, realism: Realism, look: Look) -> float:
+    """Illumination factor (dimensionless) at push-clock time ``t`` (s): each flicker frequency
+    f contributes depth * cos(2 pi f t + phase), phases fixed per frequency."""
+    g = 1.0
+    for k, f in enumerate(realism.flicker_hz):
+        g += look.flicker_depth * math.cos(2 * math.pi * f * t + 1.3 * k)
+    return g
 
 
 @dataclass(frozen=True)
@@ -296,6 +357,7 @@ class MarkerSprite:
     src: np.ndarray  # (N, N) float32 grey, premultiplied by alpha
     alpha: np.ndarray  # (N, N) float32 coverage of the printed square (with quiet border)
     pad: int  # source pixels of padding around the printed square
+    height: float = 0.0  # world y of the marker's face (m)
 
 
 @dataclass(frozen=True)
@@ -311,6 +373,7 @@ class Scene:
     background: np.ndarray
     gain: np.ndarray
     unseen: tuple[int, ...]  # layout marker ids not drawn (off the upward face)
+    realism: Realism = Realism()
 
 
 def _pattern(dictionary, mid: int, look: Look, sigma: float) -> tuple[np.ndarray, np.ndarray, int]:
@@ -341,9 +404,16 @@ def _pattern(dictionary, mid: int, look: Look, sigma: float) -> tuple[np.ndarray
 
 
 def build_scene(am: dy.ArmModel, q0: Sequence[float], camera: rig.Camera, layout: rig.Layout,
-                look: Look, seed: int = 0) -> Scene:
+                look: Look, seed: int = 0, realism: Realism = Realism()) -> Scene:
     """Prepare the scene for attitude ``q0`` (rad): group shapes, marker sprites (only those on
-    a body's upward face), the textured table with ESD, rail and reference markers."""
+    a body's upward face), the textured table with ESD, rail and reference markers. Every
+    marker is drawn at its layout height (world y), each group's body at its group's default
+    height, the table features at the references' default height. InputError if a marker
+    height is not below the camera."""
+    from pipeline.rig.layout import check_heights
+
+    check_heights(layout, float(camera.centre[1]), camera.source)
+    heights = layout.marker_heights()
     groups = group_shapes(am, q0, look)
     names = [g.name for g in groups]
     dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, layout.dictionary))
@@ -362,18 +432,21 @@ def build_scene(am: dy.ArmModel, q0: Sequence[float], camera: rig.Camera, layout
         if not _inside(groups[gi].surface, patch):
             unseen.append(m.id)
             continue
-        sprites.append(MarkerSprite(m.id, gi, corners, *_pattern(dictionary, m.id, look, sigma)))
+        sprites.append(MarkerSprite(m.id, gi, corners, *_pattern(dictionary, m.id, look, sigma), heights[m.id]))
     refs = []
     for r in layout.references:
+        if realism.references is not None and r.id not in realism.references:
+            continue
         refs.append(MarkerSprite(r.id, -1, rig.square_corners(r.position, r.angle, layout.side),
-                                 *_pattern(dictionary, r.id, look, sigma)))
+                                 *_pattern(dictionary, r.id, look, sigma), heights[r.id]))
     W, H = camera.size
     rng = np.random.default_rng([seed, 7])
     background = _table(rng, camera, look, layout.plane_height)
     _draw_static(background, camera, look, layout)
     for r in refs:
         _composite_marker(background, camera, layout, look, r, [np.array([0.0, 0.0, 0.0])], 1)
-    return Scene(camera, layout, look, groups, tuple(sprites), background, _gain(camera, look), tuple(unseen))
+    return Scene(camera, layout, look, groups, tuple(sprites), background, _gain(camera, look, realism),
+                 tuple(unseen), realism)
 
 
 def _plane_depth(camera: rig.Camera, height: float) -> float:
@@ -410,19 +483,23 @@ def _draw_static(img: np.ndarray, camera: rig.Camera, look: Look, layout: rig.La
     shapes = [(look.rail_grey, _densify(np.array([[s * g - hw, z0], [s * g + hw, z0], [s * g + hw, z1],
                                                   [s * g - hw, z1]]), 0.05)) for s in (-1, 1)]
     shapes.append((look.bracket_grey, _densify(look.bracket, 0.05)))
-    h = layout.plane_height
+    h = layout.default_height("references")
     for grey, poly in shapes:
         px = _project_xz(camera, poly, h)
         _composite_polys(img, [(grey, px)], [0, 0, img.shape[1], img.shape[0]], 1)
 
 
-def _gain(camera: rig.Camera, look: Look) -> np.ndarray:
-    """Illumination gain (H, W) float32: bright centre, radial falloff, a slight side tilt."""
+def _gain(camera: rig.Camera, look: Look, realism: Realism = Realism()) -> np.ndarray:
+    """Illumination gain (H, W) float32: bright centre, radial falloff, a slight side tilt;
+    with vignetting, a further (1 - v r^4) lens falloff (r normalised by the half diagonal)."""
     W, H = camera.size
     x = (np.arange(W, dtype=np.float32) - W / 2) / (math.hypot(W, H) / 2)
     y = (np.arange(H, dtype=np.float32) - H / 2) / (math.hypot(W, H) / 2)
     r2 = x[None, :] ** 2 + y[:, None] ** 2
-    return (look.centre_gain - look.falloff * r2 + look.tilt * x[None, :]).astype(np.float32)
+    gain = look.centre_gain - look.falloff * r2 + look.tilt * x[None, :]
+    if realism.vignetting:
+        gain = gain * (1.0 - look.vignetting * r2**2)
+    return gain.astype(np.float32)
 
 
 # --------------------------------------------------------------------------------------------
@@ -481,7 +558,7 @@ def _composite_marker(img: np.ndarray, camera: rig.Camera, layout: rig.Layout, l
     pxs = []
     for pose in poses:
         xz = sprite.corners if sprite.group < 0 else rig.planar_to_world(pose, sprite.corners)
-        pxs.append(_project_xz(camera, xz, layout.plane_height))
+        pxs.append(_project_xz(camera, xz, sprite.height))
     extra = (patch + 2 * sprite.pad * e - side) / side  # quiet border and padding, relative to the black square
     grown = [c.mean(0) + (c - c.mean(0)) * (1 + extra) for c in pxs]
     roi = _roi(grown, camera.size, 2)
@@ -514,14 +591,16 @@ def _composite_marker(img: np.ndarray, camera: rig.Camera, layout: rig.Layout, l
     view += small_p * k
 
 
-def draw(scene: Scene, poses_k: np.ndarray, hidden: frozenset[int] = frozenset()) -> np.ndarray:
+def draw(scene: Scene, poses_k: np.ndarray, hidden: frozenset[int] = frozenset(),
+         t: float | None = None) -> np.ndarray:
     """The scene (H, W) float32, grey levels, no illumination or noise, with the rigid groups
     at ``poses_k`` (K, n_groups, 3) [X, Z, phi] (m, m, rad), one per sub-exposure (averaged);
-    markers with ids in ``hidden`` are not drawn."""
+    markers with ids in ``hidden`` are not drawn; at push-clock time ``t`` (s) the scene's
+    glint, if any, is added."""
     img = scene.background.copy()
     K = len(poses_k)
-    h = scene.layout.plane_height
     for gi, g in enumerate(scene.groups):
+        h = scene.layout.default_height(g.name)
         flat, pxs = [], []
         for k in range(K):
             for grey, poly in g.layers:
@@ -534,18 +613,61 @@ def draw(scene: Scene, poses_k: np.ndarray, hidden: frozenset[int] = frozenset()
         for m in scene.markers:
             if m.group == gi and m.id not in hidden:
                 _composite_marker(img, scene.camera, scene.layout, scene.look, m, poses_k[:, gi], K)
+    if t is not None and scene.realism.glint is not None:
+        _add_glint(img, scene, poses_k[len(poses_k) // 2], t)
     return img
 
 
+def _add_glint(img: np.ndarray, scene: Scene, poses: np.ndarray, t: float) -> None:
+    """A specular glint (Gaussian spot, peak ``glint_grey``) on marker ``realism.glint``,
+    moving from one edge of its black square through the centre to the other along the
+    square's image x axis over ``glint_s`` (push clock, s); in place."""
+    look = scene.look
+    t0, t1 = look.glint_s
+    if not (t0 <= t <= t1):
+        return
+    sprite = next((m for m in scene.markers if m.id == scene.realism.glint), None)
+    if sprite is None:
+        return
+    xz = sprite.corners if sprite.group < 0 else rig.planar_to_world(poses[sprite.group], sprite.corners)
+    px = _project_xz(scene.camera, xz, sprite.height)
+    s = (t - t0) / max(t1 - t0, 1e-9) * 2 - 1  # -1 .. 1 across the square
+    centre = px.mean(0) + 0.5 * s * ((px[1] + px[2]) / 2 - (px[0] + px[3]) / 2)
+    r_px = look.glint_radius / scene.layout.side * float(np.mean(np.hypot(*(px - np.roll(px, -1, 0)).T)))
+    half = int(math.ceil(4 * r_px)) + 1
+    x0, y0 = int(round(centre[0])) - half, int(round(centre[1])) - half
+    H, W = img.shape
+    if x0 < 0 or y0 < 0 or x0 + 2 * half >= W or y0 + 2 * half >= H:
+        return
+    yy, xx = np.mgrid[y0:y0 + 2 * half + 1, x0:x0 + 2 * half + 1]
+    spot = np.exp(-((xx - centre[0]) ** 2 + (yy - centre[1]) ** 2) / r_px**2).astype(np.float32)
+    img[y0:y0 + 2 * half + 1, x0:x0 + 2 * half + 1] += look.glint_grey * spot
+
+
+def shake_homography(camera: rig.Camera, shake: tuple[float, float]) -> np.ndarray:
+    """Image homography (3, 3) of a small turn of the camera about its centre that moves the
+    principal point by ``shake`` (px): K Exp(omega) K^-1, omega = (-dy / fy, dx / fx, 0) rad in
+    the camera frame (applied to the distorted image: off by the distortion's share of the
+    shift, ~0.03 px per px at the image corners for the rig's lens)."""
+    K = camera.K
+    omega = np.array([-shake[1] / K[1, 1], shake[0] / K[0, 0], 0.0])
+    return K @ cv2.Rodrigues(omega)[0] @ np.linalg.inv(K)
+
+
 def finish(scene: Scene, img: np.ndarray, shake: tuple[float, float], noise: float,
-           noise_bank: np.ndarray | None, rng) -> np.ndarray:
-    """Camera effects on a drawn frame: image shift ``shake`` (px), illumination, black level,
-    sensor noise ``noise`` (grey sigma, drawn from ``noise_bank`` at a random offset); -> uint8."""
+           noise_bank: np.ndarray | None, rng, t: float = 0.0) -> np.ndarray:
+    """Camera effects on a drawn frame: camera shake ``shake`` (px at the principal point, a
+    turn of the camera, :func:`shake_homography`), the scene's defocus, illumination (with
+    flicker at push-clock time ``t``, s), black level, sensor noise ``noise`` (grey sigma,
+    drawn from ``noise_bank`` at a random offset); -> uint8."""
     if shake[0] != 0.0 or shake[1] != 0.0:
-        M = np.array([[1.0, 0.0, shake[0]], [0.0, 1.0, shake[1]]])
-        img = cv2.warpAffine(img, M, (img.shape[1], img.shape[0]), flags=cv2.INTER_LINEAR,
-                             borderMode=cv2.BORDER_REPLICATE)
+        img = cv2.warpPerspective(img, shake_homography(scene.camera, shake), (img.shape[1], img.shape[0]),
+                                  flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    if scene.realism.defocus and scene.look.defocus_px > 0:
+        img = cv2.GaussianBlur(img, (0, 0), scene.look.defocus_px)
     out = cv2.multiply(img, scene.gain)
+    if scene.realism.flicker_hz:
+        out *= flicker_gain(t, scene.realism, scene.look)
     if noise > 0 and noise_bank is not None:
         H, W = out.shape
         i = int(rng.integers(len(noise_bank)))
@@ -667,7 +789,7 @@ def render(attitude: str | Attitude, arm_model_path: str | Path = DEFAULT_MODEL,
            layout_path: str | Path = rig.DEFAULT_LAYOUT, camera_path: str | Path = rig.DEFAULT_CAMERA,
            scene_path: str | Path = DEFAULT_SCENE, images: bool = False, noise: float | None = None,
            occlusions: Sequence[Occlusion | str] = (), shake_px: float = 0.0, drop_frames: int = 0,
-           progress: bool = True) -> RenderResult:
+           progress: bool = True, realism: Realism = Realism()) -> RenderResult:
     """Simulate the ejection from ``attitude`` (a name in model/attitudes.toml or an Attitude)
     and render it as the overhead camera sees it, with the sidecar and truth files.
 
@@ -711,7 +833,7 @@ def render(attitude: str | Attitude, arm_model_path: str | Path = DEFAULT_MODEL,
     for o in occl:
         if o.id not in layout.ids():
             raise InputError("--occlude", "", f"marker id {o.id} is not in {layout.source}")
-    scene = build_scene(am, q0, camera, layout, look, seed)
+    scene = build_scene(am, q0, camera, layout, look, seed, realism)
 
     sim = simulate(am, q0)
     ch = sim.characteristics
@@ -746,8 +868,8 @@ def render(attitude: str | Attitude, arm_model_path: str | Path = DEFAULT_MODEL,
             if ci not in rendered:
                 t = times[ci]
                 hidden = frozenset(o.id for o in occl if o.t0 <= t <= o.t1)
-                img = draw(scene, sub[_index(needed, ci)], hidden)
-                rendered = {ci: finish(scene, img, tuple(shake[ci]), sigma, bank, rng)}
+                img = draw(scene, sub[_index(needed, ci)], hidden, t)
+                rendered = {ci: finish(scene, img, tuple(shake[ci]), sigma, bank, rng, t)}
             writer.put(rendered[ci])
     finally:
         writer.close()
@@ -773,7 +895,7 @@ def render(attitude: str | Attitude, arm_model_path: str | Path = DEFAULT_MODEL,
         video, float(fps), len(order), float(start), Path(layout_path), Path(camera_path), model_path,
         att.name, tuple(att.q), None if true_B is None else float(true_B),
         {"seed": int(seed), "noise_grey": float(sigma), "shake_px": float(shake_px),
-         "drop_frames": int(drop_frames),
+         "drop_frames": int(drop_frames), "realism": realism.describe(),
          "occlusions": [f"{o.id}:{o.t0!r}:{o.t1!r}" for o in occl],
          "scene": _rel_to_root(Path(scene_path)), "unseen_markers": list(scene.unseen)}), sidecar)
     seconds = time.perf_counter() - t_wall
@@ -890,6 +1012,7 @@ def centre_errors(scene: Scene, poses: np.ndarray, frame: np.ndarray) -> dict[in
     dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, layout.dictionary))
     corners, ids, _ = cv2.aruco.ArucoDetector(dictionary, cv2.aruco.DetectorParameters()).detectMarkers(frame)
     truth = {r.id: np.array(r.position) for r in layout.references}
+    heights = layout.marker_heights()
     names = [g.name for g in scene.groups]
     for m in layout.markers:
         truth[m.id] = rig.planar_to_world(poses[names.index(m.body)], np.array(m.position))[0]
@@ -899,7 +1022,7 @@ def centre_errors(scene: Scene, poses: np.ndarray, frame: np.ndarray) -> dict[in
         cell = float(np.mean(np.hypot(*(c - np.roll(c, -1, 0)).T))) / (dictionary.markerSize + 2)
         fitted = fit_marker_centre(flat, c, cell)
         xz = truth[int(i)]
-        true_px = camera.project(np.array([[xz[0], layout.plane_height, xz[1]]]))[0]
+        true_px = camera.project(np.array([[xz[0], heights[int(i)], xz[1]]]))[0]
         errors[int(i)] = float(np.hypot(*(fitted - true_px)))
     return errors
 

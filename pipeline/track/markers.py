@@ -190,6 +190,27 @@ class PlanePoints:
     n_references: np.ndarray
     kind: str = "homography"
     params: np.ndarray | None = field(default=None, repr=False, compare=False)
+    camera: Camera | None = field(default=None, repr=False, compare=False)
+    group_heights: tuple[tuple[str, float], ...] = ()
+
+    def to_image(self, frame: int, xz: np.ndarray, heights: np.ndarray) -> np.ndarray:
+        """Image points (N, 2) px of world (x, z) points ``xz`` (N, 2) m at ``heights`` (N,)
+        (world y, m) in decoded frame ``frame``, through the mapping that frame used (the
+        inverse of the homography ignores the heights); NaN where the frame had none."""
+        xz = np.asarray(xz, float).reshape(-1, 2)
+        p = self.params[frame]
+        if self.camera is None or not np.all(np.isfinite(p)):
+            return np.full((len(xz), 2), np.nan)
+        K, dist = self.camera.K, self.camera.dist
+        if self.kind == "camera model":
+            pose = pl.shaken(pl.CameraPose.of(self.camera), p[:3])
+            world = np.column_stack([xz[:, 0], np.asarray(heights, float) * np.ones(len(xz)), xz[:, 1]])
+            P = world @ pose.R.T + pose.t
+        else:
+            und = pl.apply(np.linalg.inv(p.reshape(3, 3)), xz)  # undistorted px
+            P = np.column_stack([und, np.ones(len(und))]) @ np.linalg.inv(K).T
+        px, _ = cv2.projectPoints(P.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, dist)
+        return px.reshape(-1, 2)
 
 
 @dataclass(frozen=True)
@@ -299,7 +320,9 @@ def to_plane(tracks: MarkerTracks, layout: Layout, camera: Camera, min_reference
         out, res, n_refs, params = _stack([mapper.frame(c) for c in tracks.corners], len(mapper.body_cols))
     if not np.any(n_refs >= mapper.min_references):
         raise ValueError(f"no frame shows {mapper.min_references} of the reference markers")
-    return PlanePoints(mapper.body_ids, out, res, n_refs, kind, params)
+    groups = tuple(dict.fromkeys(m.body for m in layout.markers))
+    return PlanePoints(mapper.body_ids, out, res, n_refs, kind, params, camera,
+                       tuple((g, layout.default_height(g)) for g in groups))
 
 
 def _stack(per_frame: list[_FrameMap], n_body: int):
