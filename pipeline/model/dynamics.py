@@ -144,11 +144,18 @@ def effective_masses(am: ArmModel, Q: np.ndarray, free: Iterable[int]) -> np.nda
 
 
 def _schur_term(h: np.ndarray, H: np.ndarray) -> np.ndarray:
-    """h^T H^-1 h for stacks laid out configuration-last: ``h`` (k, N), ``H`` (k, k, N) SPD;
-    Cholesky column by column, then forward substitution, all as vector operations."""
+    """h^T H^-1 h for stacks laid out configuration-last: ``h`` (k, N), ``H`` (k, k, N) SPD."""
+    return _chol_solve(h, H, solve=False)[1]
+
+
+def _chol_solve(h: np.ndarray, H: np.ndarray, solve: bool = True) -> tuple[np.ndarray | None, np.ndarray]:
+    """(H^-1 h, h^T H^-1 h) for configuration-last stacks ``h`` (k, N), ``H`` (k, k, N) SPD:
+    Cholesky H = L L^T column by column, forward (and with ``solve`` back) substitution, all
+    as vector operations over N."""
     k = len(h)
     if k == 0:
-        return np.zeros(h.shape[1] if h.ndim == 2 else 0)
+        N = h.shape[-1] if h.ndim == 2 else H.shape[-1]
+        return np.zeros((0, N)), np.zeros(N)
     L = np.zeros_like(H)
     for j in range(k):
         d = H[j, j] - np.einsum("mn,mn->n", L[j, :j], L[j, :j]) if j else H[j, j].copy()
@@ -160,7 +167,14 @@ def _schur_term(h: np.ndarray, H: np.ndarray) -> np.ndarray:
     for i in range(k):
         acc = h[i] - (np.einsum("mn,mn->n", L[i, :i], y[:i]) if i else 0.0)
         y[i] = acc / L[i, i]
-    return np.einsum("mn,mn->n", y, y)
+    quad = np.einsum("mn,mn->n", y, y)
+    if not solve:
+        return None, quad
+    x = np.empty_like(h)
+    for i in range(k - 1, -1, -1):
+        acc = y[i] - (np.einsum("mn,mn->n", L[i + 1:, i], x[i + 1:]) if i < k - 1 else 0.0)
+        x[i] = acc / L[i, i]
+    return x, quad
 
 
 #: Configurations per vectorised block (keeps the temporaries in cache).
@@ -191,25 +205,16 @@ def _rail_blocks(am: ArmModel, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray, n
     L_j = I_j Z_j + s_j x (p_j x Z_j); then H_ij = Z_i . L_j + (p_i x Z_i) . P_j (i <= j) and
     h_j = e_z . P_j. Arrays are laid out with the configuration index last (contiguous
     vectors of length N) so that every step is a few vector operations."""
+    c = _composites(am, Q)
+    return c["mzz"], c["lin"][:, 2].copy(), c["H"]
+
+
+def _composites(am: ArmModel, Q: np.ndarray) -> dict:
+    """The vectorised quantities of :func:`_rail_blocks` (configuration index last)."""
     Q = np.atleast_2d(np.asarray(Q, float))
     model = am.model
     N, n = Q.shape
-    Qt = np.ascontiguousarray(Q.T)
-    R = np.zeros((3, 3, N))
-    R[0, 0] = R[1, 1] = R[2, 2] = 1.0
-    p = np.zeros((3, N))
-    Rs, ps = [R], [p]
-    for j in range(n):
-        M = model.jointPlacements[N_BASE + 1 + j]
-        Rp = np.einsum("ikn,kj->ijn", R, M.rotation)
-        p = p + np.einsum("ikn,k->in", R, M.translation)
-        c, s = np.cos(Qt[j]), np.sin(Qt[j])
-        R = np.empty((3, 3, N))
-        R[:, 0] = c * Rp[:, 0] + s * Rp[:, 1]
-        R[:, 1] = c * Rp[:, 1] - s * Rp[:, 0]
-        R[:, 2] = Rp[:, 2]
-        Rs.append(R)
-        ps.append(p)
+    Rs, ps = chain_poses_batch(am, Q)
     # composite (subtree) mass, first moment and inertia about the origin, tip to base
     eye = np.eye(3)[:, :, None]
     m_sub = np.empty(n + 1)
@@ -233,7 +238,74 @@ def _rail_blocks(am: ArmModel, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray, n
     H = np.einsum("ian,jan->ijn", Z, ang) + np.einsum("ian,jan->ijn", vO, lin)
     upper = np.triu(np.ones((n, n), bool))[:, :, None]  # rows i <= j hold the CRBA identity
     H = np.where(upper, H, np.swapaxes(H, 0, 1))
-    return np.full(N, float(m_sub[0])), lin[:, 2].copy(), H
+    return dict(mzz=np.full(N, float(m_sub[0])), mass=float(m_sub[0]), first=s_sub[0], inertia=I_sub[0],
+                lin=lin, ang=ang, H=H)
+
+
+@dataclass(frozen=True)
+class RailResponse:
+    """The frictionless rail-phase response at N attitudes with velocity terms neglected (the
+    paper's approximation), per metre of base travel and per m/s of base velocity along the
+    rail (SI, world frame, configuration index first):
+
+    - ``effective_mass`` (N,) kg: the Schur complement of Eq. 15;
+    - ``joint_rate`` (N, n) rad/s per m/s: th' = -H_FF^-1 h_F v (zero for locked joints), so
+      also the joint change per metre of travel (rad/m);
+    - ``com_velocity`` (N, 3) per m/s: linear momentum / total mass;
+    - ``spin`` (N, 3) rad/s per m/s: angular momentum about the centre of mass over the
+      locked arm's inertia about it (Eq. 41 at the start configuration)."""
+
+    effective_mass: np.ndarray
+    joint_rate: np.ndarray
+    com_velocity: np.ndarray
+    spin: np.ndarray
+
+
+def rail_response_batch(am: ArmModel, Q: np.ndarray, free: Iterable[int]) -> RailResponse:
+    """:class:`RailResponse` at attitudes ``Q`` (N, n) rad with joints ``free`` free."""
+    Q = np.atleast_2d(np.asarray(Q, float))
+    N, n = Q.shape
+    idx = [j - 1 for j in sorted(free)]
+    c = _composites(am, Q)
+    h = c["lin"][:, 2]
+    rate = np.zeros((n, N))
+    x, quad = _chol_solve(h[idx], c["H"][np.ix_(idx, idx)])
+    rate[idx] = -x
+    mass = c["mass"]
+    ez = np.array([0.0, 0.0, 1.0])[:, None]
+    P = mass * ez + np.einsum("jan,jn->an", c["lin"], rate)
+    L_O = _cross3(c["first"][None], np.broadcast_to(ez, (1, 3, N)))[0] + np.einsum("jan,jn->an", c["ang"], rate)
+    com = c["first"] / mass
+    L_c = L_O - _cross3(com[None], P[None])[0]
+    I_c = c["inertia"] - mass * ((com * com).sum(0) * np.eye(3)[:, :, None] - com[:, None] * com[None])
+    spin = np.linalg.solve(np.moveaxis(I_c, 2, 0), L_c.T[..., None])[..., 0]
+    return RailResponse(mass - quad, rate.T.copy(), (P / mass).T.copy(), spin)
+
+
+def chain_poses_batch(am: ArmModel, Q: np.ndarray) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Frames of the base (0) and of every joint i (its DH frame) at N attitudes ``Q``
+    (N, n) rad, the base at rest at the origin, vectorised with the configuration index last:
+    ``(R, p)``, lists of n + 1 rotation stacks (3, 3, N) and origin stacks (3, N) (m, world).
+    Needs the arm of :func:`build` (revolute z joints in a chain)."""
+    Q = np.atleast_2d(np.asarray(Q, float))
+    N, n = Q.shape
+    Qt = np.ascontiguousarray(Q.T)
+    R = np.zeros((3, 3, N))
+    R[0, 0] = R[1, 1] = R[2, 2] = 1.0
+    p = np.zeros((3, N))
+    Rs, ps = [R], [p]
+    for j in range(n):
+        M = am.model.jointPlacements[N_BASE + 1 + j]
+        Rp = np.einsum("ikn,kj->ijn", R, M.rotation)
+        p = p + np.einsum("ikn,k->in", R, M.translation)
+        c, s = np.cos(Qt[j]), np.sin(Qt[j])
+        R = np.empty((3, 3, N))
+        R[:, 0] = c * Rp[:, 0] + s * Rp[:, 1]
+        R[:, 1] = c * Rp[:, 1] - s * Rp[:, 0]
+        R[:, 2] = Rp[:, 2]
+        Rs.append(R)
+        ps.append(p)
+    return Rs, ps
 
 
 def _cross3(a: np.ndarray, b: np.ndarray) -> np.ndarray:
