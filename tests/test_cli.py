@@ -30,7 +30,8 @@ def test_broken_model_value(capsys, tmp_path):
 
 def test_unknown_attitude_and_bad_joints(capsys):
     assert main(["model", "--attitude", "attitude9"]) == 2
-    assert "unknown attitude 'attitude9'" in _error_line(capsys)
+    line = _error_line(capsys)
+    assert "attitude 'attitude9' is not in model/attitudes.toml (known: attitude1" in line
     assert main(["model", "--joints", "0,0,0,45,0,0,0"]) == 2
     assert "joint 4 = 45.000 deg is outside its range" in _error_line(capsys)
 

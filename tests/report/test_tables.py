@@ -85,9 +85,9 @@ def test_paper_table_iv_file_holds_the_papers_values():
     assert p["attitude4"]["joint4_change_deg"]["theory"] == 1.63  # as printed in Table IV (sign typo noted)
 
 
-def test_measured_attitude_reads_the_tracks_keys():
+def test_measured_attitude_reads_the_one_declared_key():
     assert rp.measured_attitude_deg({"attitude_from_frames_deg": [1.0, 2.0]}) == {1: 1.0, 2: 2.0}
-    assert rp.measured_attitude_deg({"initial_joints_measured_deg": {"2": -48.0}}) == {2: -48.0}
+    assert rp.measured_attitude_deg({"initial_joints_measured_deg": {"2": -48.0}}) == {}  # no guessing
     assert rp.measured_attitude_deg({}) == {}
 
 

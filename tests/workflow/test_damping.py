@@ -34,9 +34,9 @@ def _tests(arm, names, noise_deg=0.05, velocity_noise=2.0, tmp=None):
     atts = load_attitudes(DEFAULT_ATTITUDES, arm)
     out = []
     for k, n in enumerate(names):
-        m = fakes.fake_track_outputs(tmp / n, arm, atts[n].q, B=TRUE_B, noise_deg=noise_deg, duration=1.0,
-                                     seed=k, velocity_noise_mm_s=velocity_noise)
-        out.append(cal.cal_test(n, n, atts[n].q, m, rn.read_signals(tmp / n / "signals.csv"), arm.plane_joints))
+        r = fakes.fake_track_result(arm, atts[n].q, B=TRUE_B, noise_deg=noise_deg, duration=1.0,
+                                    seed=k, velocity_noise_mm_s=velocity_noise)
+        out.append(cal.cal_test(n, n, atts[n].q, r.measured, r.signals, arm.plane_joints))
     return out
 
 
@@ -83,10 +83,8 @@ def test_calibrated_model_is_a_copy_with_the_new_damping(model_48, tmp_path):
 
 
 def test_calibrate_command_end_to_end(model_48, tmp_path, monkeypatch):
-    def track_with_true_b(job, work, progress):
-        fakes.fake_track_outputs(work, load_manipulator(job.model), job.attitude.q, B=TRUE_B, duration=1.0,
-                                 noise_deg=0.05)
-        return rn.load_tracked(work, job)
+    def track_with_true_b(test, progress):
+        return fakes.fake_track_result(test.arm, test.attitude.q, B=TRUE_B, duration=1.0, noise_deg=0.05)
 
     monkeypatch.setattr(rn, "run_track", track_with_true_b)
     monkeypatch.setattr(theory, "predict", fakes.fake_theory_predict)
