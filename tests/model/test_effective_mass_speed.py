@@ -74,3 +74,29 @@ def test_single_and_named_unchanged(am, attitudes):
         named = dy.named_effective_masses(am, att.q)
         for name, free in am.arm.joint_sets.items():
             assert named[name] == pytest.approx(schur(am, att.q, free), rel=1e-12)
+
+
+def test_rail_response_against_free_flyer_momentum(arm, configs):
+    """The vectorised frictionless rail response: joint rates -H^-1 h per m/s, and the
+    whole-arm momentum of that motion from pinocchio's free-flyer model (ccrba)."""
+    from pipeline.model import space
+
+    flight = load_flight()
+    am = dy.build(flight.space)
+    sm = space.build_space(flight.space)
+    Q = configs[:12]
+    resp = dy.rail_response_batch(am, Q, range(1, 8))
+    for k, q in enumerate(Q):
+        mzz, h, H = crba_blocks(am, q)
+        rate = -np.linalg.solve(H, h)
+        np.testing.assert_allclose(resp.joint_rate[k], rate, rtol=1e-9, atol=1e-12)
+        v = np.zeros(sm.nv)
+        v[space.VZ] = 1.0
+        v[6:] = rate
+        w = space.whole(sm, sm.configuration(q), v)
+        np.testing.assert_allclose(resp.com_velocity[k], w.com_velocity, atol=1e-12)
+        np.testing.assert_allclose(resp.spin[k], w.spin, rtol=1e-9, atol=1e-12)
+        assert resp.effective_mass[k] == pytest.approx(schur(am, q, range(1, 8)), rel=1e-12)
+    # a locked joint does not move
+    part = dy.rail_response_batch(am, Q, (2, 4, 6))
+    np.testing.assert_array_equal(part.joint_rate[:, [0, 2, 4, 6]], 0.0)
