@@ -57,7 +57,7 @@ __all__ = [
     "load_uncertainties", "joints_unc_from_measured", "quantities", "flatten", "standard_ppf",
     "unit_samples", "evaluate", "jcgm_tolerance", "jcgm_spread", "jcgm_stable", "monte_carlo",
     "numerical_uncertainty", "sensitivity_coefficients", "sobol_indices", "sensitivity_figure",
-    "comparisons", "propagate", "input_table", "prediction_table", "study_text",
+    "comparisons", "validate", "propagate", "input_table", "prediction_table", "study_text",
 ]
 
 #: The parameter uncertainties beside the model file.
@@ -124,6 +124,17 @@ class Inputs:
     def active(self) -> tuple[int, ...]:
         """Indices of the parameters with u > 0 (the sampled ones)."""
         return tuple(i for i, p in enumerate(self.parameters) if p.u > 0)
+
+    def only(self, *patterns: str) -> "Inputs":
+        """A copy in which only the parameters matching ``patterns`` (names, ``*`` wildcards)
+        keep their uncertainty; the rest are exact (u = 0). For footage rendered from the
+        model file itself, where only a deliberately wrong parameter (B) is uncertain, and for
+        one-parameter studies."""
+        from fnmatch import fnmatchcase
+
+        return replace(self, parameters=tuple(
+            p if any(fnmatchcase(p.name, pat) for pat in patterns) else replace(p, u=0.0)
+            for p in self.parameters))
 
     def apply(self, values: Sequence[float]) -> tuple[Manipulator, np.ndarray]:
         """The arm and attitude (rad) with ``values`` (SI, one per parameter) in place of the
@@ -681,7 +692,8 @@ class NumericalStudy:
     """Nominal predictions ``S`` (n_models, n_q, SI) at ``numerics`` and their numerical
     standard uncertainty ``u_num`` (same shape): theory |S(dt) - S(dt/refine)|, simulation
     |S(tol) - S(tol/tighten)| (the change on refining, the usual estimate of the coarse
-    solution's error; an upper bound for schemes converging faster than first order)."""
+    solution's error; an upper bound for schemes converging faster than first order), at
+    least the quantity's resolution (floating-point noise, e.g. a joint that does not move)."""
 
     quantities: tuple[Quantity, ...]
     models: tuple[str, ...]
@@ -704,9 +716,10 @@ def numerical_uncertainty(inputs: Inputs, numerics: Numerics = Numerics(), model
     refined = np.array([evaluate(arm, q0, (m,), fine[m])[0] for m in models])
     desc = (f"theory: dt {numerics.theory_dt:g} s against {numerics.theory_dt / refine:g} s; simulation: "
             f"rtol/atol {rtol:g}/{atol:g} against {rtol / tighten:g}/{atol / tighten:g}")
-    u = np.abs(S - refined)
-    return NumericalStudy(quantities(inputs.arm), tuple(models), S, np.where(np.isfinite(u), u, np.nan),
-                          refined, numerics, desc)
+    qs = quantities(inputs.arm)
+    resolution = np.array([q.resolution for q in qs])
+    u = np.maximum(np.abs(S - refined), resolution)
+    return NumericalStudy(qs, tuple(models), S, np.where(np.isfinite(u), u, np.nan), refined, numerics, desc)
 
 
 # --------------------------------------------------------------------------------------------
@@ -869,6 +882,21 @@ def comparisons(study: NumericalStudy, mc: MonteCarloResult, measured: Mapping[s
     return out, pairs
 
 
+def validate(study: "UncertaintyStudy", measured: Mapping, k: float = COVERAGE_K,
+             names: Iterable[str] | None = None) -> tuple[pd.DataFrame, str]:
+    """Table IV in V&V 20 form and its verdict for a measured.json dict (edge units, with
+    ``..._unc``): the quantities ``names`` (default: ejection velocity and the plane joints'
+    changes at separation, Table IV's rows) that the test measured."""
+    from pipeline.validation import measurement_from_json, validation_table, verdict
+
+    qs = study.numerical.quantities
+    wanted = set(names) if names is not None else {q.name for q in qs if q.name == "ejection_velocity"
+                                                    or q.name.endswith("_change_at_separation")}
+    D = measurement_from_json(measured, [q for q in qs if q.name in wanted])
+    rows, pairs = comparisons(study.numerical, study.monte_carlo, D, k)
+    return validation_table(rows), verdict(rows, pairs)
+
+
 def _finite(x: float) -> float:
     return float(x) if math.isfinite(x) else 0.0
 
@@ -924,7 +952,8 @@ def input_table(inputs: Inputs) -> pd.DataFrame:
 def prediction_table(study: UncertaintyStudy, p: float = 0.95) -> pd.DataFrame:
     """Tidy predictions with their uncertainties (edge units): model, quantity, unit, S
     (nominal), u_num, mc_mean, u_input, u_input_2s (twice the standard deviation of the
-    batch average of u: how settled u_input is), low/high of the ``p`` coverage interval,
+    batch average of u: how settled u_input is), u_first_order (sqrt(sum (c_i u_i)^2) of the
+    sensitivity coefficients, NaN without them), low/high of the ``p`` coverage interval,
     n valid samples, stable (the 7.9 rule held)."""
     mc, num = study.monte_carlo, study.numerical
     mean, u = mc.mean(), mc.u()
@@ -938,6 +967,8 @@ def prediction_table(study: UncertaintyStudy, p: float = 0.95) -> pd.DataFrame:
             rows.append({"model": model, "quantity": q.label, "unit": q.unit, "S": num.S[m, k] * s,
                          "u_num": num.u_num[m, k] * s, "mc_mean": mean[m, k] * s, "u_input": u[m, k] * s,
                          "u_input_2s": two_s_u[m, k] * s,
+                         "u_first_order": (study.sensitivity.u_first_order[m, k] * s
+                                           if study.sensitivity is not None else math.nan),
                          "low": lo[m, k] * s, "high": hi[m, k] * s, "n": int(n_valid[m, k]),
                          "stable": bool(mc.stable[m, k])})
     return pd.DataFrame(rows)

@@ -271,7 +271,7 @@ def test_closed_form_theory_and_simulation_on_processes(rigid):
     """Both models, 400 samples on a local process cluster: MC std within 5 % of first order."""
     _, _, u_v, u_t = closed_form(rigid)
     with Executor(ExecutorConfig(workers=2)) as ex:
-        mc = unc.monte_carlo(rigid, ex, unc.MCSettings(samples=400, batch_size=100, seed=5))
+        mc = unc.monte_carlo(rigid, ex, unc.MCSettings(samples=400, batch_size=100, seed=5), numerics=SHORT)
     u = mc.u()
     for m in range(2):
         assert u[m, 1] == pytest.approx(u_v, rel=0.05)
@@ -283,14 +283,14 @@ def test_adaptive_stopping_converges_on_the_closed_form(rigid):
     with Executor(ExecutorConfig(workers=2)) as ex:
         mc = unc.monte_carlo(rigid, ex, unc.MCSettings(batch_size=50, max_samples=3000, n_dig=1,
                                                        stop_on=("ejection_velocity", "ejection_time")),
-                             models=("theory",))
+                             models=("theory",), numerics=SHORT)
     assert mc.converged and mc.n < 3000 and mc.n % 50 == 0
 
 
 @pytest.mark.slow
 def test_sobol_indices_on_the_closed_form(rigid):
     with Executor(ExecutorConfig(workers=2)) as ex:
-        res = unc.sobol_indices(rigid, ex, models=("theory",), n=128, seed=2)
+        res = unc.sobol_indices(rigid, ex, models=("theory",), numerics=SHORT, n=128, seed=2)
     t = res.table
     v = t[t.quantity == "ejection_velocity_mm_s"].set_index("group")
     p = {q.name: q for q in rigid.parameters}
@@ -302,3 +302,30 @@ def test_sobol_indices_on_the_closed_form(rigid):
     assert v.loc["ESD stroke", "ST"] > v.loc["spring stiffness", "ST"] > v.loc["masses", "ST"]
     for group, share in shares.items():
         assert v.loc[group, "S1"] == pytest.approx(share / total, abs=0.1)
+
+
+@pytest.mark.slow
+def test_verdict_on_a_wrong_damping(arm, attitudes):
+    """The acceptance case at the library level: a "test" that is the simulation with B = 6.0
+    (as rendered footage is), the model at B = 4.8 with only B uncertain (u = 0.3; the other
+    parameters are exactly those the footage was made with), tracker-like u_D. The simulation
+    disagrees with the test on the ejection velocity; so does the theory (model-form error)."""
+    from pipeline.validation import validation_table, verdict
+
+    q0 = attitudes["attitude3"].q
+    truth = unc.evaluate(arm.with_damping(6.0), q0, ("simulation",))[0]
+    qs = unc.quantities(arm)
+    u_D = {"ejection_velocity": 0.5e-3, "joint2_change_at_separation": 0.02 * DEG,
+           "joint4_change_at_separation": 0.02 * DEG}
+    measured = {q.name: (truth[k], u_D[q.name]) for k, q in enumerate(qs) if q.name in u_D}
+    inputs = unc.load_uncertainties(arm.with_damping(4.8), q0).only("friction.damping")
+    assert inputs.active == (inputs.names.index("friction.damping"),)
+    study = unc.numerical_uncertainty(inputs)
+    with Executor(ExecutorConfig(workers=2)) as ex:
+        mc = unc.monte_carlo(inputs, ex, unc.MCSettings(samples=32, batch_size=16))
+    rows, pairs = unc.comparisons(study, mc, measured)
+    df = validation_table(rows).set_index(["quantity", "model"])
+    assert df.loc[("ejection_velocity_mm_s", "simulation"), "disagrees"]
+    assert df.loc[("ejection_velocity_mm_s", "theory"), "disagrees"]
+    text = verdict(rows, pairs)
+    assert "simulation disagrees with the test" in text.splitlines()[0]
