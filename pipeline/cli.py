@@ -86,7 +86,19 @@ def _parser() -> argparse.ArgumentParser:
                    help="joint damping B (N m s/rad) instead of the model file's")
     m.add_argument("--json", action="store_true", help="print the JSON contract instead of a table")
     m.add_argument("--urdf", type=Path, default=None, metavar="FILE", help="also write the arm as URDF")
+    m.add_argument("--state", choices=["plane", "space"], default="plane",
+                   help="plane: the air-table test (default); space: the flight arm in orbit "
+                        "(model/flight.toml: supports removed, all joints free, any attitude)")
     m.set_defaults(func=_cmd_model)
+
+    de = sub.add_parser("design", help="search the joint space for ejection attitudes (Pareto front)")
+    de.add_argument("--design", type=Path, default=None, metavar="FILE",
+                    help="design file (default: model/design.toml)")
+    de.add_argument("--out", type=Path, default=Path("reports") / "design", metavar="DIR",
+                    help="output folder (default: reports/design)")
+    de.add_argument("--workers", type=int, default=None, metavar="N", help="simulation processes")
+    de.add_argument("--json", action="store_true", help="print design.json instead of a table")
+    de.set_defaults(func=_cmd_design)
 
     t = sub.add_parser("track", help="footage -> marker tracks, body poses, measured characteristics")
     t.add_argument("video", type=Path, metavar="VIDEO_OR_IMAGE_FOLDER")
@@ -191,6 +203,8 @@ def _cmd_model(args) -> int:
     from pipeline.model import dynamics
     from pipeline.model.data import load_manipulator
 
+    if args.state == "space":
+        return _cmd_model_space(args)
     arm = load_manipulator(args.model)
     if args.B is not None:
         arm = arm.with_damping(args.B)
@@ -206,6 +220,39 @@ def _cmd_model(args) -> int:
         print(json.dumps(prediction.to_json(), indent=2))
     else:
         print(summary.prediction_table(prediction.to_json(), prediction.effective_mass_friction))
+    return 0
+
+
+def _cmd_model_space(args) -> int:
+    from pipeline.model import space
+    from pipeline.model.flight import load_flight
+
+    flight = load_flight(arm_path=args.model)
+    attitude = resolve_attitude(flight.plane, args.attitude, args.joints)
+    if args.urdf is not None:
+        from pipeline.model import dynamics
+
+        args.urdf.write_text(dynamics.to_urdf(flight.space))
+    prediction = space.predict_orbit(attitude, flight, damping=args.B)
+    print(json.dumps(prediction.to_json(), indent=2) if args.json else space.space_table(prediction.to_json()))
+    return 0
+
+
+def _cmd_design(args) -> int:
+    from pipeline import design
+    from pipeline.common.console import table
+
+    spec, flight = design.load_design(args.design or design.DEFAULT_DESIGN)
+    result = design.run_design(spec, flight, workers=args.workers,
+                               progress=None if args.json else lambda m: print(m, file=sys.stderr))
+    folder = design.write_outputs(result, args.out)
+    if args.json:
+        print((folder / "design.json").read_text(), end="")
+    else:
+        print(table(design.HEADERS, design.ranked_rows(result, 10),
+                    title=f"{len(result.screened.Q)} attitudes screened, {len(result.candidates)} simulated, "
+                          f"{len(result.front)} on the Pareto front; ranked table, Pareto plot, pictures "
+                          f"and air-table test plan in {folder}"))
     return 0
 
 

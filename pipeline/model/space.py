@@ -50,6 +50,7 @@ from pipeline.model.data import Attitude, Manipulator, check_joints
 
 __all__ = ["SpaceModel", "SpaceCharacteristics", "SpaceSimulation", "SpaceTheory",
            "SpacePrediction", "build_space", "simulate_space", "space_theory", "predict_space",
+           "predict_orbit", "space_table", "bench",
            "ALL_FREE", "FREE", "TABLE"]
 
 RAIL, FLIGHT = "rail", "flight"
@@ -667,6 +668,19 @@ def predict_space(sm: SpaceModel, attitude: Attitude, *, support_mass: float = m
     mass = dy.effective_mass(am, attitude.q, range(1, sm.arm.n_joints + 1))
     return SpacePrediction(attitude, mass, space_theory(sm, attitude.q), simulate_space(sm, attitude.q),
                            support_mass)
+
+
+def predict_orbit(attitude: Attitude, flight=None, *, arm_path=None, damping: float | None = None
+                  ) -> SpacePrediction:
+    """The report's "prediction for orbit": the space state of the flight arm at ``attitude``.
+    ``flight``: a flight file path (default ``model/flight.toml``) or a loaded
+    :class:`~pipeline.model.flight.FlightArm`; ``arm_path`` replaces the arm file it names
+    (e.g. a test's calibrated model file); ``damping`` (N m s/rad) replaces the joint damping B."""
+    from pipeline.model.flight import DEFAULT_FLIGHT, FlightArm, load_flight
+
+    fl = flight if isinstance(flight, FlightArm) else load_flight(flight or DEFAULT_FLIGHT, arm_path)
+    arm = fl.space if damping is None else fl.space.with_damping(damping)
+    return predict_space(build_space(arm), attitude, support_mass=fl.support_mass)
 
 
 # --------------------------------------------------------------------------------------------
