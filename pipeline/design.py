@@ -245,7 +245,8 @@ def self_clearance(A: np.ndarray, B: np.ndarray, r: np.ndarray) -> np.ndarray:
 class Screen:
     """Screened attitudes (arrays over N, SI): ``Q`` (N, n) rad, effective mass (kg),
     ``velocity`` (m/s), ``spin`` (rad/s, magnitude), ``joint_change`` (rad, largest at
-    separation), ``clearance`` (m, to the keep-out box), ``self_clearance`` (m, between links
+    separation), ``clearance`` (m, of the capsules the joints move to the keep-out box),
+    ``self_clearance`` (m, between links
     that are not neighbours; near a short link such as the 150 mm elbow offset it is bounded
     by that link's length less the two radii), ``feasible``."""
 
@@ -272,7 +273,8 @@ def screen(am: dy.ArmModel, spec: DesignSpec, Q: np.ndarray) -> Screen:
     resp = dy.rail_response_batch(am, Q, range(1, am.arm.n_joints + 1))
     v = esd.compression * np.sqrt(esd.rail_stiffness / resp.effective_mass)
     A, B, r = capsules(am, spec, Q)
-    clear = box_clearance(spec.box, A, B, r)
+    # the base segment does not move with the joints; load_design checked it against the box
+    clear = box_clearance(spec.box, A[:, 1:], B[:, 1:], r[1:])
     own = self_clearance(A, B, r)
     inside = np.all((Q >= spec.lower - 1e-12) & (Q <= spec.upper + 1e-12), axis=1)
     return Screen(Q, resp.effective_mass, v, np.linalg.norm(resp.spin, axis=1) * v,
@@ -520,7 +522,9 @@ def planar_counterpart(fl, q_space) -> PlanEntry:
         jt = arm.joints[j - 1]
         if j not in arm.plane_joints:
             options = [v for v in (0.0, math.pi, -math.pi) if jt.lower - 1e-9 <= v <= jt.upper + 1e-9]
-            q[j - 1] = min(options, key=lambda v: abs(math.remainder(q[j - 1] - v, 2 * math.pi)))
+            target = 0.0 if math.cos(q[j - 1]) >= 0 else math.pi  # the nearer of 0 and 180 deg
+            same = [v for v in options if abs(math.cos(v) - math.cos(target)) < 1e-9]
+            q[j - 1] = same[0] if same else options[0]
         q[j - 1] = min(max(q[j - 1], jt.lower), jt.upper)
     am = dy.build(arm)
     try:
