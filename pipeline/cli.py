@@ -174,7 +174,7 @@ def _parser() -> argparse.ArgumentParser:
     lc.set_defaults(func=_cmd_layout_check)
 
     b = sub.add_parser("bench", help="benchmarks that print measured figures")
-    b.add_argument("stage", choices=["model", "render", "track", "calibrate"])
+    b.add_argument("stage", choices=["model", "render", "track", "calibrate", "geometry"])
     b.set_defaults(func=_cmd_bench)
     return p
 

@@ -110,3 +110,9 @@ def bench_track() -> dict:
     from pipeline import track
 
     return track.bench()
+
+
+def bench_geometry() -> dict:
+    from pipeline.bench import geometry
+
+    return geometry.bench()

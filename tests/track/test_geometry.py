@@ -174,3 +174,36 @@ def test_camera_without_pose_is_one_line_when_the_camera_model_is_asked(tmp_path
         mk.choose_mapping(loaded, "camera model")
     msg = str(e.value)
     assert "\n" not in msg and "camera.toml" in msg and "pipeline camera locate" in msg
+
+
+def test_overlay_and_contact_sheet_draw_the_result(tmp_path):
+    import pandas as pd
+    from types import SimpleNamespace
+
+    from pipeline.track import overlay as ov
+
+    write_layout(tmp_path / "layout.toml", HEIGHTS)
+    layout, camera = load_layout(tmp_path / "layout.toml"), tilted_camera()
+    ids, corners, _ = scene_corners(layout, camera)
+    F = 12
+    tracks = mk.MarkerTracks(ids, np.repeat(corners[None], F, axis=0), frozenset(), np.zeros(F))
+    pp = mk.to_plane(tracks, layout, camera)
+    rows = [dict(frame=f, t_s=(f - 2) * 1e-3, body=b, x_m=p[0], z_m=p[1], heading_rad=p[2], markers=2,
+                 residual_m=0.0, filled=False) for f in range(F) for b, p in POSES.items()]
+    result = SimpleNamespace(tracks=pd.DataFrame(rows), markers=tracks, plane=pp,
+                             measured={"push_start_s": 0.0, "ejection_time_s": 0.006, "stable_time_s": None})
+    frames = {f: np.full((1024, 1280), 90, np.uint8) for f in range(0, F, 3)}
+    img = ov.draw_frame(frames[0], 0, result)
+    assert img.shape == (1024, 1280, 3)
+    # the fitted base frame is drawn where the camera sees the base origin (at its height)
+    o = camera.project(np.array([[POSES["base"][0], 0.4, POSES["base"][1]]]))[0]
+    x, y = np.rint(o).astype(int)
+    assert np.any(img[y - 2:y + 3, x - 2:x + 3] != 90)
+    assert np.any(np.all(img == ov.GREEN, axis=2))  # detected markers
+    picks = ov.sheet_frames(frames, ov.overlay_data(result))
+    assert [p[0] for p in picks] == ["rest", "push start", "separation", "end"]
+    assert [p[1] for p in picks] == [0, 3, 9, 9]
+    sheet = ov.contact_sheet(frames, result, width=640)
+    assert sheet.shape[1] == 640 and sheet.shape[2] == 3
+    path = ov.write_overlay((frames[f] for f in sorted(frames)), result, tmp_path / "o.mp4")
+    assert path.stat().st_size > 0
