@@ -20,7 +20,6 @@ import json
 import math
 import tempfile
 import time
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,13 +34,19 @@ CACHE = Path(tempfile.gettempdir()) / "pipeline-track-bench"
 #: marker hidden for 50 ms around separation, camera shake 1.5 px.
 DEGRADED = dict(noise=3.0, occlusions=("12:0.24:0.29",), shake_px=1.5)
 
-#: Accuracy targets (issue) for the plain clips; the degraded ones get twice these.
+#: Accuracy bounds the tests hold rendered clips to (degraded ones: twice these).
 TARGETS = dict(t_frames=1.0, v_pct=0.5, dq_deg=0.05, w_deg_s=0.1)
+#: Accuracy targets of issue 10 for clean clips; clips with drops, repeats or degradation
+#: get the second figure (the bench's "targets" column).
+ISSUE_TARGETS = dict(t_frames=(0.5, 1.0), v_pct=(0.2, 0.4), dq_deg=(0.02, 0.04), w_deg_s=(0.1, 0.2))
+#: Options that make a clip "degraded" for the targets.
+_DEGRADING = ("noise", "occlusions", "shake_px", "lost", "replaced", "inserted", "drop_frames")
 
 
 @dataclass(frozen=True)
 class Case:
-    """One benchmark clip: attitude, seed, and render options (empty: the scene's defaults)."""
+    """One benchmark clip: attitude, seed, and render options (writer, keyframe interval,
+    recorder faults, degradation; empty: the scene's defaults)."""
 
     attitude: str
     seed: int
@@ -49,27 +54,61 @@ class Case:
 
     @property
     def degraded(self) -> bool:
-        return bool(self.options)
+        return any(k in self.options for k in _DEGRADING)
 
     def name(self) -> str:
-        return f"{self.attitude}-s{self.seed}" + ("-degraded" if self.degraded else "")
+        o = self.options
+        parts = [self.attitude, f"s{self.seed}", o.get("writer", "mp4v")]
+        if "keyframe_interval" in o:
+            parts.append(f"k{o['keyframe_interval']}")
+        for k in ("lost", "replaced", "inserted", "drop_frames"):
+            if o.get(k):
+                parts.append(f"{k[:3]}{o[k]}")
+        if o.get("frame_times"):
+            parts.append("ft")
+        if "noise" in o:
+            parts.append("degraded")
+        return "-".join(parts)
 
 
 def default_cases() -> list[Case]:
-    """Attitudes 2-5 with seeds other than the sample's, attitude 1 and 3 degraded."""
-    return ([Case(f"attitude{k}", 10 + k, {}) for k in range(2, 6)]
-            + [Case("attitude1", 21, DEGRADED), Case("attitude3", 23, DEGRADED)])
+    """22 clips: every writer (mp4v, h264 and mpeg4 at keyframe intervals 12 and 250, lossless
+    ffv1, PNG and TIFF sequences, cine, mraw) clean; lost captures, replaced and inserted
+    repeats with and without time stamps; degraded clips with faults; attitudes 1-5."""
+    c = Case
+    return [c("attitude2", 12, dict(writer="mp4v", keyframe_interval=250)),
+            c("attitude3", 13, dict(writer="h264", keyframe_interval=12)),
+            c("attitude4", 14, dict(writer="h264", keyframe_interval=250)),
+            c("attitude5", 15, dict(writer="mpeg4", keyframe_interval=12)),
+            c("attitude1", 16, dict(writer="ffv1")),
+            c("attitude2", 17, dict(writer="png")),
+            c("attitude3", 18, dict(writer="cine")),
+            c("attitude4", 19, dict(writer="mraw")),
+            c("attitude5", 20, dict(writer="tiff")),
+            c("attitude2", 21, dict(writer="h264", keyframe_interval=12, lost=2)),
+            c("attitude3", 22, dict(writer="h264", keyframe_interval=12, inserted=2)),
+            c("attitude4", 23, dict(writer="h264", keyframe_interval=12, replaced=2)),
+            c("attitude5", 24, dict(writer="mp4v", keyframe_interval=12, lost=1, replaced=1, inserted=1)),
+            c("attitude1", 25, dict(writer="mpeg4", keyframe_interval=250, inserted=2)),
+            c("attitude2", 26, dict(writer="h264", keyframe_interval=250, lost=2, inserted=1, frame_times=True)),
+            c("attitude3", 27, dict(writer="png", lost=2, replaced=1)),
+            c("attitude4", 28, dict(writer="cine", lost=2, inserted=1)),
+            c("attitude5", 29, dict(writer="mp4v", keyframe_interval=12, inserted=1, frame_times=True)),
+            c("attitude1", 30, dict(writer="h264", keyframe_interval=12, drop_frames=2, **DEGRADED)),
+            c("attitude3", 31, dict(writer="mp4v", keyframe_interval=250, **DEGRADED)),
+            c("attitude4", 32, dict(writer="h264", keyframe_interval=12, lost=1, inserted=1, **DEGRADED)),
+            c("attitude5", 33, dict(writer="ffv1", replaced=1, **DEGRADED))]
 
 
 def render_case(case: Case, folder: Path = CACHE) -> Path:
-    """The clip for ``case`` (rendered once into ``folder``, reused afterwards)."""
+    """The clip's sidecar for ``case`` (rendered once into ``folder``, reused afterwards)."""
     from pipeline import render
 
     folder.mkdir(parents=True, exist_ok=True)
     out = folder / f"{case.name()}.mp4"
-    if not (out.exists() and out.with_suffix(".truth.json").exists()):
+    if not (out.with_suffix(".toml").exists() and out.with_suffix(".truth.json").exists()):
         render.render(case.attitude, out_path=out, seed=case.seed, progress=False, **case.options)
-    return out
+    return out.with_suffix(".toml")
 
 
 def truth_at_end(video: Path) -> float:
@@ -78,7 +117,7 @@ def truth_at_end(video: Path) -> float:
     from pipeline.model import dynamics, simulate
     from pipeline.model.data import load_manipulator
 
-    sc = rig.load_sidecar(video.with_suffix(".toml"))
+    sc = rig.load_sidecar(video.with_suffix(".toml"))  # the clip's sidecar (or the sidecar itself)
     arm = load_manipulator(sc.model)
     if sc.true_damping is not None:
         arm = arm.with_damping(sc.true_damping)
@@ -92,28 +131,45 @@ def truth_at_end(video: Path) -> float:
     return c.angular_momentum / dynamics.centroidal(am, s.q[0], np.zeros(am.nv)).inertia
 
 
-def measure(video: Path, repeats: int = 2) -> dict:
-    """Track ``video``; its errors against its truth files and the timing (min of
-    ``repeats`` runs of decoding alone and of tracking, alternated)."""
+def _track(sidecar: Path):
+    """Track the clip a sidecar describes, as ``pipeline track`` does (frame_times included)."""
+    from dataclasses import replace
+
     from pipeline import track
+    from pipeline.workflow.job import clip_of, make_test
+
+    test = make_test(_video_of(sidecar), out=Path(tempfile.gettempdir()), sidecar=sidecar)
+    clip = replace(clip_of(test), frame_times=test.sidecar.frame_times if test.sidecar else None)
+    return test, track.track(test.source, clip, progress=False)
+
+
+def _video_of(sidecar: Path) -> Path:
+    from pipeline import rig
+
+    return rig.load_sidecar(sidecar).video
+
+
+def measure(sidecar: Path, repeats: int = 2) -> dict:
+    """Track the clip of ``sidecar``; its errors against its truth files and the timing (min
+    of ``repeats`` runs of decoding alone and of tracking, alternated)."""
     from pipeline.track.frames import decode_only
 
-    truth = json.loads(video.with_suffix(".truth.json").read_text())
+    truth = json.loads(sidecar.with_suffix(".truth.json").read_text())
     t_dec, t_trk, result = [], [], None
     for _ in range(repeats):
+        video = _video_of(sidecar)
         t0 = time.perf_counter()
         decode_only(video)
         t_dec.append(time.perf_counter() - t0)
         t0 = time.perf_counter()
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", track.TrackWarning)
-            result = track.track(video, progress=False)
+        test, result = _track(sidecar)
         t_trk.append(time.perf_counter() - t0)
     m = result.measured
-    fps = result.clip.fps
+    fps = test.fps
     dq = {j: m["joint_change_at_separation_deg"][j] - truth["joint_change_at_separation_deg"][j]
           for j in truth["joint_change_at_separation_deg"]}
-    w_end = math.degrees(truth_at_end(video))
+    w_end = math.degrees(truth_at_end(sidecar))
+    timing = m.get("timing", {})
     return dict(
         t=m["ejection_time_s"], t_truth=truth["ejection_time_s"],
         t_err_frames=(m["ejection_time_s"] - truth["ejection_time_s"]) * fps,
@@ -126,42 +182,93 @@ def measure(video: Path, repeats: int = 2) -> dict:
         w_truth=truth["angular_velocity_deg_s"], w_err=m["angular_velocity_deg_s"] - w_end,
         stable=m["stable_time_s"], stable_truth=truth["stable_time_s"],
         decode_s=min(t_dec), track_s=min(t_trk), ratio=min(t_trk) / min(t_dec),
-        frames=result.n_frames, warnings=result.warnings)
+        frames=result.n_frames, timing=timing, timing_ok=_timing_ok(sidecar, result),
+        findings=[f.code for f in result.findings])
 
 
-def bench(cases: list[Case] | None = None, sample: Path | None = SAMPLE, repeats: int = 3) -> dict:
-    """Print the accuracy and speed table; returns {clip name: figures}."""
+def _timing_ok(sidecar: Path, result) -> str:
+    """Whether the tracker's capture index per decoded frame is the truth file's."""
+    import pandas as pd
+
+    truth = pd.read_csv(sidecar.with_suffix(".truth.csv"), usecols=["capture_index"])["capture_index"].to_numpy()
+    got = result.tracks.drop_duplicates("frame")["t_s"].to_numpy()
+    idx = np.rint((got - got[0]) * result.measured["capture_rate_hz"]).astype(int)
+    if len(idx) != len(truth):
+        return "len?"
+    shown = np.r_[True, np.diff(truth) != 0]  # a repeated picture is left out whatever its index
+    wrong = int(np.sum((idx != truth - truth[0]) & shown))
+    return "ok" if wrong == 0 else f"{wrong} off"
+
+
+def bench(cases: list[Case] | None = None, sample: Path | None = SAMPLE, repeats: int = 2) -> dict:
+    """Print the accuracy and speed table, the fraction of clips whose error lies within twice
+    the stated uncertainty per value, and the worst errors; returns {clip name: figures}."""
     from pipeline.common.console import table
 
     clips: list[tuple[str, Path, bool]] = []
     if sample is not None:
         if not Path(sample).exists():
             print(f"(no committed sample at {sample}; rendering attitude1 seed 0 instead)")
-            sample = render_case(Case("attitude1", 0, {}))
-        clips.append(("sample " + Path(sample).stem, Path(sample), False))
+            clips.append(("sample attitude1 (rendered)", render_case(Case("attitude1", 0, {})), False))
+        else:
+            clips.append(("sample " + Path(sample).stem, Path(sample).with_suffix(".toml"), False))
     for case in cases if cases is not None else default_cases():
         clips.append((case.name(), render_case(case), case.degraded))
     rows, out = [], {}
     for name, path, degraded in clips:
-        r = measure(path, repeats)
+        r = measure(path, repeats if name.startswith("sample") else 1)
+        r["degraded"] = degraded
         out[name] = r
-        k = 2.0 if degraded else 1.0
+        k = 1 if degraded else 0
         worst_dq = max(abs(v) for v in r["dq_err"].values())
-        ok = (abs(r["t_err_frames"]) <= k * TARGETS["t_frames"] and abs(r["v_err_pct"]) <= k * TARGETS["v_pct"]
-              and worst_dq <= k * TARGETS["dq_deg"] and abs(r["w_err"]) <= k * TARGETS["w_deg_s"])
-        rows.append([name, f"{r['t']:.5f}", f"{r['t_err_frames']:+.2f} ({r['t_unc_frames']:.2f})",
-                     f"{r['v']:.2f}", f"{r['v_err_pct']:+.3f} ({r['v_unc_pct']:.3f})",
+        t = ISSUE_TARGETS
+        ok = (abs(r["t_err_frames"]) <= t["t_frames"][k] and abs(r["v_err_pct"]) <= t["v_pct"][k]
+              and worst_dq <= t["dq_deg"][k] and abs(r["w_err"]) <= t["w_deg_s"][k])
+        tm = r["timing"]
+        rows.append([name, f"{r['t_err_frames']:+.2f} ({r['t_unc_frames']:.2f})",
+                     f"{r['v_err_pct']:+.3f} ({r['v_unc_pct']:.3f})",
                      " ".join(f"{r['dq_err'][j]:+.4f}" for j in sorted(r["dq_err"])),
-                     f"{r['w']:.3f}", f"{r['w_end']:.3f}", f"{r['w_err']:+.3f} ({r['w_unc']:.3f})", f"{r['w_truth']:.3f}",
+                     f"{r['w_err']:+.3f} ({r['w_unc']:.3f})",
+                     f"{tm.get('method', '?')} L{tm.get('lost', '?')} R{tm.get('repeated', '?')} "
+                     f"u{1e3 * tm.get('u_t_extra_s', 0.0):.2f}ms", r["timing_ok"],
                      f"{r['decode_s']:.2f}", f"{r['track_s']:.2f}", f"{r['ratio']:.2f}",
-                     _z_cell(r), ("ok" if ok else "MISS") + (" (2x)" if degraded else "")])
-    print(table(["clip", "t_r s", "err frames (unc)", "v mm/s", "err % (unc)", "dq 2/4/6 err deg",
-                 "w deg/s", "w truth@end", "err (unc)", "w truth file", "decode s", "track s", "ratio", "err/unc t v dq w", "targets"],
-                rows, title="track stage against truth (errors: measured - truth; unc: the tracker's own standard uncertainty)"))
-    print(f"\ntargets: t_r within {TARGETS['t_frames']:g} frame, v within {TARGETS['v_pct']:g} %, joint changes within "
-          f"{TARGETS['dq_deg']:g} deg, w within {TARGETS['w_deg_s']:g} deg/s; degraded clips ({DEGRADED}) twice that; "
-          "speed ratio (tracking / decoding alone) at most 2")
+                     _z_cell(r), ("ok" if ok else "MISS") + (" (deg)" if degraded else "")])
+    print(table(["clip", "t_r err fr (unc)", "v err % (unc)", "dq 2/4/6 err deg", "w err (unc)", "timing",
+                 "schedule", "decode s", "track s", "ratio", "|err|/u t v dq w", "targets"], rows,
+                title="track stage against truth (errors: measured - truth; unc: the tracker's standard uncertainty)"))
+    _summary(out)
     return out
+
+
+def _summary(out: dict) -> None:
+    """Per value: the fraction of clips with |error| < 2u, and the worst error, clean and
+    degraded."""
+    from pipeline.common.console import table
+
+    values = [("separation instant", "t_err_frames", "t_unc_frames", "frames"),
+              ("ejection velocity", "v_err_pct", "v_unc_pct", "%"),
+              ("joint change at separation", "dq", None, "deg"), ("angular velocity", "w_err", "w_unc", "deg/s")]
+    rows = []
+    for label, e_key, u_key, unit in values:
+        inside, worst = [], {False: 0.0, True: 0.0}
+        for r in out.values():
+            pairs = ([(r["dq_err"][j], r["dq_unc"][j]) for j in r["dq_err"]] if e_key == "dq"
+                     else [(r[e_key], r[u_key])])
+            for e, u in pairs:
+                inside.append(abs(e) < 2 * u)
+                worst[r["degraded"]] = max(worst[r["degraded"]], abs(e))
+        rows.append([label, f"{sum(inside)}/{len(inside)} = {100 * sum(inside) / len(inside):.0f} %",
+                     f"{worst[False]:.3f}", f"{worst[True]:.3f}", unit])
+    print(table(["value", "|err| < 2u", "worst clean", "worst degraded", "unit"], rows,
+                title=f"uncertainty coverage and accuracy over {len(out)} clips (target: 95 % within 2u)"))
+    t = ISSUE_TARGETS
+    print(f"\ntargets: clean t_r {t['t_frames'][0]:g} frame, v {t['v_pct'][0]:g} %, joint changes {t['dq_deg'][0]:g} "
+          f"deg; with drops, repeats or degradation ({DEGRADED}) t_r {t['t_frames'][1]:g} frame, v {t['v_pct'][1]:g} %, "
+          f"{t['dq_deg'][1]:g} deg; track / decode-only time at most 1.5 on the sample")
+    sample = [r for n, r in out.items() if n.startswith("sample")]
+    if sample:
+        r = sample[0]
+        print(f"sample: track {r['track_s']:.2f} s / decode only {r['decode_s']:.2f} s = {r['ratio']:.2f}")
 
 
 def _z_cell(r: dict) -> str:

@@ -25,8 +25,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import queue
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -37,9 +35,10 @@ import numpy as np
 from tqdm import tqdm
 
 from pipeline import rig
-from pipeline.errors import InputError, PipelineError
+from pipeline.errors import InputError
 from pipeline.model import dynamics as dy
 from pipeline.common import MM, PROJECT_ROOT, TomlTable, read_toml
+from pipeline.render import writer as wr
 from pipeline.model.data import (DEFAULT_ATTITUDES, DEFAULT_MODEL, Attitude,
                                  load_attitudes, load_manipulator)
 
@@ -706,25 +705,6 @@ def _resolve_attitude(attitude: str | Attitude, arm) -> Attitude:
     return attitudes[attitude]
 
 
-def _schedule(n: int, first_moving: int, drop_frames: int, rng) -> list[int]:
-    """Capture index shown by each video frame: ``drop_frames`` frames after the push are either
-    lost (skipped) or repeated in place of the next one, as a recorder that misses a frame does."""
-    if drop_frames <= 0:
-        return list(range(n))
-    candidates = np.arange(max(first_moving, 1), n - 1)
-    if drop_frames > len(candidates):
-        raise InputError("--drop-frames", "", f"expected at most {len(candidates)} for this clip, got {drop_frames}")
-    chosen = set(int(c) for c in rng.choice(candidates, drop_frames, replace=False))
-    kinds = {c: ("drop" if rng.random() < 0.5 else "dup") for c in sorted(chosen)}
-    out = []
-    for i in range(n):
-        kind = kinds.get(i)
-        if kind == "drop":
-            continue
-        out.append(out[-1] if kind == "dup" and out else i)
-    return out
-
-
 def _shake(t: np.ndarray, amplitude: float, hz: tuple[float, float], rng) -> np.ndarray:
     """Camera shake (N, 2) px at push times ``t``: zero before the push, then two sinusoids
     (random phases and directions) rising over 10 ms, peak amplitude about ``amplitude``."""
@@ -737,59 +717,14 @@ def _shake(t: np.ndarray, amplitude: float, hz: tuple[float, float], rng) -> np.
     return amplitude * ramp * s
 
 
-class _Writer:
-    """Frames to an mp4v file (grey) or numbered PNGs, on a background thread."""
-
-    def __init__(self, out: Path, images: bool, fps: float, size: tuple[int, int], gop: int):
-        self.images, self.out = images, out
-        if images:
-            out.mkdir(parents=True, exist_ok=True)
-            for old in out.glob("frame_*.png"):
-                old.unlink()
-            self.vw = None
-        else:
-            params = [cv2.VIDEOWRITER_PROP_IS_COLOR, 0, cv2.VIDEOWRITER_PROP_GOP_SIZE, gop]
-            self.vw = cv2.VideoWriter(str(out), cv2.CAP_FFMPEG, cv2.VideoWriter_fourcc(*"mp4v"), fps, size, params)
-            if not self.vw.isOpened():
-                raise PipelineError(f"{out}: cannot open an mp4v video writer")
-        self.q: queue.Queue = queue.Queue(maxsize=8)
-        self.n = 0
-        self.error: BaseException | None = None
-        self.thread = threading.Thread(target=self._run, daemon=True)
-        self.thread.start()
-
-    def _run(self):
-        while True:
-            frame = self.q.get()
-            if frame is None:
-                return
-            try:
-                if self.images:
-                    cv2.imwrite(str(self.out / f"frame_{self.n:06d}.png"), frame)
-                else:
-                    self.vw.write(frame)
-                self.n += 1
-            except BaseException as exc:  # reported by close()
-                self.error = exc
-
-    def put(self, frame: np.ndarray) -> None:
-        self.q.put(frame)
-
-    def close(self) -> None:
-        self.q.put(None)
-        self.thread.join()
-        if self.vw is not None:
-            self.vw.release()
-        if self.error is not None:
-            raise PipelineError(f"{self.out}: writing frames failed ({self.error})")
-
-
 def render(attitude: str | Attitude, arm_model_path: str | Path = DEFAULT_MODEL, out_path: str | Path = "clip.mp4",
            *, fps: float = 1000.0, duration: float | None = None, seed: int = 0, true_B: float | None = None,
            layout_path: str | Path = rig.DEFAULT_LAYOUT, camera_path: str | Path = rig.DEFAULT_CAMERA,
            scene_path: str | Path = DEFAULT_SCENE, images: bool = False, noise: float | None = None,
            occlusions: Sequence[Occlusion | str] = (), shake_px: float = 0.0, drop_frames: int = 0,
-           progress: bool = True, realism: Realism = Realism()) -> RenderResult:
+           progress: bool = True, realism: Realism = Realism(), writer: str = "mp4v", keyframe_interval: int | None = None,
+           quality: float | None = None, frame_times: bool = False, lost: int = 0, replaced: int = 0,
+           inserted: int = 0) -> RenderResult:
     """Simulate the ejection from ``attitude`` (a name in model/attitudes.toml or an Attitude)
     and render it as the overhead camera sees it, with the sidecar and truth files.
 
@@ -799,12 +734,21 @@ def render(attitude: str | Attitude, arm_model_path: str | Path = DEFAULT_MODEL,
     the scene file); ``occlusions`` markers to hide (Occlusion or "ID:T0:T1", s from the push);
     ``shake_px`` camera vibration amplitude after the push (px); ``drop_frames`` frames the
     recorder loses or repeats; ``images`` writes ``PATH/`` with PNG frames instead of PATH.mp4.
+    Recording (:mod:`pipeline.render.writer`): ``writer`` (mp4v, h264, mpeg4, ffv1, png, tiff,
+    cine, mraw; the footage goes to PATH with that format's suffix), ``keyframe_interval``
+    (frames; default the scene's), ``quality`` (crf / qscale), ``frame_times`` (also write
+    PATH.frame_times.csv and name it in the sidecar), ``lost`` captures, ``replaced`` and
+    ``inserted`` repeats after the push.
     """
     from pipeline.model.simulate import simulate
 
     t_wall = time.perf_counter()
     out_path = Path(out_path)
-    if not images and out_path.suffix.lower() != ".mp4":
+    if images:
+        writer = "png"
+    options = wr.WriterOptions(writer, keyframe_interval, quality, bool(frame_times))
+    options.check()
+    if writer in wr.VIDEO_WRITERS and writer != "ffv1" and out_path.suffix.lower() != ".mp4":
         raise InputError("--out", "", f"expected a PATH.mp4 file name, got {str(out_path)!r}")
     if not (isinstance(fps, (int, float)) and math.isfinite(fps) and fps > 0):
         raise InputError("--fps", "", f"expected a positive number, got {fps!r}")
@@ -816,6 +760,9 @@ def render(attitude: str | Attitude, arm_model_path: str | Path = DEFAULT_MODEL,
         raise InputError("--noise", "", f"expected a grey-level sigma >= 0, got {noise!r}")
     if not isinstance(drop_frames, int) or drop_frames < 0:
         raise InputError("--drop-frames", "", f"expected a whole number >= 0, got {drop_frames!r}")
+    for name, v in (("--lost", lost), ("--replaced", replaced), ("--inserted", inserted)):
+        if not isinstance(v, int) or v < 0:
+            raise InputError(name, "", f"expected a whole number >= 0, got {v!r}")
     occl = tuple(o if isinstance(o, Occlusion) else parse_occlusion(o) for o in occlusions)
 
     arm = load_manipulator(arm_model_path)
@@ -846,7 +793,7 @@ def render(attitude: str | Attitude, arm_model_path: str | Path = DEFAULT_MODEL,
     rng = np.random.default_rng(seed)
     times = start + np.arange(n) / fps
     first_moving = int(np.searchsorted(times, 0.0, side="right"))
-    order = _schedule(n, first_moving, drop_frames, rng)
+    order, slots = wr.schedule(n, first_moving, wr.Faults(lost, replaced, inserted, drop_frames), rng)
     K = look.sub_exposures if look.shutter > 0 else 1
     offs = (np.arange(K) + 0.5) / K * look.shutter - look.shutter / 2 if K > 1 else np.zeros(1)
     needed = sorted(set(order))
@@ -859,9 +806,9 @@ def render(attitude: str | Attitude, arm_model_path: str | Path = DEFAULT_MODEL,
     H, W = camera.size[1], camera.size[0]
     bank = rng.standard_normal((4, H + 16, W + 16), dtype=np.float32) if sigma > 0 else None
 
-    video = out_path.with_suffix("") if images else out_path
+    video = wr.output_path(out_path, options.writer)
     out_path.parent.mkdir(parents=True, exist_ok=True)
-    writer = _Writer(video, images, fps, camera.size, look.gop_frames)
+    recorder = wr.Writer(video, options, fps, camera.size, look.gop_frames, order, slots, times)
     rendered: dict[int, np.ndarray] = {}
     try:
         for vi, ci in enumerate(tqdm(order, desc="render", unit="frame", disable=not progress)):
@@ -870,9 +817,9 @@ def render(attitude: str | Attitude, arm_model_path: str | Path = DEFAULT_MODEL,
                 hidden = frozenset(o.id for o in occl if o.t0 <= t <= o.t1)
                 img = draw(scene, sub[_index(needed, ci)], hidden, t)
                 rendered = {ci: finish(scene, img, tuple(shake[ci]), sigma, bank, rng, t)}
-            writer.put(rendered[ci])
+            recorder.put(rendered[ci])
     finally:
-        writer.close()
+        recorder.close()
 
     sidecar = out_path.with_suffix(".toml")
     truth_csv = out_path.with_suffix(".truth.csv")
@@ -891,13 +838,19 @@ def render(attitude: str | Attitude, arm_model_path: str | Path = DEFAULT_MODEL,
         js["angular_velocity_deg_s"] = math.degrees(c.angular_momentum / c.inertia)
     truth_json.write_text(json.dumps(js, indent=2) + "\n")
     model_path = Path(arm_model_path)
+    times_csv = out_path.with_suffix(".frame_times.csv") if options.frame_times else None
+    if times_csv is not None:
+        wr.write_frame_times(times_csv, order, times)
     rig.write_sidecar(rig.Sidecar(
         video, float(fps), len(order), float(start), Path(layout_path), Path(camera_path), model_path,
         att.name, tuple(att.q), None if true_B is None else float(true_B),
         {"seed": int(seed), "noise_grey": float(sigma), "shake_px": float(shake_px),
-         "drop_frames": int(drop_frames), "realism": realism.describe(),
+         "drop_frames": int(drop_frames), "realism": realism.describe(), "lost": int(lost), "replaced": int(replaced), "inserted": int(inserted),
+         "writer": options.writer, "keyframe_interval": int(options.keyframe_interval or look.gop_frames),
+         **({} if quality is None else {"quality": float(quality)}),
          "occlusions": [f"{o.id}:{o.t0!r}:{o.t1!r}" for o in occl],
-         "scene": _rel_to_root(Path(scene_path)), "unseen_markers": list(scene.unseen)}), sidecar)
+         "scene": _rel_to_root(Path(scene_path)), "unseen_markers": list(scene.unseen)}, frame_times=times_csv),
+        sidecar)
     seconds = time.perf_counter() - t_wall
     return RenderResult(video, sidecar, truth_csv, truth_json, len(order), seconds, len(order) / seconds)
 

@@ -53,6 +53,7 @@ class Clip:
     frames: int | None
     name: str
     mapping: str = "auto"  # image -> table: "auto", "camera model" or "homography" (markers.MAPPINGS)
+    frame_times: object = None  # the sidecar's frame_times CSV (Path) or None (timing.decide)
 
 
 @dataclass(frozen=True)
@@ -123,7 +124,7 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
     from pipeline.track import markers as mk
     from pipeline.track import measure as ms
     from pipeline.track import record
-    from pipeline.track.events import frame_schedule
+    from pipeline.track import timing as tm
     from pipeline.track.poses import fill_gaps
 
     name = clip.name
@@ -170,16 +171,11 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
     mapping = mk.mapping_info(tracks, pp, clip.layout, clip.camera)
     findings.append(mapping.finding())
     gp = mk.fit_groups(pp, clip.layout, groups)
-    capture, repeated = frame_schedule(gp.poses[:, 0, 1], tracks.change)
-    lost = int(capture[-1] - (n - 1))
-    if repeated.any():
-        where = np.flatnonzero(repeated)
-        findings.append(Finding("repeated_frames", f"the recorder repeated {int(repeated.sum())} frame(s) "
-                                "(left out)", "warning", (int(where[0]), int(where[-1])), float(repeated.sum()), "frames"))
-    if lost:
-        where = np.flatnonzero(np.diff(capture) > 1)
-        findings.append(Finding("lost_captures", f"the recorder lost {lost} capture(s); times after them are "
-                                "shifted", "degraded", (int(where[0]) + 1, int(where[-1]) + 1), float(lost), "captures"))
+    timing, timing_findings = tm.decide(n, clip.fps, gp.poses[:, 0, 1], tracks.change,
+                                        source_times=getattr(source, "timestamps", lambda: None)(),
+                                        frame_times=clip.frame_times, source=name)
+    findings += timing_findings
+    capture, repeated = timing.capture, timing.repeated | timing.outlier
     # analyse on the capture grid: lost captures and repeated frames are gaps
     K = int(capture[-1]) + 1
     poses = np.full((K, len(groups), 3), np.nan)
@@ -207,10 +203,18 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
         findings.append(Finding("push_clock", f"the push starts {t0 * 1e3:+.1f} ms on the sidecar's clock, which "
                                 f"should start at it (start_time_s {clip.start_time:g}); the times reported are on "
                                 "that clock", "warning", value=float(t0), unit="s"))
+    # the timing decision's own uncertainty: undecided events between the clock's origin and t_r
+    t_r = m.extra["separation"][0]
+    u_timing = timing.u_between(-1.0 if clip.start_time is not None else t0 - t[0], t_r - t[0])
+    if u_timing > 0:
+        unc = dict(m.uncertainty)
+        unc["ejection_time"] = float(np.hypot(unc["ejection_time"], u_timing))
+        m = replace(m, uncertainty=unc)
     if clip.start_time is None:  # put the tables on the push clock too
         t = t - t0
 
     tracks_df = record.tracks_frame(t[capture], groups, poses[capture], gp.n_markers, gp.residual, filled[capture])
     signals_df = record.signals_frame(t, m)
     measured = record.measured_json(m, clip.fps, n, findings)
+    measured["timing"] = {**timing.to_json(), "u_t_r_timing_s": u_timing}
     return TrackResult(tracks_df, signals_df, measured, tuple(findings), n, m, kept.kept, mapping, tracks, pp)

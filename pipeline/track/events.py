@@ -16,11 +16,13 @@ effective number of independent samples from the residuals' own autocorrelation
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import optimize
+
+__all__ = ["LocalFit", "Start", "Crossing", "START_WINDOW", "MAX_LAG_FRACTION", "KNOT_ITERATIONS", "correlation_factor",
+           "noise_level", "local_fit", "smooth", "savgol", "motion_start", "rest_level", "crossing", "rest_value",
+           "stick_time", "slope"]
 
 
 @dataclass(frozen=True)
@@ -129,8 +131,6 @@ def local_fit(t: np.ndarray, y: np.ndarray, tc: float, half: float, degree: int 
 def smooth(t: np.ndarray, y: np.ndarray, half_frames: int, deriv: int = 0, degree: int = 3) -> np.ndarray:
     """Savitzky-Golay value or derivative (F,) of ``y`` (F,) sampled evenly at ``t``; NaN
     stays NaN (short runs of finite samples are left NaN)."""
-    from scipy.signal import savgol_filter
-
     out = np.full(len(y), np.nan)
     win = 2 * half_frames + 1
     dt = float(t[1] - t[0]) if len(t) > 1 else 1.0
@@ -139,7 +139,33 @@ def smooth(t: np.ndarray, y: np.ndarray, half_frames: int, deriv: int = 0, degre
     starts, ends = np.flatnonzero(np.diff(m) == 1), np.flatnonzero(np.diff(m) == -1)
     for a, b in zip(starts, ends):
         if b - a >= win:
-            out[a:b] = savgol_filter(y[a:b], win, degree, deriv=deriv, delta=dt, mode="interp")
+            out[a:b] = savgol(y[a:b], half_frames, degree, deriv, dt)
+    return out
+
+
+def savgol(y: np.ndarray, half: int, degree: int, deriv: int = 0, delta: float = 1.0) -> np.ndarray:
+    """Savitzky-Golay filter (n,) of ``y`` (n,) (n >= 2 half + 1): the ``deriv``-th derivative
+    (units of y per ``delta``^deriv) of a least-squares polynomial of ``degree`` over 2 half + 1
+    samples around each; the first and last half samples from the polynomial of the first and
+    last window (scipy's mode "interp"). Plain numpy: scipy.signal costs ~1 s to import."""
+    win = 2 * half + 1
+    pos = np.arange(-half, half + 1, dtype=float)
+    A = pos[:, None] ** np.arange(degree + 1)[None, :]
+    P = np.linalg.pinv(A)  # (degree + 1, win): window samples -> polynomial coefficients
+    powers = np.arange(degree + 1)
+    scale = np.array([math.factorial(p) / math.factorial(p - deriv) if p >= deriv else 0.0 for p in powers])
+
+    def rows(at: np.ndarray) -> np.ndarray:  # (len(at), win): samples -> derivative at positions
+        basis = scale[None, :] * np.where(powers >= deriv, at[:, None] ** np.maximum(powers - deriv, 0), 0.0)
+        return basis @ P / delta**deriv
+
+    y = np.asarray(y, float)
+    centre = rows(np.zeros(1))[0]
+    out = np.empty(len(y))
+    out[half:len(y) - half] = np.lib.stride_tricks.sliding_window_view(y, win) @ centre
+    edge = rows(pos[:half])
+    out[:half] = edge @ y[:win]
+    out[len(y) - half:] = rows(pos[half + 1:]) @ y[-win:]
     return out
 
 
@@ -203,6 +229,8 @@ def motion_start(t: np.ndarray, z: np.ndarray, stroke: float, window=START_WINDO
     def resid(p):
         tau = np.maximum(tt - p[0], 0.0)
         return p[1] + stroke * (1 - np.cos(p[2] * tau)) + p[3] * tau**4 - zz
+
+    from scipy import optimize
 
     fit = optimize.least_squares(resid, [t0, rest, w0, 0.0], x_scale=[1e-3, 1e-4, 0.1, 1.0], method="lm")
     p = fit.x
@@ -322,6 +350,8 @@ def stick_time(t: np.ndarray, y: np.ndarray, t_from: float, rate_floor: float,
     grid = np.arange(guess - 0.5 * half, guess + 0.5 * half, dt / 4)
     vals = np.array([sse(g)[0] for g in grid])
     k = int(np.argmin(vals))
+    from scipy import optimize
+
     r = optimize.minimize_scalar(lambda x: sse(x)[0], bounds=(grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]),
                                  method="bounded", options={"xatol": 1e-7})
     ts = float(r.x)
@@ -351,52 +381,3 @@ def slope(t: np.ndarray, ys: list[np.ndarray]) -> tuple[float, float]:
     sigma2 = float(np.sum((b - A @ c) ** 2) / dof)
     cov = sigma2 * np.linalg.pinv(A.T @ A)
     return float(c[0]), float(math.sqrt(cov[0, 0]))
-
-
-
-def frame_schedule(s: np.ndarray, change: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Capture index (F,) of each video frame and a flag (F,) for repeated frames.
-
-    A repeated frame (the recorder wrote the previous picture again in place of a capture)
-    differs from the one before it by far less than frames do: ``change`` (F,) is the mean
-    absolute grey difference to the previous frame (NaN for the first); a frame changing less
-    than a quarter of the median, in which the base visibly did not move, is a repeat.
-    A lost capture shows as a step of the smoothly moving signal ``s`` (F,) (the base travel)
-    well above its neighbours' (median of 7 on either side): by more than 0.6 of it and by 4
-    times the steps' own scatter about it, where the motion is fast (steps above 4 times that
-    scatter). At rest or in slow motion a lost capture cannot be seen and frames are taken as
-    they come (it then shifts the times of everything before and after it alike).
-    """
-    F = len(s)
-    d = np.full(F, np.nan)
-    d[1:] = np.diff(s)
-    still = np.zeros(F, bool)
-    if change is not None and np.isfinite(change).sum() > 10:
-        still = np.isfinite(change) & (change < 0.25 * np.nanmedian(change))
-    ref0 = _neighbour_median(d, 7)
-    # a still picture is a repeat only where the base visibly did not move (compressed video
-    # can change little between frames of slow motion)
-    repeat = still & (np.abs(d) < 0.3 * np.abs(ref0))
-    d[repeat] = np.nan
-    after_repeat = np.zeros(F, bool)
-    after_repeat[1:] = repeat[:-1]
-    d[after_repeat] = np.nan  # it spans two captures by construction
-    ref = _neighbour_median(d, 7)
-    dev = d - ref
-    ok = np.isfinite(dev)
-    if ok.sum() < 10:
-        return np.arange(F), repeat
-    scatter = 1.4826 * float(np.median(np.abs(dev[ok] - np.median(dev[ok]))))
-    fast = ok & (np.abs(ref) > 4 * scatter)
-    lost = fast & (dev * np.sign(ref) > np.maximum(0.6 * np.abs(ref), 4 * scatter))
-    return np.arange(F) + np.cumsum(lost), repeat
-
-
-def _neighbour_median(d: np.ndarray, k: int) -> np.ndarray:
-    """Median of the ``k`` samples on either side of each sample (itself left out), (F,)."""
-    pad = np.concatenate([np.full(k, np.nan), d, np.full(k, np.nan)])
-    windows = np.lib.stride_tricks.sliding_window_view(pad, 2 * k + 1).copy()
-    windows[:, k] = np.nan
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN windows at the ends
-        return np.nanmedian(windows, axis=1)

@@ -1,13 +1,17 @@
-"""Frame sources: a video file (decoded through OpenCV) or a folder of image frames, behind
-one small interface.
+"""Frame sources: a video file (decoded through OpenCV, or PyAV), a folder of image frames (a
+numbered sequence: gaps in the numbering are lost captures), a Phantom .cine (through pims) or
+a Photron .cih/.mraw record (through pyMRAW), behind one small interface.
 
 High-speed footage is saved at a playback rate, so neither the container's frame rate nor its
 frame count is trusted: frames are counted by decoding, and the capture rate comes from the
-sidecar or ``--fps``. What the container claims is kept only to be reported.
+sidecar or ``--fps``. What the container claims is kept only to be reported. A source that
+knows when each frame was captured says so (:meth:`FrameSource.timestamps`): the capture index
+of each decoded frame and/or its time; a plain video knows neither.
 """
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator, Protocol
@@ -16,7 +20,24 @@ import numpy as np
 
 from pipeline.errors import InputError
 
+__all__ = ["IMAGE_SUFFIXES", "FrameSource", "SourceTimes", "VideoFrames", "AVFrames", "FolderFrames", "CineFrames",
+           "MrawFrames", "open_frames", "decode_only"]
+
 IMAGE_SUFFIXES = (".png", ".tif", ".tiff", ".bmp", ".jpg", ".jpeg", ".pgm")
+_NUMBERED = re.compile(r"^(.*?)(\d+)$")
+
+
+@dataclass(frozen=True)
+class SourceTimes:
+    """What a source records of its frames' capture (per decoded frame, (F,)): ``capture``
+    integer capture index (the camera's image number; None if unknown), ``time`` (s, on the
+    camera's clock, e.g. from its trigger; None if unknown), ``rate`` the capture rate the
+    file states (1/s) or None, ``what``: where they come from (for the record)."""
+
+    capture: np.ndarray | None
+    time: np.ndarray | None
+    rate: float | None
+    what: str
 
 
 class FrameSource(Protocol):
@@ -27,8 +48,22 @@ class FrameSource(Protocol):
     def claimed(self) -> tuple[float | None, int | None]:
         """(frame rate Hz, frame count) as the container claims them; None if it does not."""
 
+    def timestamps(self) -> SourceTimes | None:
+        """The capture index / time of every frame if the file records them, else None."""
+
     def __iter__(self) -> Iterator[np.ndarray]:
         """Grey frames (H, W) uint8, in order."""
+
+
+def _to_grey8(frame: np.ndarray, bits: int = 8) -> np.ndarray:
+    """A frame as grey uint8: colour averaged by OpenCV's rule, more than 8 bits shifted down."""
+    if frame.ndim == 3:
+        import cv2
+
+        frame = cv2.cvtColor(frame, cv2.COLOR_RGB2GRAY)
+    if frame.dtype != np.uint8:
+        frame = (np.asarray(frame, np.uint32) >> max(bits - 8, 0)).clip(0, 255).astype(np.uint8)
+    return np.ascontiguousarray(frame)
 
 
 @dataclass
@@ -60,6 +95,10 @@ class VideoFrames:
         fps, n = cap.get(cv2.CAP_PROP_FPS), cap.get(cv2.CAP_PROP_FRAME_COUNT)
         cap.release()
         return (float(fps) if fps > 0 else None), (int(n) if n > 0 else None)
+
+    def timestamps(self) -> SourceTimes | None:
+        """None: a video's time stamps are its playback rate's, not the capture's."""
+        return None
 
     def __iter__(self) -> Iterator[np.ndarray]:
         import cv2
@@ -108,30 +147,203 @@ class VideoFrames:
         return float(np.corrcoef(a, b)[0, 1]) > 0.999
 
 
-@dataclass
+@dataclass(frozen=True)
+class AVFrames:
+    """A video file decoded with PyAV (FFmpeg): for containers or codecs the installed OpenCV
+    does not read. Its time stamps are the playback rate's, so it knows no capture times."""
+
+    path: Path
+
+    def _open(self):
+        import av
+
+        try:
+            return av.open(str(self.path))
+        except Exception as exc:  # PyAV raises its own error classes per FFmpeg error
+            raise InputError(self.path, "", f"cannot open as a video ({exc})") from None
+
+    def claimed(self) -> tuple[float | None, int | None]:
+        with self._open() as box:
+            st = box.streams.video[0]
+            rate = float(st.average_rate) if st.average_rate else None
+            return rate, (int(st.frames) if st.frames else None)
+
+    def timestamps(self) -> SourceTimes | None:
+        return None
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        with self._open() as box:
+            for frame in box.decode(video=0):
+                yield frame.to_ndarray(format="gray")
+
+
+@dataclass(frozen=True)
 class FolderFrames:
-    """A folder of image files, one frame each, in file-name order."""
+    """A folder of image files, one frame each. A numbered sequence (one common name with a
+    frame number, e.g. ``frame_000123.tif``) is read in number order and its numbers are the
+    capture indices (a gap is a lost capture); other names are read in name order."""
 
     path: Path
 
     def files(self) -> list[Path]:
-        return sorted(p for p in self.path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        found = sorted(p for p in self.path.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+        numbers = self._numbers(found)
+        if numbers is None:
+            return found
+        return [f for _, f in sorted(zip(numbers, found))]
+
+    @staticmethod
+    def _numbers(files: list[Path]) -> list[int] | None:
+        """The frame numbers of a numbered sequence (one stem prefix, one suffix), else None."""
+        stems = [_NUMBERED.match(f.stem) for f in files]
+        if not files or any(m is None for m in stems):
+            return None
+        if len({m.group(1) for m in stems}) != 1 or len({f.suffix.lower() for f in files}) != 1:
+            return None
+        return [int(m.group(2)) for m in stems]
 
     def claimed(self) -> tuple[float | None, int | None]:
         return None, len(self.files())
+
+    def timestamps(self) -> SourceTimes | None:
+        files = self.files()
+        numbers = self._numbers(files)
+        if numbers is None:
+            return None
+        n = np.array(numbers)
+        if len(np.unique(n)) != len(n):
+            raise InputError(self.path, "", "two frame files carry the same number; keep one file per capture")
+        return SourceTimes(n - n[0], None, None, f"file numbers {files[0].name}..{files[-1].name}")
 
     def __iter__(self) -> Iterator[np.ndarray]:
         import cv2
 
         for f in self.files():
-            img = cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
+            img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
             if img is None:
                 raise InputError(f, "", "cannot read as an image frame")
-            yield img
+            bits = 16 if img.dtype == np.uint16 else 8
+            yield _to_grey8(img if img.ndim == 2 else img[..., ::-1][..., :3], bits)
 
 
-def open_frames(path: str | Path) -> FrameSource:
-    """The frame source for ``path``: a folder of images or a video file."""
+@dataclass(frozen=True)
+class CineFrames:
+    """A Phantom .cine file (uncompressed grey, 8 to 16 bits), read with pims. Its per-image
+    time stamps (relative to the trigger) give the capture times; the image numbers
+    (``first_image_no`` on) the capture indices."""
+
+    path: Path
+
+    def _open(self):
+        import pims
+
+        try:
+            cine = pims.Cine(str(self.path))
+        except Exception as exc:  # a struct or key error on a damaged header
+            raise InputError(self.path, "", f"cannot read as a Phantom cine ({type(exc).__name__}: {exc}); "
+                             "re-export it from Phantom PCC") from None
+        self._check(cine)
+        return cine
+
+    def _check(self, cine) -> None:
+        """InputError if the header promises images the file does not hold."""
+        n = int(cine.image_count)
+        size = self.path.stat().st_size
+        offsets = getattr(cine, "image_locations", None)
+        if offsets is None or len(offsets) < n:
+            have = 0 if offsets is None else len(offsets)
+            raise InputError(self.path, "", f"the header lists {n} images but the file holds offsets for {have} "
+                             "(truncated); re-export the full cine, or its frame range, from Phantom PCC")
+        frame_bytes = int(cine.bitmapinfo_dict["bi_image_size"]) or cine._pixel_count
+        bad = [k for k, off in enumerate(offsets[:n]) if off + 8 + frame_bytes > size]
+        if bad:
+            first = int(cine.header_dict["first_image_no"])
+            raise InputError(self.path, "", f"images {first + bad[0]}..{first + bad[-1]} of {first}.."
+                             f"{first + n - 1} are missing (file ends at {size} bytes); re-export the full range "
+                             "from Phantom PCC or save the range that was recorded")
+        stamps = cine.frame_time_stamps
+        if stamps is None or len(stamps) < n:
+            raise InputError(self.path, "image time stamps", f"{0 if stamps is None else len(stamps)} stamps for {n} "
+                             "images; re-export the cine with its time stamps (tagged block 1002)")
+
+    def claimed(self) -> tuple[float | None, int | None]:
+        cine = self._open()
+        try:
+            return float(cine.frame_rate), int(cine.image_count)
+        finally:
+            cine.close()
+
+    def timestamps(self) -> SourceTimes | None:
+        cine = self._open()
+        try:
+            n = int(cine.image_count)
+            t = np.array([s[0].timestamp() + s[1] for s in cine.frame_time_stamps[:n]]) - float(
+                cine.trigger_time["datetime"].timestamp() + cine.trigger_time["second_fraction"])
+            rate = float(cine.frame_rate) or None
+            return SourceTimes(None, t, rate, "cine image time stamps (tagged block 1002), s from the trigger")
+        finally:
+            cine.close()
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        cine = self._open()
+        try:
+            bits = int(cine.setup_fields_dict.get("real_bpp") or 8)
+            for k in range(int(cine.image_count)):
+                yield _to_grey8(np.asarray(cine.get_frame(k)), bits)
+        finally:
+            cine.close()
+
+
+@dataclass(frozen=True)
+class MrawFrames:
+    """A Photron record: ``NAME.cih`` (header, read with pyMRAW) and ``NAME.mraw`` (8 or 16
+    bit grey frames). The frames are consecutive captures from ``Start Frame`` (counted from
+    the trigger) at ``Record Rate(fps)``."""
+
+    path: Path
+
+    def _cih(self) -> dict:
+        import pyMRAW
+
+        try:
+            cih = pyMRAW.get_cih(str(self.path))
+            n, h, w, bits = (int(cih[k]) for k in ("Total Frame", "Image Height", "Image Width", "Color Bit"))
+        except (KeyError, ValueError, TypeError, OSError) as exc:
+            raise InputError(self.path, "", f"cannot read as a Photron .cih header ({exc})") from None
+        if bits not in (8, 16):
+            raise InputError(self.path, "Color Bit", f"{bits}-bit records are not read; save it as 8 or 16 bit in PFV")
+        raw = self.path.with_suffix(".mraw")
+        if not raw.exists():
+            raise InputError(raw, "", "not found: the .mraw frames must sit beside the .cih header")
+        need = n * h * w * bits // 8
+        if raw.stat().st_size < need:
+            have = raw.stat().st_size // (h * w * bits // 8)
+            raise InputError(raw, "", f"holds {have} of the {n} frames the .cih declares (truncated); save the "
+                             "record again from PFV")
+        return {"n": n, "h": h, "w": w, "bits": bits, "rate": float(cih.get("Record Rate(fps)", 0)) or None,
+                "start": int(cih.get("Start Frame", 0)), "raw": raw}
+
+    def claimed(self) -> tuple[float | None, int | None]:
+        c = self._cih()
+        return c["rate"], c["n"]
+
+    def timestamps(self) -> SourceTimes | None:
+        c = self._cih()
+        idx = c["start"] + np.arange(c["n"])
+        t = idx / c["rate"] if c["rate"] else None
+        return SourceTimes(idx - idx[0], t, c["rate"], "cih Start Frame and Record Rate (consecutive captures)")
+
+    def __iter__(self) -> Iterator[np.ndarray]:
+        c = self._cih()
+        data = np.memmap(c["raw"], dtype=np.uint8 if c["bits"] == 8 else np.uint16, mode="r",
+                         shape=(c["n"], c["h"], c["w"]))
+        for k in range(c["n"]):
+            yield _to_grey8(np.array(data[k]), 12 if c["bits"] == 16 else 8)
+
+
+def open_frames(path: str | Path, decoder: str = "opencv") -> FrameSource:
+    """The frame source for ``path``: a folder of images, a .cine, a .cih (+ .mraw), or a video
+    file (``decoder`` "opencv" or "pyav")."""
     path = Path(path)
     if not path.exists():
         raise InputError(path, "", "file not found")
@@ -140,7 +352,12 @@ def open_frames(path: str | Path) -> FrameSource:
         if not src.files():
             raise InputError(path, "", f"folder holds no image frames ({', '.join(IMAGE_SUFFIXES)})")
         return src
-    return VideoFrames(path)
+    suffix = path.suffix.lower()
+    if suffix == ".cine":
+        return CineFrames(path)
+    if suffix in (".cih", ".mraw"):
+        return MrawFrames(path.with_suffix(".cih"))
+    return AVFrames(path) if decoder == "pyav" else VideoFrames(path)
 
 
 def decode_only(path: str | Path) -> int:
@@ -156,6 +373,8 @@ def decode_only(path: str | Path) -> int:
             cv2.imread(str(f), cv2.IMREAD_GRAYSCALE)
             n += 1
         return n
+    if not isinstance(source, VideoFrames):
+        return sum(1 for _ in source)
     cap = source._open()
     while cap.read()[0]:
         n += 1

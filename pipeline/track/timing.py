@@ -1,0 +1,462 @@
+"""The frame-time decision: which capture each decoded frame holds, and how sure that is.
+
+Three ways, in this order of trust:
+
+1. ``frame_times`` CSV named by the sidecar (:func:`read_frame_times`), one row per decoded
+   frame (schema below);
+2. the source's own record (:class:`pipeline.track.frames.SourceTimes`): cine time stamps,
+   a Photron record's start frame, the numbers of a numbered image sequence;
+3. inference from the tracked base travel of a plain video (:func:`infer`), which never
+   invents: a lost capture is a step in the time base *that the motion after it confirms*
+   (the frames after it sit one frame of motion further on); a one-frame position spike (a
+   keyframe artefact) is a position outlier, not a lost capture; a repeated frame (a still
+   picture in which the base did not move) is left out, and whether it replaced a capture
+   or was inserted as an extra frame is decided the same way (inserted: the frames after it
+   sit one frame of motion *behind*). Each place is judged by the posterior probability of
+   its step from a local fit (the frame itself left out) and a prior (a lost capture is
+   rare: PRIOR_LOST per frame; inserted and replaced repeats are equally likely). Where the
+   motion cannot decide (at rest, or too slow against the tracking noise), the prior wins
+   (frames as they come) and the decision carries an extra timing standard uncertainty of
+   |step| sqrt(p (1 - p)) (p: the posterior of the choice not taken; half a frame for a
+   repeat at rest).
+
+Frame-times CSV schema (``# ...`` comment lines allowed, header row required):
+
+- ``frame``: decoded frame number, 0, 1, 2, ... (one row per decoded frame, in order);
+- ``capture_index``: the camera's image number of the capture the frame holds (integer,
+  any origin; never decreasing; the same number twice marks a repeated frame);
+- ``time_s``: that capture's time (s, any origin; strictly increasing except on a repeat
+  of the same capture_index);
+
+``capture_index`` and/or ``time_s`` must be present; with both they must agree at the
+capture rate. Times are put on the capture grid of the sidecar's ``capture_fps``.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from pipeline.common import Finding
+from pipeline.errors import InputError
+
+__all__ = ["TimingEvent", "FrameTiming", "decide", "infer", "from_records", "read_frame_times",
+           "FRAME_TIMES_COLUMNS"]
+
+FRAME_TIMES_COLUMNS = ("frame", "capture_index", "time_s")
+#: Half-window (frames) of the local fit that tests a step in the time base.
+STEP_WINDOW = 40
+#: Degree of the local polynomial of that fit.
+STEP_DEGREE = 4
+#: Posterior odds beyond which the motion decides an event (else it is undecided).
+DECISIVE_ODDS = 99.0
+#: Prior probability that a given frame of the push follows lost captures (recorders lose a
+#: few frames in a thousand at most): a step must be well confirmed to be taken.
+PRIOR_LOST = 0.003
+#: Prior probability that a repeat was inserted rather than put in place of a capture.
+PRIOR_INSERTED = 0.5
+#: Largest number of captures one gap may lose.
+MAX_GAP = 3
+#: A time off the capture grid by more than this (frames) is an error in the file.
+GRID_TOLERANCE = 0.25
+
+
+@dataclass(frozen=True)
+class TimingEvent:
+    """One place the time base may step: decoded ``frame``; ``kind`` "gap" (the step to it is
+    too large: lost captures or a position spike) or "repeat" (a still picture);
+    ``decision``: "lost" (``shift`` captures before it), "outlier" (a one-frame spike),
+    "replaced" / "inserted" (a repeat), or "none"; ``step_frames`` the measured persistent
+    step of the frames after it (frames of motion) with its standard uncertainty
+    ``step_unc``; ``decided``: the motion was decisive (posterior odds >= DECISIVE_ODDS);
+    ``u_frames``: the extra standard uncertainty (frames) it adds to every later time,
+    |shift at stake| sqrt(p (1 - p)) with p the posterior probability of the other choice."""
+
+    frame: int
+    kind: str
+    decision: str
+    shift: int
+    step_frames: float
+    step_unc: float
+    decided: bool
+    u_frames: float
+
+    def to_json(self) -> dict:
+        return {"frame": self.frame, "kind": self.kind, "decision": self.decision, "shift": self.shift,
+                "step_frames": None if not math.isfinite(self.step_frames) else round(self.step_frames, 3),
+                "step_unc": None if not math.isfinite(self.step_unc) else round(self.step_unc, 3),
+                "decided": self.decided, "u_frames": self.u_frames}
+
+
+@dataclass(frozen=True)
+class FrameTiming:
+    """The decision: per decoded frame (F,) the ``capture`` index (frame 0 = 0), the ``time``
+    (s, capture / fps: relative to frame 0), ``repeated`` (a picture shown before: left out)
+    and ``outlier`` (a one-frame position spike); ``fps`` (1/s); ``method`` ("frame_times",
+    "source" or "inferred"); ``evidence`` one line; ``events`` the places examined;
+    ``u_t_extra_s``: the extra timing standard uncertainty (s) of the latest frame (all
+    undecided events together; :meth:`u_between` for an interval)."""
+
+    capture: np.ndarray
+    time: np.ndarray
+    repeated: np.ndarray
+    outlier: np.ndarray
+    fps: float
+    method: str
+    evidence: str
+    events: tuple[TimingEvent, ...] = ()
+    u_t_extra_s: float = 0.0
+
+    @property
+    def lost(self) -> int:
+        """Captures missing between the first and last decoded frame."""
+        return int(self.capture[-1] + 1 - len(np.unique(self.capture)))
+
+    def frames_affected(self) -> list[int]:
+        """Decoded frames where the time base steps, or a frame is left out or an outlier."""
+        steps = np.flatnonzero(np.diff(self.capture) != 1) + 1
+        return sorted(set(steps.tolist()) | set(np.flatnonzero(self.repeated | self.outlier).tolist())
+                      | {e.frame for e in self.events if not e.decided})
+
+    def u_between(self, t_a: float, t_b: float) -> float:
+        """Extra standard uncertainty (s) of the interval between times ``t_a`` and ``t_b``
+        (s, on this decision's clock, frame 0 at 0): the undecided events between them."""
+        lo, hi = sorted((t_a, t_b))
+        u2 = sum(e.u_frames**2 for e in self.events if lo < self.time[e.frame] <= hi)
+        return math.sqrt(u2) / self.fps
+
+    def to_json(self) -> dict:
+        """The ``timing`` entry of measured.json."""
+        return {"method": self.method, "evidence": self.evidence, "lost": self.lost,
+                "repeated": int(self.repeated.sum()), "outliers": int(self.outlier.sum()),
+                "frames_affected": self.frames_affected(), "u_t_extra_s": self.u_t_extra_s,
+                "events": [e.to_json() for e in self.events]}
+
+
+# --------------------------------------------------------------------------------------------
+# records: the sidecar's CSV and the source's own
+
+
+def read_frame_times(path: str | Path) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """(capture_index (F,) int or None, time_s (F,) float or None) from a frame-times CSV
+    (schema in the module docstring). InputError (one line, naming the file and the fix) on a
+    malformed file."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(path, "", f"cannot read the frame_times file ({exc})") from None
+    rows = [r for r in csv.reader(line for line in text.splitlines() if line.strip() and not line.startswith("#"))]
+    if not rows:
+        raise InputError(path, "", "empty; expected a header 'frame,capture_index,time_s' and one row per frame")
+    head = [h.strip() for h in rows[0]]
+    unknown = [h for h in head if h not in FRAME_TIMES_COLUMNS]
+    if unknown or "frame" not in head or not ({"capture_index", "time_s"} & set(head)):
+        raise InputError(path, "header", f"got {','.join(head)!r}; expected 'frame' and 'capture_index' and/or "
+                         "'time_s' (s)")
+    cols: dict[str, list[float]] = {h: [] for h in head}
+    for k, r in enumerate(rows[1:], start=2):
+        if len(r) != len(head):
+            raise InputError(path, f"line {k}", f"{len(r)} values for {len(head)} columns")
+        try:
+            for h, v in zip(head, r):
+                cols[h].append(float(v))
+        except ValueError:
+            raise InputError(path, f"line {k}", f"not a number in {r!r}") from None
+    frame = np.array(cols["frame"])
+    if not np.array_equal(frame, np.arange(len(frame))):
+        bad = int(np.flatnonzero(frame != np.arange(len(frame)))[0])
+        raise InputError(path, "frame", f"row {bad + 1} says frame {frame[bad]:g}, expected {bad}: one row per "
+                         "decoded frame, numbered 0, 1, 2, ...")
+    ci = np.array(cols["capture_index"]) if "capture_index" in cols else None
+    if ci is not None and not np.all(ci == np.round(ci)):
+        raise InputError(path, "capture_index", "expected whole numbers")
+    t = np.array(cols["time_s"]) if "time_s" in cols else None
+    if t is not None and not np.all(np.isfinite(t)):
+        raise InputError(path, "time_s", "expected finite times in s")
+    return (None if ci is None else ci.astype(np.int64)), t
+
+
+def from_records(capture: np.ndarray | None, time: np.ndarray | None, fps: float, n_frames: int,
+                 where: str | Path, method: str, evidence: str) -> FrameTiming:
+    """The decision from recorded capture indices and/or times (F,) of ``n_frames`` decoded
+    frames at capture rate ``fps`` (1/s); ``where`` names the record in errors. A capture
+    shown again is a repeated frame. InputError if the record disagrees with the decoded
+    frame count, runs backwards, or its times do not fit the capture rate."""
+    for name, arr in (("capture_index", capture), ("time_s", time)):
+        if arr is not None and len(arr) != n_frames:
+            raise InputError(where, name, f"{len(arr)} rows for {n_frames} decoded frames: the record does not "
+                             "describe this clip (give one row per decoded frame)")
+    idx = None
+    if capture is not None:
+        step = np.diff(capture)
+        if np.any(step < 0):
+            k = int(np.flatnonzero(step < 0)[0]) + 1
+            raise InputError(where, "capture_index", f"decreases at frame {k} ({capture[k - 1]} -> {capture[k]}); "
+                             "frames must be in capture order")
+        idx = np.asarray(capture, np.int64) - int(capture[0])
+    if time is not None:
+        step = np.diff(time)
+        same = step == 0
+        bad = (step < 0) | (same & (np.diff(capture) != 0 if capture is not None else True))
+        if np.any(bad):
+            k = int(np.flatnonzero(bad)[0]) + 1
+            raise InputError(where, "time_s", f"not increasing at frame {k} ({time[k - 1]!r} -> {time[k]!r} s); "
+                             "times must increase (a repeated frame repeats its capture_index too)")
+        grid = (time - time[0]) * fps
+        from_t = np.rint(grid).astype(np.int64)
+        off = float(np.max(np.abs(grid - from_t))) if len(grid) else 0.0
+        if off > GRID_TOLERANCE:
+            raise InputError(where, "time_s", f"times lie up to {off:.2f} frames off the {fps:g} Hz capture grid; "
+                             "check capture_fps in the sidecar")
+        if idx is not None and not np.array_equal(idx, from_t):
+            k = int(np.flatnonzero(idx != from_t)[0])
+            raise InputError(where, "time_s", f"frame {k}: capture_index and time_s disagree at {fps:g} Hz; "
+                             "fix one of them or capture_fps")
+        idx = from_t
+    if idx is None:
+        raise InputError(where, "", "neither capture indices nor times")
+    repeated = np.zeros(n_frames, bool)
+    repeated[1:] = np.diff(idx) == 0
+    return FrameTiming(idx, idx / fps, repeated, np.zeros(n_frames, bool), float(fps), method, evidence)
+
+
+# --------------------------------------------------------------------------------------------
+# inference
+
+
+def _neighbour_median(d: np.ndarray, k: int) -> np.ndarray:
+    """Median of the finite samples among the ``k`` on either side of each (itself out), (F,)."""
+    pad = np.concatenate([np.full(k, np.nan), d, np.full(k, np.nan)])
+    w = np.lib.stride_tricks.sliding_window_view(pad, 2 * k + 1).copy()
+    w[:, k] = np.nan
+    w = np.sort(w, axis=1)  # NaN last
+    cnt = np.isfinite(w).sum(axis=1)
+    out = np.full(len(d), np.nan)
+    ok = cnt > 0
+    lo = (cnt[ok] - 1) // 2
+    hi = cnt[ok] // 2
+    rows = np.flatnonzero(ok)
+    out[ok] = 0.5 * (w[rows, lo] + w[rows, hi])
+    return out
+
+
+def _robust_scale(x: np.ndarray) -> float:
+    x = x[np.isfinite(x)]
+    return float(1.4826 * np.median(np.abs(x - np.median(x)))) if len(x) else math.nan
+
+
+def _step_test(x: np.ndarray, s: np.ndarray, use: np.ndarray, e: int, lo: int, hi: int) -> tuple[float, float]:
+    """Persistent step of the samples after frame ``e`` in a polynomial (STEP_DEGREE) of the
+    frame times ``x`` through frames lo..hi-1 (``use`` marks the usable ones; frame e itself
+    is left out), in frames of motion at e: (step, standard uncertainty). NaN where the
+    window cannot tell."""
+    from pipeline.track.events import correlation_factor
+
+    j = np.arange(lo, hi)
+    j = j[use[lo:hi] & (j != e)]
+    if (j < e).sum() < 6 or (j > e).sum() < 4:
+        return math.nan, math.nan
+    tau = (x[j] - x[e]) / STEP_WINDOW
+    A = np.column_stack([tau**p for p in range(STEP_DEGREE + 1)] + [(j > e).astype(float)])
+    coef, *_ = np.linalg.lstsq(A, s[j], rcond=None)
+    res = s[j] - A @ coef
+    dof = len(j) - A.shape[1]
+    if dof < 4:
+        return math.nan, math.nan
+    sigma2 = float(res @ res) / dof
+    cov = sigma2 * correlation_factor(res, j) * np.linalg.pinv(A.T @ A)
+    v = coef[1] / STEP_WINDOW  # per frame at e (the step term sits after e: the slope is before it)
+    if v == 0:
+        return math.nan, math.nan
+    return float(coef[-1] / v), float(math.sqrt(max(cov[-1, -1], 0.0)) / abs(v))
+
+
+def _judge(step: float, unc: float, options: tuple[int, ...], prior: tuple[float, ...],
+           decisive_only: bool) -> tuple[int, float, float]:
+    """(chosen shift, standard uncertainty of the shift about it (frames), posterior
+    probability that it is wrong) for a measured step and its standard uncertainty (frames)
+    among ``options`` (0 first: the frames as they come) with their prior probabilities.
+    The most probable option is taken; with ``decisive_only`` an option other than 0 only at
+    posterior odds of DECISIVE_ODDS. Without evidence the prior decides."""
+    h = np.array(options, float)
+    logp = np.log(np.array(prior, float))
+    if math.isfinite(step) and math.isfinite(unc) and unc > 0:
+        logp = logp - 0.5 * ((step - h) / unc) ** 2
+    p = np.exp(logp - logp.max())
+    p /= p.sum()
+    k = int(np.argmax(p))
+    if decisive_only and k != 0 and p[k] < DECISIVE_ODDS / (1.0 + DECISIVE_ODDS):
+        k = 0
+    return int(h[k]), float(math.sqrt(float(p @ (h - h[k]) ** 2))), float(1.0 - p[k])
+
+
+def infer(s: np.ndarray, change: np.ndarray | None, fps: float) -> FrameTiming:
+    """The decision for a plain video from the base travel ``s`` (F,) m (NaN: not seen) and the
+    frame-to-frame picture ``change`` (F,) (mean absolute grey difference to the previous
+    frame; NaN for the first), at capture rate ``fps`` (1/s). See the module docstring."""
+    F = len(s)
+    s = np.asarray(s, float)
+    repeat, held = _still_frames(s, change)
+    d = np.full(F, np.nan)
+    d[1:] = np.diff(s)
+    d[repeat | held] = np.nan
+    d[1:][(repeat | held)[:-1]] = np.nan  # the step after a repeat spans two captures if it replaced one
+    ref = _neighbour_median(d, 7)
+    dev = d - ref
+    scatter = _robust_scale(dev)
+    if not math.isfinite(scatter) or np.isfinite(dev).sum() < 10:
+        return _as_they_come(F, fps, repeat | held, "too few tracked frames to examine the time base")
+    moving = np.isfinite(ref) & (np.abs(ref) > 2 * scatter / math.sqrt(2 * STEP_WINDOW))
+    gap = moving & (dev * np.sign(ref) > 0.3 * np.abs(ref))
+    # a one-frame spike: up and straight back (both steps off by 3 scatters, opposite ways)
+    back = np.r_[dev[1:], np.nan]
+    with np.errstate(invalid="ignore"):
+        spike = (dev * back < 0) & (np.minimum(np.abs(dev), np.abs(back)) > 3 * scatter)
+    found = [(int(i), "gap") for i in np.flatnonzero(gap)] + [(int(i), "repeat") for i in np.flatnonzero(repeat)]
+    found.sort()
+    use = np.isfinite(s) & ~repeat & ~held & ~spike
+    use[[c for c, _ in found]] = False
+    # the push starts with a jump of the acceleration that no polynomial follows: windows start
+    # after the first sustained run of visible motion
+    run = np.convolve(moving.astype(float), np.ones(10), "valid") >= 10
+    onset = int(np.flatnonzero(run)[0]) if run.any() else F
+    shift = np.zeros(F, int)
+    decisions: dict[int, tuple] = {}
+    for _ in range(2):  # the second pass sees every other event's decision
+        for e, kind in found:
+            if e in decisions:
+                shift[e] -= decisions[e][0]
+            x = np.arange(F) + np.cumsum(shift)
+            lo = max(0, e - STEP_WINDOW) if e < onset else max(onset, e - STEP_WINDOW)
+            step, unc = _step_test(x, s, use, e, lo, min(F, e + STEP_WINDOW + 1))
+            if kind == "gap":
+                options = tuple(range(MAX_GAP + 1))
+                prior = tuple([1.0 - sum(PRIOR_LOST**g for g in options[1:])] + [PRIOR_LOST**g for g in options[1:]])
+            else:
+                options, prior = (0, -1), (1.0 - PRIOR_INSERTED, PRIOR_INSERTED)
+            applied, u, p_wrong = _judge(step, unc, options, prior, decisive_only=kind == "repeat")
+            shift[e] += applied
+            decisions[e] = (applied, step, unc, u, p_wrong)
+    outlier = spike.copy()
+    events = []
+    for e, kind in found:
+        applied, step, unc, u, p_wrong = decisions[e]
+        decided = p_wrong <= 1.0 / (1.0 + DECISIVE_ODDS)
+        if kind == "gap":
+            big = decided and not applied and dev[e] * np.sign(ref[e]) > max(0.5 * abs(ref[e]), 3 * scatter)
+            outlier[e] = (outlier[e] or big) and not applied
+            decision = "lost" if applied else ("outlier" if outlier[e] else "none")
+            if decision == "lost":
+                use[e] = np.isfinite(s[e])
+        else:
+            decision = "inserted" if applied else "replaced"
+        events.append(TimingEvent(e, kind, decision, applied, step, unc, decided, u))
+    capture = np.arange(F) + np.cumsum(shift)
+    u_extra = math.sqrt(sum(ev.u_frames**2 for ev in events)) / fps
+    lost = int(capture[-1] + 1 - len(np.unique(capture)))
+    undecided = sum(1 for ev in events if not ev.decided)
+    evidence = (f"base travel examined at {len(events)} place(s): {lost} lost capture(s), "
+                f"{int(repeat.sum())} repeated frame(s) ({sum(ev.decision == 'inserted' for ev in events)} inserted), "
+                f"{int(outlier.sum())} one-frame position spike(s), {undecided} undecided")
+    if held.any():
+        evidence += f"; {int(held.sum())} held picture(s) (codec) left out"
+    return FrameTiming(capture, capture / fps, repeat | held, outlier, float(fps), "inferred", evidence, tuple(events),
+                       u_extra)
+
+
+def _still_frames(s: np.ndarray, change: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """(repeats, held) (F,) bool. A still picture (it changed by less than a quarter of the
+    median change) in which the base visibly did not move is stale. It is a *repeat* (a
+    recorder event, examined) where the pictures around it do change (median of 7 on either
+    side above a quarter of the median), and *held* where they hardly do either (a codec
+    holding a slowly changing picture: left out, no event)."""
+    F = len(s)
+    none = np.zeros(F, bool)
+    if change is None or np.isfinite(change).sum() <= 10:
+        return none, none
+    change = np.asarray(change, float)
+    level = float(np.nanmedian(change))
+    if not level > 0:
+        return none, none
+    still = np.isfinite(change) & (change < 0.25 * level)
+    d = np.full(F, np.nan)
+    d[1:] = np.diff(s)
+    ref = _neighbour_median(d, 7)
+    around = _neighbour_median(np.where(still, np.nan, change), 7)
+    with np.errstate(invalid="ignore"):
+        stale = still & (np.abs(d) <= 0.3 * np.abs(ref))
+        lively = (np.isfinite(around) & (change < 0.05 * np.minimum(around, level))
+                  & (_neighbour_median(change, 3) > 0.5 * level))
+    return stale & lively, stale & ~lively
+
+
+def _as_they_come(F: int, fps: float, repeated: np.ndarray, why: str) -> FrameTiming:
+    idx = np.arange(F)
+    return FrameTiming(idx, idx / fps, repeated, np.zeros(F, bool), float(fps), "inferred", why)
+
+
+# --------------------------------------------------------------------------------------------
+# the decision
+
+
+def decide(n_frames: int, fps: float, s: np.ndarray, change: np.ndarray | None, *,
+           source_times=None, frame_times: str | Path | None = None,
+           source: str | Path = "") -> tuple[FrameTiming, tuple[Finding, ...]]:
+    """The frame-time decision for a clip of ``n_frames`` decoded frames at capture rate ``fps``
+    (1/s), with its findings. ``s`` (F,) base travel (m) and ``change`` (F,) picture change
+    (for the inference and for stale pictures in a record); ``source_times``: the source's
+    :class:`~pipeline.track.frames.SourceTimes` or None; ``frame_times``: the sidecar's CSV
+    (wins over the source's record). InputError on a record that does not fit the clip."""
+    if frame_times is not None:
+        ci, t = read_frame_times(frame_times)
+        timing = from_records(ci, t, fps, n_frames, frame_times, "frame_times",
+                              f"sidecar frame_times {Path(frame_times).name}")
+    elif source_times is not None and (source_times.capture is not None or source_times.time is not None):
+        timing = from_records(source_times.capture, source_times.time, fps, n_frames, source, "source",
+                              source_times.what)
+    else:
+        timing = infer(s, change, fps)
+    findings = []
+    if timing.method != "inferred":
+        stale = np.logical_or(*_still_frames(np.asarray(s, float), change)) & ~timing.repeated
+        if stale.any():  # a picture shown again in a capture's slot: its time is known, its content stale
+            timing = FrameTiming(timing.capture, timing.time, timing.repeated | stale, timing.outlier, timing.fps,
+                                 timing.method, timing.evidence + f"; {int(stale.sum())} stale picture(s) left out")
+        if source_times is not None and source_times.rate and abs(source_times.rate / fps - 1) > 1e-3:
+            findings.append(Finding("rate_mismatch", f"{source}: the file records {source_times.rate:g} frames/s, "
+                                    f"the capture rate used is {fps:g} Hz", "warning", None, source_times.rate, "1/s"))
+    findings += _findings(timing, source)
+    return timing, tuple(findings)
+
+
+def _span(frames: list[int]) -> tuple[int, int] | None:
+    return (min(frames), max(frames)) if frames else None
+
+
+def _findings(timing: FrameTiming, source) -> list[Finding]:
+    out = [Finding("frame_times", f"{source}: frame times {timing.method}: {timing.evidence}", "info")]
+    steps = [int(i) + 1 for i in np.flatnonzero(np.diff(timing.capture) > 1)]
+    if timing.lost:
+        out.append(Finding("lost_captures", f"{source}: {timing.lost} capture(s) lost before frame(s) "
+                           f"{steps[:8]} (later times shifted)", "warning", _span(steps), float(timing.lost), "captures"))
+    rep = np.flatnonzero(timing.repeated).tolist()
+    if rep:
+        inserted = [e.frame for e in timing.events if e.decision == "inserted"]
+        out.append(Finding("repeated_frames", f"{source}: {len(rep)} repeated frame(s) left out at {rep[:8]}"
+                           + (f" ({len(inserted)} inserted as extra frames: later times moved back)" if inserted else ""),
+                           "warning", _span(rep), float(len(rep)), "frames"))
+    spikes = np.flatnonzero(timing.outlier).tolist()
+    if spikes:
+        out.append(Finding("position_outliers", f"{source}: one-frame base position spikes at {spikes[:8]} "
+                           "(codec artefacts; not lost captures)", "info", _span(spikes), float(len(spikes)), "frames"))
+    undecided = [e.frame for e in timing.events if not e.decided]
+    if undecided:
+        out.append(Finding("timing_ambiguous", f"{source}: the motion cannot decide the time base at frame(s) "
+                           f"{undecided[:8]}; frames taken as they come, timing uncertainty widened by "
+                           f"{timing.u_t_extra_s * 1e3:.2f} ms", "degraded", _span(undecided), timing.u_t_extra_s, "s"))
+    return out

@@ -1,0 +1,158 @@
+"""The frame-time decision (pipeline.track.timing): records, the frame_times CSV, and the
+inference for a plain video on synthetic base travel (a spring push sampled at 1 kHz)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pipeline.errors import InputError
+from pipeline.track import timing as tm
+from pipeline.track.events import savgol
+
+FPS = 1000.0
+STROKE = 0.06  # m
+OMEGA = math.pi / 2 / 0.27  # rad/s: separation after 0.27 s
+T0 = 0.030  # s: the push starts 30 frames in
+
+
+def travel(t: np.ndarray) -> np.ndarray:
+    """Spring push from rest at T0, then flight at the separation speed (m)."""
+    tau = np.clip(t - T0, 0.0, None)
+    t_r = math.pi / 2 / OMEGA
+    push = STROKE * (1 - np.cos(OMEGA * np.minimum(tau, t_r)))
+    return push + STROKE * OMEGA * np.clip(tau - t_r, 0.0, None)
+
+
+def clip(captures: np.ndarray, noise: float = 20e-6, seed: int = 0):
+    """(travel (F,) m, picture change (F,)) of the decoded frames showing ``captures``."""
+    rng = np.random.default_rng(seed)
+    s = travel(captures / FPS) + noise * rng.standard_normal(len(captures))
+    s[1:][np.diff(captures) == 0] = s[:-1][np.diff(captures) == 0]  # a repeat is the same picture
+    change = 1.0 + 0.1 * rng.standard_normal(len(captures))
+    change[1:][np.diff(captures) == 0] = 0.0
+    change[0] = np.nan
+    return s, change
+
+
+def test_keyframe_spikes_are_outliers_not_lost_frames():
+    # the other writer's fault: the tracked position jumps 0.08 mm for one frame every 12
+    captures = np.arange(450)
+    s, change = clip(captures, noise=10e-6)
+    spikes = np.arange(36, 450, 12)
+    s[spikes] += 80e-6
+    timing = tm.infer(s, change, FPS)
+    assert np.array_equal(timing.capture, captures)
+    assert timing.lost == 0 and not timing.repeated.any()
+    assert timing.outlier[spikes[spikes > 120]].mean() > 0.8  # seen as outliers once the base moves
+    assert timing.u_t_extra_s * FPS < 0.3
+
+
+@pytest.mark.parametrize("at", [120, 250, 400])
+def test_a_lost_capture_is_found_where_the_motion_confirms_it(at):
+    captures = np.delete(np.arange(451), at)
+    s, change = clip(captures, seed=at)
+    timing = tm.infer(s, change, FPS)
+    assert np.array_equal(timing.capture, captures)
+    assert timing.lost == 1
+    assert at in timing.frames_affected()
+
+
+def test_inserted_and_replaced_repeats_are_told_apart():
+    inserted = np.insert(np.arange(450), 201, 200)  # an extra copy of capture 200
+    replaced = np.arange(450)
+    replaced[300] = 299  # capture 300 replaced by the previous picture
+    for captures, kind, shift in ((inserted, "inserted", -1), (replaced, "replaced", 0)):
+        s, change = clip(captures, seed=3)
+        timing = tm.infer(s, change, FPS)
+        r = int(np.flatnonzero(np.r_[False, np.diff(captures) == 0])[0])
+        assert timing.repeated[r]
+        ev = [e for e in timing.events if e.frame == r][0]
+        assert ev.decision == kind and ev.shift == shift and ev.decided
+        shown = ~timing.repeated
+        expect = captures if kind == "inserted" else np.arange(450)
+        assert np.array_equal(timing.capture[shown], expect[shown])
+
+
+def test_a_repeat_at_rest_cannot_be_decided_and_widens_the_uncertainty():
+    captures = np.insert(np.arange(450), 11, 10)  # before the push: nothing moves
+    s, change = clip(captures, seed=5)
+    timing, findings = tm.decide(len(captures), FPS, s, change, source="clip.mp4")
+    assert timing.repeated[11]
+    assert math.sqrt(0.5) <= timing.u_t_extra_s * FPS < 0.9  # 50/50: sqrt(0.5) frame, plus the prior's share
+    assert "timing_ambiguous" in {f.code for f in findings}
+    # it counts for times after it, not for intervals that do not span it
+    assert timing.u_between(-1.0, 0.3) * FPS >= math.sqrt(0.5) and timing.u_between(0.05, 0.3) * FPS < 0.4
+    js = timing.to_json()
+    assert js["method"] == "inferred" and js["repeated"] == 1 and 11 in js["frames_affected"]
+
+
+def test_a_static_clip_is_taken_as_it_comes():
+    s = np.full(100, 0.1)
+    timing = tm.infer(s, np.ones(100), FPS)
+    assert np.array_equal(timing.capture, np.arange(100)) and timing.u_t_extra_s == 0.0
+
+
+# --------------------------------------------------------------------------------------------
+# records
+
+
+def write_csv(path, rows, header="frame,capture_index,time_s"):
+    path.write_text("# camera export\n" + header + "\n" + "\n".join(",".join(map(str, r)) for r in rows) + "\n")
+    return path
+
+
+def test_frame_times_csv_gives_lost_and_repeated_frames(tmp_path):
+    captures = [0, 1, 2, 4, 5, 5, 6]
+    f = write_csv(tmp_path / "ft.csv", [(i, c + 100, f"{(c - 30) / FPS:.6f}") for i, c in enumerate(captures)])
+    timing, findings = tm.decide(7, FPS, np.zeros(7), None, frame_times=f, source="clip")
+    assert timing.method == "frame_times"
+    assert timing.capture.tolist() == [0, 1, 2, 4, 5, 5, 6]
+    assert timing.repeated.tolist() == [False] * 5 + [True, False]
+    assert timing.lost == 1
+    assert {"lost_captures", "repeated_frames"} <= {x.code for x in findings}
+
+
+def test_times_only_are_put_on_the_capture_grid(tmp_path):
+    f = write_csv(tmp_path / "ft.csv", [(0, 0.0), (1, 0.001), (2, 0.003)], header="frame,time_s")
+    ci, t = tm.read_frame_times(f)
+    assert ci is None
+    timing = tm.from_records(ci, t, FPS, 3, f, "frame_times", "")
+    assert timing.capture.tolist() == [0, 1, 3]
+
+
+@pytest.mark.parametrize("rows, header, match", [
+    ([(0, 0, 0.0), (1, 1, 0.001)], "frame,capture_index,time_s", "2 rows for 3 decoded frames"),
+    ([(0, 0, 0.0), (1, 1, 0.001), (2, 2, 0.001)], "frame,capture_index,time_s", "time_s: not increasing"),
+    ([(0, 0.0), (1, 0.002), (2, 0.001)], "frame,time_s", "time_s: not increasing"),
+    ([(0, 5), (1, 4), (2, 6)], "frame,capture_index", "capture_index: decreases"),
+    ([(0, 0, 0.0), (1, 1, 0.0015), (2, 2, 0.002)], "frame,capture_index,time_s", "off the 1000 Hz capture grid"),
+    ([(0, 0), (2, 1), (1, 2)], "frame,capture_index", "one row per decoded frame"),
+    ([(0, 0), (1, 1), (2, 2)], "frame,when", "expected 'frame' and 'capture_index'"),
+])
+def test_bad_frame_times_are_one_line_errors_naming_the_file(tmp_path, rows, header, match):
+    f = write_csv(tmp_path / "bad.csv", rows, header)
+    with pytest.raises(InputError, match=match) as err:
+        tm.decide(3, FPS, np.zeros(3), None, frame_times=f)
+    assert str(f) in str(err.value) and "\n" not in str(err.value)
+
+
+def test_source_records_are_used_and_stale_pictures_left_out():
+    from pipeline.track.frames import SourceTimes
+
+    captures = np.arange(450)
+    captures[300] = 299  # a numbered sequence whose file 300 holds the picture of 299
+    s, change = clip(captures, seed=7)
+    st = SourceTimes(np.arange(450), None, 1000.0, "file numbers")
+    timing, findings = tm.decide(450, FPS, s, change, source_times=st, source="seq")
+    assert timing.method == "source" and np.array_equal(timing.capture, np.arange(450))
+    assert timing.repeated[300] and timing.repeated.sum() == 1
+
+
+def test_savgol_is_exact_on_a_cubic():
+    t = np.arange(60) / FPS
+    y = 1 + 2 * t - 30 * t**2 + 400 * t**3
+    assert np.allclose(savgol(y, 7, 3, 0, 1 / FPS), y, atol=1e-12)
+    assert np.allclose(savgol(y, 7, 3, 1, 1 / FPS), 2 - 60 * t + 1200 * t**2, atol=1e-8)
