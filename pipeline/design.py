@@ -44,9 +44,10 @@ from pipeline.common import DEG, MM, PROJECT_ROOT, TomlTable, read_toml
 from pipeline.errors import InputError, PipelineError
 from pipeline.model import dynamics as dy
 
-__all__ = ["DEFAULT_DESIGN", "OBJECTIVES", "Box", "DesignSpec", "Screen", "Candidate",
-           "DesignResult", "load_design", "capsules", "box_clearance", "self_clearance",
-           "screen", "pareto_rank", "run_design", "write_outputs", "planar_counterpart"]
+__all__ = ["DEFAULT_DESIGN", "OBJECTIVES", "Box", "Candidate", "DesignResult", "DesignSpec",
+           "Screen", "box_clearance", "capsules", "load_design", "pareto_rank",
+           "planar_counterpart", "run_design", "screen", "self_clearance", "write_outputs",
+           "segment_distance", "PlanEntry", "HEADERS", "ranked_rows"]
 
 DEFAULT_DESIGN = PROJECT_ROOT / "model" / "design.toml"
 #: objective name -> what it measures (all minimised; ejection_velocity is negated)
@@ -203,7 +204,7 @@ def box_clearance(box: Box, A: np.ndarray, B: np.ndarray, r: np.ndarray) -> np.n
     return out
 
 
-def _segment_distance(P1, Q1, P2, Q2) -> np.ndarray:
+def segment_distance(P1, Q1, P2, Q2) -> np.ndarray:
     """Closest distance between segments P1Q1 and P2Q2 (arrays (N, 3)), vectorised
     (Ericson, Real-Time Collision Detection, 5.1.9)."""
     d1, d2, r = Q1 - P1, Q2 - P2, P1 - P2
@@ -232,7 +233,7 @@ def self_clearance(A: np.ndarray, B: np.ndarray, r: np.ndarray) -> np.ndarray:
     out = np.full(A.shape[0], np.inf)
     for i in range(S):
         for j in range(i + 2, S):
-            d = _segment_distance(A[:, i], B[:, i], A[:, j], B[:, j]) - r[i] - r[j]
+            d = segment_distance(A[:, i], B[:, i], A[:, j], B[:, j]) - r[i] - r[j]
             out = np.minimum(out, d)
     return out
 
@@ -434,7 +435,7 @@ def run_design(spec: DesignSpec, fl, *, workers: int | None = None, progress=Non
     ok = sc.feasible & (sc.velocity >= spec.floor)
     if not ok.any():
         best = float(np.max(sc.velocity[sc.feasible])) / MM if sc.feasible.any() else math.nan
-        why = (f"no screened attitude clears the keep-out box and the links' capsules"
+        why = ("no screened attitude clears the keep-out box and the links' capsules"
                if not sc.feasible.any() else
                f"no feasible attitude reaches ejection_velocity_floor_mm_s = {spec.floor / MM:g} "
                f"(best screened: {best:.1f} mm/s)")
@@ -581,7 +582,7 @@ def write_outputs(result: DesignResult, out: str | Path) -> Path:
     summary = {
         "design": result.spec.source, "objectives": list(result.spec.objectives),
         "ejection_velocity_floor_mm_s": result.spec.floor / MM,
-        "screened": int(len(result.screened.Q)), "feasible": int(result.screened.feasible.sum()),
+        "screened": len(result.screened.Q), "feasible": int(result.screened.feasible.sum()),
         "simulated": len(result.candidates), "front": len(result.front),
         "timings_s": result.timings,
         "best": [{"order": c.order, "pareto_rank": c.rank, "joints_deg": [math.degrees(v) for v in c.q],
@@ -650,6 +651,7 @@ def _pareto_figure(result: DesignResult, path: Path) -> None:
 def _attitude_figure(result: DesignResult, path: Path, top: int = 3) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
+
     from pipeline.model.flight import load_flight
 
     best = [c for c in result.candidates if c.rank > 0][:top]

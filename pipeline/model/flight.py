@@ -28,8 +28,8 @@ from pipeline.common import MM, PROJECT_ROOT, TomlTable, read_toml
 from pipeline.errors import InputError
 from pipeline.model.data import Body, Manipulator, load_manipulator
 
-__all__ = ["DEFAULT_FLIGHT", "FlightArm", "Support", "load_flight", "remove_supports",
-           "point_inertia"]
+__all__ = ["DEFAULT_FLIGHT", "FlightArm", "Support", "load_flight", "point_inertia",
+           "remove_supports"]
 
 #: The default flight file, beside the manipulator file.
 DEFAULT_FLIGHT = PROJECT_ROOT / "model" / "flight.toml"

@@ -36,8 +36,8 @@ Two predictions, both giving :class:`SpaceCharacteristics`:
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass, field, replace
-from typing import Iterable
 
 import numpy as np
 import pinocchio as pin
@@ -48,10 +48,10 @@ from pipeline.model import dynamics as dy
 from pipeline.model import theory
 from pipeline.model.data import Attitude, Manipulator, check_joints
 
-__all__ = ["SpaceModel", "SpaceCharacteristics", "SpaceSimulation", "SpaceTheory",
-           "SpacePrediction", "build_space", "simulate_space", "space_theory", "predict_space",
-           "predict_orbit", "space_table", "bench",
-           "ALL_FREE", "FREE", "TABLE"]
+__all__ = ["ALL_FREE", "FREE", "TABLE", "SpaceCharacteristics", "SpaceModel", "SpacePrediction",
+           "SpaceSimulation", "SpaceTheory", "bench", "build_space", "predict_orbit",
+           "predict_space", "simulate_space", "space_table", "space_theory", "Whole", "whole",
+           "mass_matrix", "base_velocity_world", "VX", "VY", "VZ", "WX", "WY", "WZ"]
 
 RAIL, FLIGHT = "rail", "flight"
 #: flight_base choices: the arm floats freely (6 base degrees) or stays on the air table
@@ -543,7 +543,7 @@ class SpaceTheory:
     unused) and the stop instants after separation (s)."""
 
     characteristics: SpaceCharacteristics
-    rail: "theory.TheoryResult"
+    rail: theory.TheoryResult
     stops: tuple[float, ...]
 
 

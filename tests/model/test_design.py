@@ -40,14 +40,14 @@ def _brute_distance(P1, Q1, P2, Q2, n=301):
     return np.min(np.linalg.norm(a[:, None] - b[None], axis=2))
 
 
-def test_segment_distance_against_sampling():
+def testsegment_distance_against_sampling():
     rng = np.random.default_rng(5)
     P1, Q1, P2, Q2 = (rng.normal(size=(40, 3)) for _ in range(4))
     # parallel, collinear-overlapping and point-like cases
     Q2[0] = P2[0] + (Q1[0] - P1[0])
     P2[1], Q2[1] = P1[1] + 0.3 * (Q1[1] - P1[1]), P1[1] + 2.0 * (Q1[1] - P1[1])
     Q1[2] = P1[2]
-    got = design._segment_distance(P1, Q1, P2, Q2)
+    got = design.segment_distance(P1, Q1, P2, Q2)
     ref = np.array([_brute_distance(*x) for x in zip(P1, Q1, P2, Q2)])
     np.testing.assert_allclose(got, ref, atol=2e-2)
     assert np.all(got <= ref + 1e-12)
@@ -71,7 +71,7 @@ def test_default_design_file(flight):
     assert spec.objectives == ("spin", "joint_change")
     assert spec.n_screen == 10000 and spec.n_simulate == 200
     am = dy.build(fl.space)
-    A, B, r = design.capsules(am, spec, np.zeros((1, 7)))
+    A, B, _ = design.capsules(am, spec, np.zeros((1, 7)))
     # the straight arm: base 250, upper arm 1800, elbow 150, forearm 2280, wrist 280, tool 350 mm
     lengths = np.linalg.norm(B[0] - A[0], axis=1) * 1e3
     np.testing.assert_allclose(lengths, [250, 1800, 150, 2280, 280, 350], atol=1e-9)

@@ -87,7 +87,7 @@ def test_rail_response_against_free_flyer_momentum(arm, configs):
     Q = configs[:12]
     resp = dy.rail_response_batch(am, Q, range(1, 8))
     for k, q in enumerate(Q):
-        mzz, h, H = crba_blocks(am, q)
+        _, h, H = crba_blocks(am, q)
         rate = -np.linalg.solve(H, h)
         np.testing.assert_allclose(resp.joint_rate[k], rate, rtol=1e-9, atol=1e-12)
         v = np.zeros(sm.nv)

@@ -188,7 +188,7 @@ def test_energy_balance_with_friction_work(which, request):
 def test_stable_state_is_rigid(sim1):
     """At t_s every joint rate is zero and the spin is the base's angular velocity."""
     ch = sim1.characteristics
-    q, v, _ = sim1.sample([sim1.t_end])
+    _, v, _ = sim1.sample([sim1.t_end])
     assert ch.stable_time == pytest.approx(sim1.t_end)
     np.testing.assert_allclose(v[0, 6:], 0.0, atol=1e-12)
     np.testing.assert_allclose(ch.spin, ch.base_angular_velocity_stable, rtol=1e-9, atol=1e-12)
