@@ -31,6 +31,8 @@ from pipeline.errors import PipelineError
 
 __all__ = ["Executor", "ExecutorConfig", "default_workers"]
 
+#: Address schemes of a Dask scheduler.
+SCHEMES = ("tcp", "tls", "ws", "wss", "ucx", "inproc")
 #: Seconds to wait for a remote scheduler before giving up.
 CONNECT_TIMEOUT_S = 10.0
 
@@ -109,9 +111,13 @@ class Executor:
 
         cfg = self.config
         if cfg.scheduler is not None:
+            scheme = cfg.scheduler.split("://", 1)[0] if "://" in cfg.scheduler else "tcp"
+            if scheme not in SCHEMES:
+                raise PipelineError(f"--scheduler {cfg.scheduler}: unknown address scheme {scheme!r} "
+                                    f"(expected {', '.join(SCHEMES)}, e.g. tcp://host:8786)")
             try:
                 self._client = Client(cfg.scheduler, timeout=f"{cfg.connect_timeout}s", set_as_default=False)
-            except (OSError, TimeoutError, ValueError) as exc:
+            except Exception as exc:  # noqa: BLE001 - OSError, TimeoutError, ValueError, bad scheme...
                 reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
                 raise PipelineError(f"--scheduler {cfg.scheduler}: cannot reach the Dask scheduler "
                                     f"({reason})") from None

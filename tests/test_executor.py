@@ -56,6 +56,13 @@ def test_unreachable_scheduler_is_one_line_pipeline_error():
     assert "\n" not in msg and address in msg and "cannot reach" in msg
 
 
+def test_bad_scheduler_address_is_one_line_pipeline_error():
+    for address, words in (("xyz://1.2.3.4:1", "unknown address scheme"), ("no-port", "cannot reach")):
+        with pytest.raises(PipelineError) as err:
+            Executor(ExecutorConfig(scheduler=address, connect_timeout=0.3)).start()
+        assert words in str(err.value) and "\n" not in str(err.value)
+
+
 @pytest.mark.parametrize("kw", [dict(workers=0), dict(workers=1.5), dict(scheduler=" "), dict(connect_timeout=0)])
 def test_bad_config(kw):
     with pytest.raises(PipelineError):

@@ -243,9 +243,7 @@ def test_unreachable_scheduler_fails_before_any_work(rigid, tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["closed.toml"]          # nothing written
 
 
-def test_vv20_glue_and_figure(rigid, threads):
-    from matplotlib.figure import Figure
-
+def test_vv20_glue(rigid, threads):
     from pipeline.validation import validation_table, verdict
 
     study = unc.numerical_uncertainty(rigid, SHORT)
@@ -261,9 +259,15 @@ def test_vv20_glue_and_figure(rigid, threads):
                 "joint_change_at_separation_deg_unc": {"1": 0.1, "2": 0.1, "3": 0.1}}
     table, text = unc.validate(unc.UncertaintyStudy(study, mc, None, 1), measured)
     assert len(table) == 2 * 4 and not table.disagrees.any() and "agree within" in text
+
+
+def test_sensitivity_figure(rigid, threads):
+    from matplotlib.figure import Figure
+
     sens = unc.sensitivity_coefficients(rigid, threads, models=("theory",), numerics=SHORT)
     fig = unc.sensitivity_figure(sens.table(), quantities_shown=["ejection_velocity_mm_s", "ejection_time_s"])
     assert isinstance(fig, Figure) and len(fig.axes) == 2
+    assert [t.get_text() for t in fig.axes[0].get_yticklabels()][-1] == "ESD stroke"   # largest on top
 
 
 @pytest.mark.slow
