@@ -182,11 +182,13 @@ def read_frame_times(path: str | Path) -> tuple[np.ndarray | None, np.ndarray | 
 
 
 def from_records(capture: np.ndarray | None, time: np.ndarray | None, fps: float, n_frames: int,
-                 where: str | Path, method: str, evidence: str) -> FrameTiming:
+                 where: str | Path, method: str, evidence: str, equal_times_repeat: bool = False) -> FrameTiming:
     """The decision from recorded capture indices and/or times (F,) of ``n_frames`` decoded
     frames at capture rate ``fps`` (1/s); ``where`` names the record in errors. A capture
-    shown again is a repeated frame. InputError if the record disagrees with the decoded
-    frame count, runs backwards, or its times do not fit the capture rate."""
+    shown again is a repeated frame (``equal_times_repeat``: a time stamp recorded twice is
+    one too, as in a camera's own record; a CSV must repeat the capture_index). InputError if
+    the record disagrees with the decoded frame count, runs backwards, or its times do not
+    fit the capture rate."""
     for name, arr in (("capture_index", capture), ("time_s", time)):
         if arr is not None and len(arr) != n_frames:
             raise InputError(where, name, f"{len(arr)} rows for {n_frames} decoded frames: the record does not "
@@ -202,7 +204,7 @@ def from_records(capture: np.ndarray | None, time: np.ndarray | None, fps: float
     if time is not None:
         step = np.diff(time)
         same = step == 0
-        bad = (step < 0) | (same & (np.diff(capture) != 0 if capture is not None else True))
+        bad = (step < 0) | (same & (np.diff(capture) != 0 if capture is not None else not equal_times_repeat))
         if np.any(bad):
             k = int(np.flatnonzero(bad)[0]) + 1
             raise InputError(where, "time_s", f"not increasing at frame {k} ({time[k - 1]!r} -> {time[k]!r} s); "
@@ -418,7 +420,7 @@ def decide(n_frames: int, fps: float, s: np.ndarray, change: np.ndarray | None, 
                               f"sidecar frame_times {Path(frame_times).name}")
     elif source_times is not None and (source_times.capture is not None or source_times.time is not None):
         timing = from_records(source_times.capture, source_times.time, fps, n_frames, source, "source",
-                              source_times.what)
+                              source_times.what, equal_times_repeat=True)
     else:
         timing = infer(s, change, fps)
     findings = []
