@@ -287,3 +287,26 @@ def test_bad_arguments(sm):
         space.simulate_space(sm, NON_PLANAR, free=(0, 2))
     with pytest.raises(InputError, match="outside"):
         space.predict_space(sm, Attitude(None, tuple(NON_PLANAR * 0 + 3.5)))
+
+
+@pytest.mark.slow
+def test_every_attitude_conserves_and_agrees(sm, attitudes, arm):
+    """The five attitudes and five random ones (as `space.bench` prints): energy balance,
+    momentum after separation, and theory within 3 % (t_r) and 6 % (velocity) of the
+    simulation (bench: worst 2.1 % and 4.5 %)."""
+    rng = np.random.default_rng(11)
+    lo = np.array([j.lower for j in arm.joints])
+    hi = np.array([j.upper for j in arm.joints])
+    cases = [a.q for a in attitudes.values()] + [tuple(rng.uniform(lo, hi)) for _ in range(5)]
+    stored = 0.5 * sm.arm.esd.rail_stiffness * sm.arm.esd.compression ** 2
+    for q in cases:
+        sim = space.simulate_space(sm, q)
+        kin, spring, work = sim.energy(np.linspace(0, sim.t_end, 11))
+        np.testing.assert_allclose(kin + spring + work, stored, rtol=1e-8)
+        qs, vs, _ = sim.sample([sim.separation_time, sim.t_end])
+        w0, w1 = (space.whole(sm, a, b) for a, b in zip(qs, vs))
+        np.testing.assert_allclose(w1.angular_momentum, w0.angular_momentum, atol=1e-8 * np.linalg.norm(w0.angular_momentum))
+        th = space.space_theory(sm, q).characteristics
+        si = sim.characteristics
+        assert th.ejection_time == pytest.approx(si.ejection_time, rel=0.03)
+        assert th.ejection_velocity == pytest.approx(si.ejection_velocity, rel=0.06)
