@@ -89,6 +89,15 @@ def _parser() -> argparse.ArgumentParser:
     m.add_argument("--state", choices=["plane", "space"], default="plane",
                    help="plane: the air-table test (default); space: the flight arm in orbit "
                         "(model/flight.toml: supports removed, all joints free, any attitude)")
+    m.add_argument("--uncertainty", action="store_true",
+                   help="propagate model/uncertainty.toml by Monte Carlo (theory and simulation, on Dask)")
+    m.add_argument("--samples", type=int, default=None, metavar="N",
+                   help="with --uncertainty: N samples (default: adaptive, JCGM 101 7.9)")
+    m.add_argument("--seed", type=int, default=0, metavar="N", help="with --uncertainty: sampling seed")
+    m.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="with --uncertainty: a running Dask scheduler (default: a local cluster)")
+    m.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="with --uncertainty: local worker processes (default: every core)")
     m.set_defaults(func=_cmd_model)
 
     de = sub.add_parser("design", help="search the joint space for ejection attitudes (Pareto front)")
@@ -174,7 +183,7 @@ def _parser() -> argparse.ArgumentParser:
     lc.set_defaults(func=_cmd_layout_check)
 
     b = sub.add_parser("bench", help="benchmarks that print measured figures")
-    b.add_argument("stage", choices=["model", "render", "track", "calibrate", "geometry"])
+    b.add_argument("stage", choices=["model", "render", "track", "calibrate", "geometry", "uncertainty"])
     b.set_defaults(func=_cmd_bench)
     return p
 
@@ -204,6 +213,8 @@ def _cmd_model(args) -> int:
     from pipeline.model.data import load_manipulator
 
     if args.state == "space":
+        if args.uncertainty:
+            raise PipelineError("--uncertainty: only for the plane state (the air-table test)")
         return _cmd_model_space(args)
     arm = load_manipulator(args.model)
     if args.B is not None:
@@ -212,6 +223,8 @@ def _cmd_model(args) -> int:
     am = dynamics.build(arm)
     if args.urdf is not None:
         args.urdf.write_text(dynamics.to_urdf(arm))
+    if args.uncertainty:
+        return _cmd_model_uncertainty(args, arm, attitude)
     from pipeline.common import console as summary
     from pipeline.model.predict import predict
 
@@ -220,6 +233,16 @@ def _cmd_model(args) -> int:
         print(json.dumps(prediction.to_json(), indent=2))
     else:
         print(summary.prediction_table(prediction.to_json(), prediction.effective_mass_friction))
+    return 0
+
+
+def _cmd_model_uncertainty(args, arm, attitude) -> int:
+    from pipeline.executor import ExecutorConfig
+    from pipeline.model import uncertainty as unc
+
+    study = unc.propagate(arm, attitude.q, settings=unc.MCSettings(seed=args.seed, samples=args.samples),
+                          executor=ExecutorConfig(scheduler=args.scheduler, workers=args.workers))
+    print(json.dumps(unc.study_json(study), indent=2) if args.json else unc.study_text(study))
     return 0
 
 
@@ -337,6 +360,10 @@ def _cmd_layout_check(args) -> int:
 
 
 def _cmd_bench(args) -> int:
+    if args.stage == "uncertainty":
+        from pipeline.bench_uncertainty import main as bench_uncertainty
+
+        return bench_uncertainty([])
     from pipeline import bench
 
     getattr(bench, f"bench_{args.stage}")()

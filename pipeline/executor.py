@@ -34,7 +34,7 @@ __all__ = ["Executor", "ExecutorConfig", "default_workers"]
 #: Address schemes of a Dask scheduler.
 SCHEMES = ("tcp", "tls", "ws", "wss", "ucx", "inproc")
 #: Seconds to wait for a remote scheduler before giving up.
-CONNECT_TIMEOUT_S = 10.0
+CONNECT_TIMEOUT_S = 5.0
 
 
 def default_workers() -> int:
@@ -62,6 +62,8 @@ class ExecutorConfig:
             raise PipelineError(f"--workers: expected a whole number >= 1, got {self.workers!r}")
         if self.scheduler is not None and not str(self.scheduler).strip():
             raise PipelineError("--scheduler: expected an address such as tcp://host:8786, got an empty string")
+        if self.scheduler is not None and self.workers is not None:
+            raise PipelineError("--workers sets the local cluster's size; a --scheduler's cluster has its own workers")
         if not (self.connect_timeout > 0 and math.isfinite(self.connect_timeout)):
             raise PipelineError(f"executor: connect_timeout must be a positive number of seconds, "
                                 f"got {self.connect_timeout}")

@@ -57,7 +57,7 @@ __all__ = [
     "load_uncertainties", "joints_unc_from_measured", "quantities", "flatten", "standard_ppf",
     "unit_samples", "evaluate", "jcgm_tolerance", "jcgm_spread", "jcgm_stable", "monte_carlo",
     "numerical_uncertainty", "sensitivity_coefficients", "sobol_indices", "sensitivity_figure",
-    "comparisons", "validate", "propagate", "input_table", "prediction_table", "study_text",
+    "comparisons", "validate", "propagate", "input_table", "prediction_table", "study_text", "study_json",
 ]
 
 #: The parameter uncertainties beside the model file.
@@ -545,7 +545,8 @@ DEFAULT_STOP_ON = ("ejection_time", "ejection_velocity", "joint*_change_at_separ
 @dataclass(frozen=True)
 class MCSettings:
     """Monte Carlo settings: ``seed``; ``method`` (``lhs`` or ``sobol``); ``batch_size`` h;
-    ``samples``: a fixed sample count (no adaptive stopping), else batches run until the
+    ``samples``: a fixed sample count (no adaptive stopping; in batches of at most h and at
+    least two batches, so the spread of u is still reported), else batches run until the
     ``stop_on`` quantities (names, ``*`` wildcards) are stable to ``n_dig`` significant
     digits or ``max_samples`` is reached; ``chunk_size`` samples per Dask task."""
 
@@ -646,6 +647,7 @@ def monte_carlo(inputs: Inputs, executor: Executor, settings: MCSettings = MCSet
         raise PipelineError("uncertainty: every parameter has u = 0, nothing to propagate")
     h = settings.batch_size
     if settings.samples is not None:
+        h = min(h, settings.samples // 2)          # at least two batches: the spread is reported
         sizes = [h] * (settings.samples // h) + ([settings.samples % h] if settings.samples % h else [])
     else:
         sizes = [h] * max(2, -(-settings.max_samples // h))
@@ -1004,3 +1006,17 @@ def study_text(study: UncertaintyStudy, top: int = 3) -> str:
                          for r in sub.head(top).itertuples()]
                 lines.append(f"  {model} {name}: " + "; ".join(parts))
     return "\n".join(lines)
+
+
+def study_json(study: UncertaintyStudy) -> dict:
+    """The study's edge form for scripts: settings, stopping, u_num method and the rows of
+    :func:`prediction_table` (units in the ``unit`` field of each row)."""
+    mc = study.monte_carlo
+    st = mc.settings
+    rows = prediction_table(study).to_dict(orient="records")
+    clean = [{k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in r.items()} for r in rows]
+    return {"samples": mc.n, "method": st.method, "seed": st.seed, "batch_size": st.batch_size,
+            "adaptive": st.samples is None, "n_dig": st.n_dig, "stop_on": list(st.stop_on),
+            "converged": mc.converged, "workers": study.workers, "elapsed_s": study.elapsed_s,
+            "refused_samples": len(mc.failures), "u_num_method": study.numerical.description,
+            "parameters": len(mc.inputs.active), "predictions": clean}

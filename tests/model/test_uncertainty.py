@@ -333,3 +333,27 @@ def test_verdict_on_a_wrong_damping(arm, attitudes):
     assert df.loc[("ejection_velocity_mm_s", "theory"), "disagrees"]
     text = verdict(rows, pairs)
     assert "simulation disagrees with the test" in text.splitlines()[0]
+
+
+# -- the command line ---------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("extra,words", [(["--samples", "1"], "--samples"), (["--workers", "0"], "--workers"),
+                                         (["--scheduler", "xyz://h:1"], "address scheme")])
+def test_cli_bad_options_are_one_line_errors(capsys, extra, words):
+    from pipeline.cli import main
+
+    assert main(["model", "--attitude", "attitude1", "--uncertainty", *extra]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and words in err and err.startswith("pipeline model: error:")
+
+
+@pytest.mark.slow
+def test_cli_unreachable_scheduler_writes_nothing(capsys, tmp_path, monkeypatch):
+    from pipeline.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    assert main(["model", "--attitude", "attitude1", "--uncertainty", "--scheduler", "tcp://127.0.0.1:9"]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and captured.err.count("\n") == 1 and "cannot reach" in captured.err
+    assert list(tmp_path.iterdir()) == []
