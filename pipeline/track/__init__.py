@@ -175,7 +175,7 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
                                         source_times=getattr(source, "timestamps", lambda: None)(),
                                         frame_times=clip.frame_times, source=name)
     findings += timing_findings
-    capture, repeated = timing.capture, timing.repeated | timing.outlier
+    capture, repeated = timing.capture, timing.left_out
     # analyse on the capture grid: lost captures and repeated frames are gaps
     K = int(capture[-1]) + 1
     poses = np.full((K, len(groups), 3), np.nan)

@@ -96,7 +96,8 @@ class TimingEvent:
 class FrameTiming:
     """The decision: per decoded frame (F,) the ``capture`` index (frame 0 = 0), the ``time``
     (s, capture / fps: relative to frame 0), ``repeated`` (a picture shown before: left out)
-    and ``outlier`` (a one-frame position spike); ``fps`` (1/s); ``method`` ("frame_times",
+    and ``outlier`` (a one-frame position spike); ``held`` (a codec's held picture in slow
+    motion, stale; None: none); ``fps`` (1/s); ``method`` ("frame_times",
     "source" or "inferred"); ``evidence`` one line; ``events`` the places examined;
     ``u_t_extra_s``: the extra timing standard uncertainty (s) of the latest frame (all
     undecided events together; :meth:`u_between` for an interval)."""
@@ -110,6 +111,13 @@ class FrameTiming:
     evidence: str
     events: tuple[TimingEvent, ...] = ()
     u_t_extra_s: float = 0.0
+    held: np.ndarray | None = None
+
+    @property
+    def left_out(self) -> np.ndarray:
+        """Frames (F,) bool whose positions are not used: repeats, held pictures, outliers."""
+        out = self.repeated | self.outlier
+        return out if self.held is None else out | self.held
 
     @property
     def lost(self) -> int:
@@ -119,7 +127,7 @@ class FrameTiming:
     def frames_affected(self) -> list[int]:
         """Decoded frames where the time base steps, or a frame is left out or an outlier."""
         steps = np.flatnonzero(np.diff(self.capture) != 1) + 1
-        return sorted(set(steps.tolist()) | set(np.flatnonzero(self.repeated | self.outlier).tolist())
+        return sorted(set(steps.tolist()) | set(np.flatnonzero(self.left_out).tolist())
                       | {e.frame for e in self.events if not e.decided})
 
     def u_between(self, t_a: float, t_b: float) -> float:
@@ -133,6 +141,7 @@ class FrameTiming:
         """The ``timing`` entry of measured.json."""
         return {"method": self.method, "evidence": self.evidence, "lost": self.lost,
                 "repeated": int(self.repeated.sum()), "outliers": int(self.outlier.sum()),
+                "held": 0 if self.held is None else int(self.held.sum()),
                 "frames_affected": self.frames_affected(), "u_t_extra_s": self.u_t_extra_s,
                 "events": [e.to_json() for e in self.events]}
 
@@ -312,7 +321,7 @@ def infer(s: np.ndarray, change: np.ndarray | None, fps: float) -> FrameTiming:
     dev = d - ref
     scatter = _robust_scale(dev)
     if not math.isfinite(scatter) or np.isfinite(dev).sum() < 10:
-        return _as_they_come(F, fps, repeat | held, "too few tracked frames to examine the time base")
+        return _as_they_come(F, fps, repeat, "too few tracked frames to examine the time base", held)
     moving = np.isfinite(ref) & (np.abs(ref) > 2 * scatter / math.sqrt(2 * STEP_WINDOW))
     gap = moving & (dev * np.sign(ref) > 0.3 * np.abs(ref))
     # a one-frame spike: up and straight back (both steps off by 3 scatters, opposite ways)
@@ -367,8 +376,8 @@ def infer(s: np.ndarray, change: np.ndarray | None, fps: float) -> FrameTiming:
                 f"{int(outlier.sum())} one-frame position spike(s), {undecided} undecided")
     if held.any():
         evidence += f"; {int(held.sum())} held picture(s) (codec) left out"
-    return FrameTiming(capture, capture / fps, repeat | held, outlier, float(fps), "inferred", evidence, tuple(events),
-                       u_extra)
+    return FrameTiming(capture, capture / fps, repeat, outlier, float(fps), "inferred", evidence, tuple(events),
+                       u_extra, held)
 
 
 def _still_frames(s: np.ndarray, change: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
@@ -397,9 +406,9 @@ def _still_frames(s: np.ndarray, change: np.ndarray | None) -> tuple[np.ndarray,
     return stale & lively, stale & ~lively
 
 
-def _as_they_come(F: int, fps: float, repeated: np.ndarray, why: str) -> FrameTiming:
+def _as_they_come(F: int, fps: float, repeated: np.ndarray, why: str, held=None) -> FrameTiming:
     idx = np.arange(F)
-    return FrameTiming(idx, idx / fps, repeated, np.zeros(F, bool), float(fps), "inferred", why)
+    return FrameTiming(idx, idx / fps, repeated, np.zeros(F, bool), float(fps), "inferred", why, (), 0.0, held)
 
 
 # --------------------------------------------------------------------------------------------
@@ -425,10 +434,12 @@ def decide(n_frames: int, fps: float, s: np.ndarray, change: np.ndarray | None, 
         timing = infer(s, change, fps)
     findings = []
     if timing.method != "inferred":
-        stale = np.logical_or(*_still_frames(np.asarray(s, float), change)) & ~timing.repeated
-        if stale.any():  # a picture shown again in a capture's slot: its time is known, its content stale
-            timing = FrameTiming(timing.capture, timing.time, timing.repeated | stale, timing.outlier, timing.fps,
-                                 timing.method, timing.evidence + f"; {int(stale.sum())} stale picture(s) left out")
+        rep, held = _still_frames(np.asarray(s, float), change)
+        rep &= ~timing.repeated
+        if rep.any() or held.any():  # a picture shown again in a capture's slot: its time is known, its content stale
+            timing = FrameTiming(timing.capture, timing.time, timing.repeated | rep, timing.outlier, timing.fps,
+                                 timing.method, timing.evidence + f"; {int((rep | held).sum())} stale picture(s) left out",
+                                 (), 0.0, held)
         if source_times is not None and source_times.rate and abs(source_times.rate / fps - 1) > 1e-3:
             findings.append(Finding("rate_mismatch", f"{source}: the file records {source_times.rate:g} frames/s, "
                                     f"the capture rate used is {fps:g} Hz", "warning", None, source_times.rate, "1/s"))
@@ -444,14 +455,18 @@ def _findings(timing: FrameTiming, source) -> list[Finding]:
     out = [Finding("frame_times", f"{source}: frame times {timing.method}: {timing.evidence}", "info")]
     steps = [int(i) + 1 for i in np.flatnonzero(np.diff(timing.capture) > 1)]
     if timing.lost:
-        out.append(Finding("lost_captures", f"{source}: {timing.lost} capture(s) lost before frame(s) "
+        out.append(Finding("lost_captures", f"{source}: the recorder lost {timing.lost} capture(s) before frame(s) "
                            f"{steps[:8]} (later times shifted)", "warning", _span(steps), float(timing.lost), "captures"))
     rep = np.flatnonzero(timing.repeated).tolist()
     if rep:
         inserted = [e.frame for e in timing.events if e.decision == "inserted"]
-        out.append(Finding("repeated_frames", f"{source}: {len(rep)} repeated frame(s) left out at {rep[:8]}"
+        out.append(Finding("repeated_frames", f"{source}: the recorder repeated {len(rep)} frame(s) (left out) at {rep[:8]}"
                            + (f" ({len(inserted)} inserted as extra frames: later times moved back)" if inserted else ""),
                            "warning", _span(rep), float(len(rep)), "frames"))
+    if timing.held is not None and timing.held.any():
+        held = np.flatnonzero(timing.held).tolist()
+        out.append(Finding("held_pictures", f"{source}: {len(held)} picture(s) the codec held unchanged in slow motion "
+                           "(left out; not recorder repeats)", "info", _span(held), float(len(held)), "frames"))
     spikes = np.flatnonzero(timing.outlier).tolist()
     if spikes:
         out.append(Finding("position_outliers", f"{source}: one-frame base position spikes at {spikes[:8]} "
