@@ -352,7 +352,7 @@ def _screen_search(am, spec: DesignSpec, progress=None) -> Screen:
         try:
             differential_evolution(cost, list(zip(spec.lower, spec.upper)), popsize=popsize,
                                    maxiter=maxiter, tol=0, seed=int(rng.integers(2**31)),
-                                   vectorized=True, updating="deferred", polish=False, init="sobol")
+                                   vectorized=True, updating="deferred", polish=False, init="latinhypercube")
         except Budget:
             pass
         if progress:

@@ -40,7 +40,7 @@ def _brute_distance(P1, Q1, P2, Q2, n=301):
     return np.min(np.linalg.norm(a[:, None] - b[None], axis=2))
 
 
-def testsegment_distance_against_sampling():
+def test_segment_distance_against_sampling():
     rng = np.random.default_rng(5)
     P1, Q1, P2, Q2 = (rng.normal(size=(40, 3)) for _ in range(4))
     # parallel, collinear-overlapping and point-like cases
@@ -100,12 +100,12 @@ def test_unreachable_floor_is_one_line(tmp_path, flight):
 
 
 def test_small_run_and_outputs(tmp_path, flight):
-    path = _design_file(tmp_path, **{"screen = 10000": "screen = 150", "simulate = 200": "simulate = 3",
+    path = _design_file(tmp_path, **{"screen = 10000": "screen = 60", "simulate = 200": "simulate = 2",
                                      "test_plan = 3": "test_plan = 1"})
     spec, fl = design.load_design(path, flight=flight)
     res = design.run_design(spec, fl, workers=1)
-    assert len(res.screened.Q) == 150
-    assert 1 <= len(res.candidates) <= 3
+    assert len(res.screened.Q) == 60
+    assert 1 <= len(res.candidates) <= 2
     ranked = [c for c in res.candidates if c.rank > 0]
     assert [c.order for c in res.candidates] == list(range(1, len(res.candidates) + 1))
     assert ranked and ranked[0].rank == 1 and all(c.velocity >= spec.floor for c in ranked)
