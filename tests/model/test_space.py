@@ -310,3 +310,17 @@ def test_every_attitude_conserves_and_agrees(sm, attitudes, arm):
         si = sim.characteristics
         assert th.ejection_time == pytest.approx(si.ejection_time, rel=0.03)
         assert th.ejection_velocity == pytest.approx(si.ejection_velocity, rel=0.06)
+
+
+def test_theory_plane_limit_at_separation(sm_plane, am, attitudes):
+    """With the supports kept and joints 2, 4, 6 free the space theory's push is the plane
+    theory's (same Eqs. 20-37), to rounding."""
+    from pipeline.model import theory
+
+    q = attitudes["attitude2"].q
+    s = space.space_theory(sm_plane, q, free=(2, 4, 6)).characteristics
+    p = theory.predict(am, q).characteristics
+    assert s.ejection_time == pytest.approx(p.ejection_time, rel=1e-12)
+    assert s.ejection_velocity == pytest.approx(p.ejection_velocity, rel=1e-12)
+    for j in (2, 4, 6):
+        assert s.joint_change_at_separation[j] == pytest.approx(p.joint_change_at_separation[j], abs=1e-12)
