@@ -49,17 +49,71 @@ ROOT = Path(__file__).resolve().parents[2]
 # a small synthetic clip: the arm at attitude1 riding the rail rigidly (no joint motion)
 
 
-def _quads(camera, layout, base_pose, group_offsets, ids=None):
-    """Image corners of every marker for the group poses (reference markers included)."""
+# The clip is drawn with this test's own geometry, read from the declared file formats
+# (markers/layout.toml, markers/camera.toml) as their comments define them: it shares no code
+# with the tracker, so a convention error on either side (a heading sign, a corner order, a
+# marker height) shows as a measurement error instead of cancelling out.
+
+
+def _files():
+    import tomllib
+
+    layout = tomllib.loads((ROOT / "markers" / "layout.toml").read_text())
+    camera = tomllib.loads((ROOT / "markers" / "camera.toml").read_text())
+    return layout, camera
+
+
+def _height(layout: dict, entry: dict, group: str | None) -> float:
+    """A marker face's height (m): its own, else its group's ([height_mm]), else the plane's."""
+    groups = layout.get("height_mm", {})
+    h = entry.get("height_mm", groups.get(group if group else "references", layout["plane_height_mm"]))
+    return h / 1000.0
+
+
+def _corners(centre, angle_deg, side):
+    """(4, 2) corners in ArUco order: centre + R(a) (side/2) [(-1,-1), (1,-1), (1,1), (-1,1)],
+    R(a) = [[cos a, sin a], [-sin a, cos a]] (the layout file's definition)."""
+    a = math.radians(angle_deg)
+    R = np.array([[math.cos(a), math.sin(a)], [-math.sin(a), math.cos(a)]])
+    k = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], float) * side / 2
+    return np.asarray(centre, float) + (R @ k.T).T
+
+
+def _pixels(camera: dict, xyz: np.ndarray) -> np.ndarray:
+    """Pinhole with Brown-Conrady distortion, world (N, 3) m -> px (N, 2), written out here."""
+    it, d, pose = camera["intrinsics"], camera["distortion"], camera["pose"]
+    R = cv2.Rodrigues(np.array(pose["rvec_rad"], float))[0]
+    c = xyz @ R.T + np.array(pose["tvec_mm"], float) / 1000.0
+    x, y = c[:, 0] / c[:, 2], c[:, 1] / c[:, 2]
+    r2 = x * x + y * y
+    radial = 1 + d["k1"] * r2 + d["k2"] * r2 ** 2 + d["k3"] * r2 ** 3
+    xd = x * radial + 2 * d["p1"] * x * y + d["p2"] * (r2 + 2 * x * x)
+    yd = y * radial + d["p1"] * (r2 + 2 * y * y) + 2 * d["p2"] * x * y
+    return np.column_stack([it["fx_px"] * xd + it["cx_px"], it["fy_px"] * yd + it["cy_px"]])
+
+
+def _quads(files, poses: dict, ids=None):
+    """Image corners of every marker for group poses {group: (X, Z, phi)} (references too)."""
+    layout, camera = files
+    side = layout["marker_side_mm"] / 1000.0
     out = {}
-    for r in layout.references:
-        xz = rig.square_corners(r.position, r.angle, layout.side)
-        out[r.id] = camera.project(np.column_stack([xz[:, 0], np.full(4, layout.plane_height), xz[:, 1]]))
-    for m in layout.markers:
-        pose = group_offsets[m.body] + base_pose
-        xz = rig.planar_to_world(pose, rig.square_corners(m.position, m.angle, layout.side))
-        out[m.id] = camera.project(np.column_stack([xz[:, 0], np.full(4, layout.plane_height), xz[:, 1]]))
+    for r in layout["reference"]:
+        xz = _corners(np.array(r["world_mm"]) / 1000.0, r.get("angle_deg", 0.0), side)
+        out[r["id"]] = _pixels(camera, np.column_stack([xz[:, 0], np.full(4, _height(layout, r, None)), xz[:, 1]]))
+    for m in layout["marker"]:
+        X, Z, phi = poses[m["body"]]
+        uw = _corners(np.array(m["position_mm"]) / 1000.0, m.get("angle_deg", 0.0), side)
+        c, s_ = math.cos(phi), math.sin(phi)
+        x, z = X + c * uw[:, 0] + s_ * uw[:, 1], Z - s_ * uw[:, 0] + c * uw[:, 1]
+        out[m["id"]] = _pixels(camera, np.column_stack([x, np.full(4, _height(layout, m, m["body"])), z]))
     return {i: q for i, q in out.items() if ids is None or i in ids}
+
+
+def _group_poses(am, q) -> dict:
+    """Each rigid group's planar pose (X, Z, phi) at rest, from the model alone."""
+    first = [g[0] for g in am.arm.rigid_groups()]
+    P = dynamics.body_poses(am, dynamics.configuration(q), dynamics.reference_axes(am, q))[first]
+    return {am.arm.bodies[b].name: P[k] for k, b in enumerate(first)}
 
 
 def make_clip(folder: Path, am, attitude, *, fps=500.0, omega=5.8, duration=0.36, extra_ids=(),
@@ -68,29 +122,29 @@ def make_clip(folder: Path, am, attitude, *, fps=500.0, omega=5.8, duration=0.36
     s = l (1 - cos(omega t)) until s = l, then coasting; 20 ms at rest first. Markers of the
     ``drop_bodies`` groups are left out, markers ``extra_ids`` (not in the layout) are drawn
     near the table's corner. Returns the truth (t0, t_r, v_r)."""
-    layout, camera = rig.load_layout(), rig.load_camera()
+    files = _files()
+    layout, camera = files
+    width, height = camera["intrinsics"]["width_px"], camera["intrinsics"]["height_px"]
     l = am.arm.esd.compression
-    g = joints.groups_at(am, attitude.q)
-    P = dynamics.body_poses(am, dynamics.configuration(attitude.q), g.axes)[list(g.first)]
-    offsets = {name: P[k] for k, name in enumerate(g.names)}
+    rest = _group_poses(am, attitude.q)
     rng = np.random.default_rng(seed)
     folder.mkdir(parents=True, exist_ok=True)
     t0, t_r = 0.020, 0.5 * math.pi / omega + 0.020
     n = int(round(duration * fps))
-    keep = {m.id for m in layout.markers if m.body not in drop_bodies} | {r.id for r in layout.references}
+    keep = {m["id"] for m in layout["marker"] if m["body"] not in drop_bodies} | {r["id"] for r in layout["reference"]}
     unseen = set()
     for i in range(n):
         t = i / fps
         tau = max(t - t0, 0.0)
         s = l * (1 - math.cos(omega * tau)) if t < t_r else l + l * omega * (t - t_r)
-        quads = _quads(camera, layout, np.array([0.0, s, 0.0]), offsets, keep)
-        quads = {k: q for k, q in quads.items() if q.min() > 5 and q[:, 0].max() < camera.size[0] - 6
-                 and q[:, 1].max() < camera.size[1] - 6}
+        quads = _quads(files, {g: p + np.array([0.0, s, 0.0]) for g, p in rest.items()}, keep)
+        quads = {k: q for k, q in quads.items() if q.min() > 5 and q[:, 0].max() < width - 6
+                 and q[:, 1].max() < height - 6}
         if i == 0:
             unseen = keep - quads.keys()
         for j, e in enumerate(extra_ids):
             quads[e] = np.array([[60, 480], [88, 480], [88, 508], [60, 508]], float) + [0, 40 * j]
-        img = synth.draw_markers((camera.size[1], camera.size[0]), quads, layout.dictionary, rng)
+        img = synth.draw_markers((height, width), quads, layout["dictionary"], rng)
         cv2.imwrite(str(folder / f"frame_{i:05d}.png"), img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
     return dict(t0=t0, t_r=t_r, ejection_time=t_r - t0, v=l * omega, n=n, fps=fps, unseen=unseen)
 
@@ -434,7 +488,9 @@ def test_without_a_start_time_the_push_start_is_measured(sample_clip, tmp_path):
 
 def test_degraded_clip_against_truth(degraded_clip, tmp_path):
     r = _check_against_truth(degraded_clip, 2.0, tmp_path)
-    assert any("recorder repeated" in w for w in messages(r))
+    # the recorder's dropped/repeated frames are found and recorded (the timing decision itself is
+    # checked in tests/track/test_timing.py)
+    assert {f.code for f in r.findings} & {"repeated_frames", "lost_captures", "held_pictures"}
     tracks = r.tracks
     # marker 12 (on the base) hidden for 50 ms: the base is still measured from the other three
     base = tracks[tracks.body == "base"]
@@ -443,17 +499,15 @@ def test_degraded_clip_against_truth(degraded_clip, tmp_path):
     assert base.x_m.notna().all()
 
 
-def test_truncated_video_is_reported(sample_clip, tmp_path):
-    """A video cut to two thirds of its bytes decodes to fewer frames than its sidecar declares:
-    the record says so (a degraded finding) and measures the frames there are, or, where the
-    separation is lost with the tail, refuses in one line."""
+def test_truncated_video_is_refused_in_one_line(sample_clip, tmp_path):
+    """The sample cut to two thirds of its bytes loses the mp4 index (written at the end of the
+    file): one line naming the file, no measurement of what could be half a clip."""
     data = sample_clip.read_bytes()
     cut = tmp_path / "cut.mp4"
     cut.write_bytes(data[: len(data) * 2 // 3])
     side = rig.load_sidecar(sample_clip.with_suffix(".toml"))
     rig.write_sidecar(rig.Sidecar(cut, side.capture_fps, side.frames, side.start_time, side.layout,
                                   side.camera, side.model, side.attitude, side.joints), cut.with_suffix(".toml"))
-    r = track_file(cut)
-    truncated = [f for f in r.findings if f.code == "truncated"]
-    assert len(truncated) == 1 and truncated[0].severity == "degraded"
-    assert r.n_frames < side.frames
+    with pytest.raises(InputError, match=r"cut\.mp4: cannot open as a video") as e:
+        track_file(cut)
+    assert "\n" not in str(e.value)
