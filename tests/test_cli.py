@@ -6,6 +6,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from pipeline.cli import main
 from pipeline.model.data import DEFAULT_MODEL
 
@@ -70,6 +72,7 @@ def test_model_table_with_joints_and_damping(capsys):
     assert "joint 4 locked (2, 6 free; paper: 'Joint 4 free')" in out and "simulation" in out
 
 
+@pytest.mark.slow
 def test_track_command_prints_the_measurement(capsys, tmp_path):
     from pipeline.common import PROJECT_ROOT
 

@@ -62,6 +62,7 @@ def test_guide_has_the_commands():
     assert got == [["camera", "calibrate"], ["camera", "locate"], ["layout", "check"]]
 
 
+@pytest.mark.slow
 def test_guide_commands_run(scratch, monkeypatch, capsys):
     from pipeline.rig import load_camera
 

@@ -59,6 +59,7 @@ def calibrated(clip, tmp_path_factory):
     return cal.calibrate_camera(clip[0], BOARD, out, progress=False)
 
 
+@pytest.mark.slow
 def test_calibration_recovers_the_known_camera(calibrated, clip):
     rep = calibrated
     K = rep.camera.K
@@ -73,6 +74,7 @@ def test_calibration_recovers_the_known_camera(calibrated, clip):
     assert back.size == TRUE.size and not np.any(back.tvec)
 
 
+@pytest.mark.slow
 def test_independent_views_reproject_within_0p2_px(calibrated, clip):
     """Hold-out views: pose fitted with the recovered camera, its corners reprojected, against
     the true camera's projection of the true pose."""
@@ -156,6 +158,7 @@ def test_clip(tmp_path_factory):
     return render.render("attitude1", out_path=root / "clip", images=True, duration=0.005, progress=False).video
 
 
+@pytest.mark.slow
 def test_locate_recovers_the_camera_pose(test_clip, tmp_path):
     true = load_camera(DEFAULT_CAMERA)
     unposed = tmp_path / "camera.toml"

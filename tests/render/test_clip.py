@@ -81,6 +81,7 @@ def test_every_attitude_stays_in_view(am, attitudes):
                     assert px.min() >= 0 and px[:, 0].max() < W and px[:, 1].max() < H, (name, g.name)
 
 
+@pytest.mark.slow
 def test_clip_round_trip(tmp_path):
     out = tmp_path / "clip.mp4"
     res = render.render("attitude2", out_path=out, duration=0.05, progress=False)
@@ -104,6 +105,7 @@ def test_clip_round_trip(tmp_path):
     assert js["stable_time_s"] is None and js["ejection_time_s"] > 0.2
 
 
+@pytest.mark.slow
 def test_occluded_marker_is_absent_while_hidden(tmp_path):
     res = render.render("attitude1", out_path=tmp_path / "o.mp4", duration=0.03, progress=False,
                         occlusions=["21:-0.015:-0.005"])
@@ -115,6 +117,7 @@ def test_occluded_marker_is_absent_while_hidden(tmp_path):
     assert 20 in detected(frames[during])
 
 
+@pytest.mark.slow
 def test_same_seed_same_frames_and_shake_moves_references(tmp_path):
     kw = dict(duration=0.04, shake_px=2.0, noise=2.0, images=True, progress=False)
     a = render.render("attitude1", out_path=tmp_path / "a.mp4", seed=3, **kw)
@@ -136,6 +139,7 @@ def test_same_seed_same_frames_and_shake_moves_references(tmp_path):
     assert np.hypot(*(refm - ref0 - shift)) < 0.3
 
 
+@pytest.mark.slow
 def test_drop_frames(tmp_path):
     res = render.render("attitude1", out_path=tmp_path / "d.mp4", duration=0.06, drop_frames=6, progress=False)
     with open(res.truth_csv) as fh:

@@ -108,8 +108,8 @@ def test_few_references_leave_the_others_off(arm, plain):
 
 def test_markers_are_drawn_at_their_heights(arm, plain, tmp_path):
     am, q, P = arm
-    text = rig.DEFAULT_LAYOUT.read_text().replace('units = "mm, deg"',
-                                                  'units = "mm, deg"\n[height_mm]\nbase = 400.0\nlink6 = 300.0')
+    text = rig.DEFAULT_LAYOUT.read_text().replace("base = 250.0", "base = 400.0").replace("link6 = 250.0",
+                                                                                           "link6 = 300.0")
     (tmp_path / "layout.toml").write_text(text)
     layout = rig.load_layout(tmp_path / "layout.toml")
     scene = rc.build_scene(am, q, plain.camera, layout, plain.look)
@@ -123,13 +123,15 @@ def test_markers_are_drawn_at_their_heights(arm, plain, tmp_path):
 
 def test_shake_is_a_turn_of_the_camera():
     cam = rig.load_camera()
-    H = rc.shake_homography(cam, (1.5, -0.7))
-    c = np.array([cam.K[0, 2], cam.K[1, 2], 1.0])
-    p = H @ c
-    assert p[:2] / p[2] == pytest.approx(c[:2] + [1.5, -0.7], abs=1e-3)
-    corner = H @ np.array([0.0, 0.0, 1.0])
-    shift = corner[:2] / corner[2]
-    assert abs(shift[0] - 1.5) > 0.1  # not a plain translation: larger off the axis
+    mx, my = rc.shake_maps(cam, (1.5, -0.7))
+    cx, cy = int(round(cam.K[0, 2])), int(round(cam.K[1, 2]))
+    assert (mx[cy, cx] - cx, my[cy, cx] - cy) == (pytest.approx(-1.5, abs=0.01), pytest.approx(0.7, abs=0.01))
+    # a turn, not a plain shift: the content moves more off the axis (and through the lens)
+    w = rc.shake_rotation(cam, (1.5, -0.7))
+    ray = cv2.undistortPoints(np.array([[[0.0, 0.0]]]), cam.K, cam.dist).reshape(2)
+    src, _ = cv2.projectPoints(np.array([[ray[0], ray[1], 1.0]]), cv2.Rodrigues(-w)[0], np.zeros(3), cam.K, cam.dist)
+    assert src.ravel() == pytest.approx([mx[0, 0], my[0, 0]], abs=2e-3)
+    assert abs(mx[0, 0] + 1.5) > 0.1
 
 
 def test_realism_is_described_for_the_sidecar():
@@ -141,7 +143,7 @@ def test_a_marker_above_the_camera_is_refused(arm, plain, tmp_path):
     from pipeline.errors import InputError
 
     am, q, _ = arm
-    text = rig.DEFAULT_LAYOUT.read_text().replace('units = "mm, deg"', 'units = "mm, deg"\n[height_mm]\nlink2 = 8000.0')
+    text = rig.DEFAULT_LAYOUT.read_text().replace("link2 = 250.0", "link2 = 8000.0")
     (tmp_path / "layout.toml").write_text(text)
     with pytest.raises(InputError, match="marker id 20 height_mm.*below the camera"):
         rc.build_scene(am, q, plain.camera, rig.load_layout(tmp_path / "layout.toml"), plain.look)

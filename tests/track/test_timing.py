@@ -156,3 +156,40 @@ def test_savgol_is_exact_on_a_cubic():
     y = 1 + 2 * t - 30 * t**2 + 400 * t**3
     assert np.allclose(savgol(y, 7, 3, 0, 1 / FPS), y, atol=1e-12)
     assert np.allclose(savgol(y, 7, 3, 1, 1 / FPS), 2 - 60 * t + 1200 * t**2, atol=1e-8)
+
+
+# --------------------------------------------------------------------------------------------
+# end to end: a rendered H.264 clip (keyframe every 12 frames) with a lost capture and an
+# inserted repeat, tracked with the camera's frame_times and without
+
+
+@pytest.mark.slow
+def test_rendered_h264_clip_timing_with_and_without_frame_times(tmp_path):
+    from dataclasses import replace
+
+    import pandas as pd
+
+    from pipeline import render, track
+    from pipeline.workflow.job import clip_of, make_test
+
+    out = tmp_path / "h264.mp4"
+    render.render("attitude1", out_path=out, seed=5, duration=0.03 + 0.273 + 0.08, progress=False, writer="h264",
+                  keyframe_interval=12, lost=1, inserted=1, frame_times=True)
+    truth = pd.read_csv(out.with_suffix(".truth.csv"))["capture_index"].to_numpy()
+    shown = np.r_[True, np.diff(truth) != 0]
+    test = make_test(out, out=tmp_path)
+    assert test.sidecar.frame_times is not None
+    results = {}
+    for how, ft in (("frame_times", test.sidecar.frame_times), ("inferred", None)):
+        r = track.track(test.source, replace(clip_of(test), frame_times=ft), progress=False)
+        timing = r.measured["timing"]
+        assert timing["method"] == how
+        t = r.tracks.drop_duplicates("frame").t_s.to_numpy()
+        idx = np.rint((t - t[0]) * 1000.0).astype(int)
+        assert np.array_equal(idx[shown], truth[shown])
+        assert timing["lost"] == 1 and timing["repeated"] >= 1
+        results[how] = r.measured
+    tr = pd.read_json(out.with_suffix(".truth.json"), typ="series")
+    for m in results.values():
+        err = abs(m["ejection_time_s"] - tr["ejection_time_s"]) * 1000.0
+        assert err < 1.0 and err < 2 * m["ejection_time_s_unc"] * 1000.0 + 0.3

@@ -160,6 +160,7 @@ def synthetic(tmp_path_factory, am, attitudes):
 # frame sources
 
 
+@pytest.mark.slow
 def test_folder_source_counts_frames(synthetic):
     folder, truth = synthetic
     src = frames.open_frames(folder)
@@ -189,12 +190,14 @@ def test_missing_file(tmp_path):
         track_file(tmp_path / "nothing.mp4", fps=1000.0, progress=False)
 
 
+@pytest.mark.slow
 def test_no_sidecar_and_no_fps(synthetic):
     folder, _ = synthetic
     with pytest.raises(InputError, match="--fps"):
         track_file(folder, progress=False)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("fps", [0.0, -5.0, math.nan])
 def test_bad_fps(synthetic, fps):
     with pytest.raises(InputError, match="--fps"):
@@ -336,6 +339,7 @@ def _sidecar(folder: Path, truth: dict, attitude, **change) -> Path:
     return path
 
 
+@pytest.mark.slow
 def test_synthetic_clip_measured(synthetic, tmp_path, attitudes):
     folder, truth = synthetic
     r = track_file(folder, fps=truth["fps"], out_dir=tmp_path, progress=False)
@@ -372,6 +376,7 @@ def _tracked(*args, **kwargs):
     return r, messages(r)
 
 
+@pytest.mark.slow
 def test_sidecar_attitude_and_frame_count(synthetic, attitudes):
     folder, truth = synthetic
     att = attitudes["attitude1"]
@@ -391,6 +396,7 @@ def test_sidecar_attitude_and_frame_count(synthetic, attitudes):
         _tracked(folder, sidecar=_sidecar(folder, truth, att, frames=truth["n"] - 7))
 
 
+@pytest.mark.slow
 def test_base_markers_never_found(tmp_path, am, attitudes):
     folder = tmp_path / "clip"
     make_clip(folder, am, attitudes["attitude1"], drop_bodies=("base",), duration=0.04)
@@ -398,6 +404,7 @@ def test_base_markers_never_found(tmp_path, am, attitudes):
         track_file(folder, fps=500.0, progress=False)
 
 
+@pytest.mark.slow
 def test_no_push_in_clip(tmp_path, am, attitudes):
     folder = tmp_path / "clip"
     make_clip(folder, am, attitudes["attitude1"], duration=0.03)
@@ -459,15 +466,18 @@ def _check_against_truth(video: Path, k: float, tmp_path: Path):
     return r
 
 
+@pytest.mark.slow
 def test_sample_clip_against_truth(sample_clip, tmp_path):
     _check_against_truth(sample_clip, 1.0, tmp_path)
 
 
+@pytest.mark.slow
 def test_other_attitude_against_truth(other_clip, tmp_path):
     r = _check_against_truth(other_clip, 1.0, tmp_path)
     assert not [f for f in r.findings if f.severity != "info"]
 
 
+@pytest.mark.slow
 def test_without_a_start_time_the_push_start_is_measured(sample_clip, tmp_path):
     """A sidecar without start_time_s (no trigger): times count from the measured push start."""
     from dataclasses import replace
@@ -486,6 +496,7 @@ def test_without_a_start_time_the_push_start_is_measured(sample_clip, tmp_path):
     assert abs(r.signals.t_s.iloc[30]) < 2.0 / fps  # the tables are on the push clock too
 
 
+@pytest.mark.slow
 def test_degraded_clip_against_truth(degraded_clip, tmp_path):
     r = _check_against_truth(degraded_clip, 2.0, tmp_path)
     # the recorder's dropped/repeated frames are found and recorded (the timing decision itself is
@@ -499,6 +510,7 @@ def test_degraded_clip_against_truth(degraded_clip, tmp_path):
     assert base.x_m.notna().all()
 
 
+@pytest.mark.slow
 def test_truncated_video_is_refused_in_one_line(sample_clip, tmp_path):
     """The sample cut to two thirds of its bytes loses the mp4 index (written at the end of the
     file): one line naming the file, no measurement of what could be half a clip."""

@@ -40,6 +40,7 @@ def _tests(arm, names, noise_deg=0.05, velocity_noise=2.0, tmp=None):
     return out
 
 
+@pytest.mark.slow
 def test_core_recovers_true_damping_from_joint_series(model_48, tmp_path):
     arm = load_manipulator(model_48)
     assert arm.friction.damping == 4.8
@@ -82,6 +83,7 @@ def test_calibrated_model_is_a_copy_with_the_new_damping(model_48, tmp_path):
     assert [b.mass for b in arm.bodies] == [b.mass for b in load_manipulator(model_48).bodies]
 
 
+@pytest.mark.slow
 def test_calibrate_command_end_to_end(model_48, tmp_path, monkeypatch):
     def track_with_true_b(test, progress):
         return fakes.fake_track_result(test.arm, test.attitude.q, B=TRUE_B, duration=1.0, noise_deg=0.05)

@@ -50,6 +50,7 @@ def _tree(folder: Path) -> dict:
     return {p.relative_to(folder): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
+@pytest.mark.slow
 def test_each_test_gets_a_complete_report_folder(campaign):
     root, videos, folders = campaign
     a3 = root / "reports" / "a3_trial1"
@@ -69,6 +70,7 @@ def test_each_test_gets_a_complete_report_folder(campaign):
     assert not [p for p in (root / "reports").iterdir() if p.name.startswith(".")]  # no temp folders left
 
 
+@pytest.mark.slow
 def test_campaign_report_groups_repeated_trials_and_shows_the_paper(campaign):
     root, videos, folders = campaign
     camp = folders[-1]
@@ -82,6 +84,7 @@ def test_campaign_report_groups_repeated_trials_and_shows_the_paper(campaign):
     assert 'href="../a3_trial1/report.html"' in html
 
 
+@pytest.mark.slow
 def test_existing_report_folder_is_refused_and_untouched(campaign):
     root, videos, _ = campaign
     before = _tree(root / "reports" / "a4")
@@ -95,6 +98,7 @@ def test_existing_report_folder_is_refused_and_untouched(campaign):
     assert outcome.ok and outcome.skipped == (root / "reports" / "a4",) and _tree(root / "reports" / "a4") == before
 
 
+@pytest.mark.slow
 def test_failed_or_interrupted_run_leaves_no_half_report(campaign, monkeypatch):
     root, videos, _ = campaign
     before = _tree(root / "reports" / "a4")
@@ -112,6 +116,7 @@ def test_failed_or_interrupted_run_leaves_no_half_report(campaign, monkeypatch):
     assert list(out.iterdir()) == []
 
 
+@pytest.mark.slow
 def test_force_replaces_a_report(campaign, tmp_path):
     root, videos, _ = campaign
     shutil.copytree(root / "reports" / "a4", tmp_path / "a4")
@@ -137,6 +142,7 @@ def test_missing_video(tmp_path):
     assert not [p for p in (tmp_path / "r").glob("*") if p.name != ".probe"]
 
 
+@pytest.mark.slow
 def test_one_bad_video_does_not_stop_a_campaign(tmp_path, patched):
     good = [fakes.write_test_inputs(tmp_path / "v", n, "attitude3") for n in ("c1", "c2", "c4")]
     bad = tmp_path / "v" / "bad.mp4"
@@ -150,6 +156,7 @@ def test_one_bad_video_does_not_stop_a_campaign(tmp_path, patched):
     assert "FAILED" in rn.summary(outcome)
 
 
+@pytest.mark.slow
 def test_model_option_is_used_by_every_stage(tmp_path, monkeypatch):
     """``--model X``: the prediction and the track stage's arm model are the same X."""
     seen = {}
@@ -211,6 +218,7 @@ def test_command_line_error_is_one_line_without_traceback(tmp_path):
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser") or ("/usr/bin/chromium" if os.path.exists("/usr/bin/chromium") else None)
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(CHROMIUM is None, reason="headless Chromium not installed (apt-get install chromium)")
 def test_report_renders_in_headless_chromium(campaign, tmp_path):
     root, _, _ = campaign
@@ -232,6 +240,7 @@ def test_report_renders_in_headless_chromium(campaign, tmp_path):
     assert shot.stat().st_size > 20000  # rendered, not a blank page
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(shutil.which("pdftotext") is None, reason="pdftotext (poppler-utils) not installed")
 def test_pdf_has_every_table_and_figure(campaign):
     root, _, _ = campaign
