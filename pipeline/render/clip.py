@@ -23,6 +23,7 @@ Outputs beside ``PATH.mp4``: ``PATH.toml`` (sidecar, :func:`pipeline.rig.load_si
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import math
 import time
@@ -643,25 +644,59 @@ def _add_glint(img: np.ndarray, scene: Scene, poses: np.ndarray, t: float) -> No
     img[y0:y0 + 2 * half + 1, x0:x0 + 2 * half + 1] += look.glint_grey * spot
 
 
-def shake_homography(camera: rig.Camera, shake: tuple[float, float]) -> np.ndarray:
-    """Image homography (3, 3) of a small turn of the camera about its centre that moves the
-    principal point by ``shake`` (px): K Exp(omega) K^-1, omega = (-dy / fy, dx / fx, 0) rad in
-    the camera frame (applied to the distorted image: off by the distortion's share of the
-    shift, ~0.03 px per px at the image corners for the rig's lens)."""
+def shake_rotation(camera: rig.Camera, shake: tuple[float, float]) -> np.ndarray:
+    """The small turn omega (3,) rad (camera frame, X_cam -> Exp(omega) X_cam) of the camera
+    about its centre that moves the image content at the principal point by ``shake`` (px)."""
     K = camera.K
-    omega = np.array([-shake[1] / K[1, 1], shake[0] / K[0, 0], 0.0])
-    return K @ cv2.Rodrigues(omega)[0] @ np.linalg.inv(K)
+    return np.array([-shake[1] / K[1, 1], shake[0] / K[0, 0], 0.0])
+
+
+_SHAKE_STEP = 1e-3  # rad, the finite step of the shake fields
+
+
+@functools.lru_cache(maxsize=4)
+def _shake_fields(K: tuple, dist: tuple, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pixel grid (H, W, 2) and the source-pixel displacement per radian of camera turn about
+    its x and y axes (H, W, 2 each), through the lens distortion: the frame a turned camera
+    records samples the unturned frame at grid + Fx wx + Fy wy (good to ~f w^2, 1e-3 px for a
+    few px of shake)."""
+    K_, d_ = np.array(K, float).reshape(3, 3), np.array(dist, float)
+    W, H = size
+    step = 8  # the fields are smooth: computed every 8 px, interpolated bicubically
+    cw, ch = W // step + 3, H // step + 3
+    coarse = np.stack(np.meshgrid(np.arange(cw) * float(step), np.arange(ch) * float(step)), axis=-1)
+    rays = cv2.undistortPoints(coarse.reshape(-1, 1, 2), K_, d_).reshape(-1, 2)
+    rays = np.column_stack([rays, np.ones(len(rays))])
+    grid = np.stack(np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32)), axis=-1)
+    at = (grid / np.float32(step)).astype(np.float32)
+    fields = []
+    for axis in (0, 1):
+        w = np.zeros(3)
+        w[axis] = -_SHAKE_STEP  # the source of a turn by +w is seen through the inverse turn
+        src, _ = cv2.projectPoints(rays.reshape(-1, 1, 3), cv2.Rodrigues(w)[0], np.zeros(3), K_, d_)
+        F = ((src.reshape(ch, cw, 2) - coarse) / _SHAKE_STEP).astype(np.float32)
+        fields.append(cv2.remap(F, at[..., 0], at[..., 1], cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE))
+    return grid, fields[0], fields[1]
+
+
+def shake_maps(camera: rig.Camera, shake: tuple[float, float]) -> tuple[np.ndarray, np.ndarray]:
+    """cv2.remap maps (x, y; (H, W) float32 each) of the frame a camera turned by
+    :func:`shake_rotation` records, from the frame it records unturned."""
+    grid, Fx, Fy = _shake_fields(tuple(camera.K.ravel()), tuple(camera.dist.ravel()), tuple(camera.size))
+    w = shake_rotation(camera, shake)
+    m = grid + Fx * np.float32(w[0]) + Fy * np.float32(w[1])
+    return np.ascontiguousarray(m[..., 0]), np.ascontiguousarray(m[..., 1])
 
 
 def finish(scene: Scene, img: np.ndarray, shake: tuple[float, float], noise: float,
            noise_bank: np.ndarray | None, rng, t: float = 0.0) -> np.ndarray:
     """Camera effects on a drawn frame: camera shake ``shake`` (px at the principal point, a
-    turn of the camera, :func:`shake_homography`), the scene's defocus, illumination (with
+    turn of the camera through its lens, :func:`shake_maps`), the scene's defocus, illumination (with
     flicker at push-clock time ``t``, s), black level, sensor noise ``noise`` (grey sigma,
     drawn from ``noise_bank`` at a random offset); -> uint8."""
     if shake[0] != 0.0 or shake[1] != 0.0:
-        img = cv2.warpPerspective(img, shake_homography(scene.camera, shake), (img.shape[1], img.shape[0]),
-                                  flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        mx, my = shake_maps(scene.camera, shake)
+        img = cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     if scene.realism.defocus and scene.look.defocus_px > 0:
         img = cv2.GaussianBlur(img, (0, 0), scene.look.defocus_px)
     out = cv2.multiply(img, scene.gain)
