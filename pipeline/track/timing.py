@@ -59,6 +59,8 @@ DECISIVE_ODDS = 99.0
 PRIOR_LOST = 0.003
 #: Prior probability that a repeat was inserted rather than put in place of a capture.
 PRIOR_INSERTED = 0.5
+#: How far (frames) a confirmed lost capture may be moved to where the frames fit it best.
+LOCATE_FRAMES = 4
 #: Largest number of captures one gap may lose.
 MAX_GAP = 3
 #: A time off the capture grid by more than this (frames) is an error in the file.
@@ -287,6 +289,40 @@ def _step_test(x: np.ndarray, s: np.ndarray, use: np.ndarray, e: int, lo: int, h
     return float(coef[-1] / v), float(math.sqrt(max(cov[-1, -1], 0.0)) / abs(v))
 
 
+def _sse(x: np.ndarray, s: np.ndarray, use: np.ndarray, lo: int, hi: int) -> float:
+    """Residual sum of squares of a polynomial (STEP_DEGREE) in the frame times ``x`` through
+    the usable frames lo..hi-1."""
+    j = np.arange(lo, hi)
+    j = j[use[lo:hi]]
+    tau = (x[j] - x[(lo + hi) // 2]) / STEP_WINDOW
+    A = np.column_stack([tau**p for p in range(STEP_DEGREE + 1)])
+    coef, *_ = np.linalg.lstsq(A, s[j], rcond=None)
+    res = s[j] - A @ coef
+    return float(res @ res)
+
+
+def _locate(shift: np.ndarray, s: np.ndarray, use: np.ndarray, stale: np.ndarray, e: int, h: int,
+            onset: int) -> int:
+    """Where near ``e`` (within LOCATE_FRAMES; not on a ``stale`` frame) a step of ``h``
+    captures fits the frames best."""
+    F = len(s)
+    lo, hi = max(onset, e - STEP_WINDOW), min(F, e + STEP_WINDOW + 1)
+    a, b = max(0, e - LOCATE_FRAMES), min(F, e + LOCATE_FRAMES + 1)
+    near = use.copy()
+    near[a:b] = np.isfinite(s[a:b]) & ~stale[a:b]
+    best, where = math.inf, e
+    for c in range(max(lo + 6, a), min(hi - 4, b)):
+        if stale[c]:
+            continue
+        trial = shift.copy()
+        trial[e] -= h
+        trial[c] += h
+        sse = _sse(np.arange(F) + np.cumsum(trial), s, near, lo, hi)
+        if sse < best:
+            best, where = sse, c
+    return where
+
+
 def _judge(step: float, unc: float, options: tuple[int, ...], prior: tuple[float, ...],
            decisive_only: bool) -> tuple[int, float, float]:
     """(chosen shift, standard uncertainty of the shift about it (frames), posterior
@@ -353,6 +389,15 @@ def infer(s: np.ndarray, change: np.ndarray | None, fps: float) -> FrameTiming:
             applied, u, p_wrong = _judge(step, unc, options, prior, decisive_only=kind == "repeat")
             shift[e] += applied
             decisions[e] = (applied, step, unc, u, p_wrong)
+    for e, kind in found:  # a confirmed gap goes where the frames around it fit it best
+        if kind == "gap" and decisions[e][0] > 0:
+            c = _locate(shift, s, use, repeat | held | spike, e, decisions[e][0], onset)
+            if c != e:
+                shift[e] -= decisions[e][0]
+                shift[c] += decisions[e][0]
+                decisions[c] = decisions.pop(e)
+                found = [(f, k) for f, k in found if f != c and f in decisions] + [(c, "gap")]
+    found.sort()
     outlier = spike.copy()
     events = []
     for e, kind in found:
