@@ -29,7 +29,8 @@ __all__ = ["BenchRun", "bench", "main", "runs_table"]
 @dataclass(frozen=True)
 class BenchRun:
     """One timed Monte Carlo: ``workers``, ``samples``, ``wall_s`` (s, sampling + evaluation +
-    gathering, cluster start excluded), ``startup_s`` (s, cluster start), ``outputs``
+    gathering; cluster start and the workers' imports excluded), ``startup_s`` (s, those),
+    ``outputs``
     (samples, models, quantities; SI)."""
 
     workers: int
@@ -39,10 +40,19 @@ class BenchRun:
     outputs: np.ndarray
 
 
+def _warm_up() -> int:
+    """On a worker: import the model stage (pinocchio, scipy) before the clock starts."""
+    import os
+
+    import pipeline.model.uncertainty  # noqa: F401
+
+    return os.getpid()
+
+
 def _timed(inputs, workers: int, settings: unc.MCSettings) -> tuple[BenchRun, unc.MonteCarloResult]:
     t0 = time.perf_counter()
     with Executor(ExecutorConfig(workers=workers)) as ex:
-        ex.map(abs, [0] * workers)                         # workers up and connected
+        ex.on_every_worker(_warm_up)                       # workers up, the model imported
         t1 = time.perf_counter()
         mc = unc.monte_carlo(inputs, ex, settings)
         t2 = time.perf_counter()

@@ -175,6 +175,13 @@ class Executor:
                 f.release()
         return [r for chunk in results for r in chunk]
 
+    def on_every_worker(self, fn: Callable[[], Any]) -> list:
+        """Run ``fn()`` once on every connected worker (e.g. to import heavy modules before a
+        timed run); the results, in the workers' address order."""
+        self._require()
+        results = self._client.run(fn)
+        return [results[k] for k in sorted(results)]
+
     def _require(self) -> None:
         if self._client is None:
             raise PipelineError("executor: not started (use `with Executor(...) as ex:`)")

@@ -42,6 +42,14 @@ def test_map_keeps_order_with_any_chunking(threads):
     assert threads.n_workers == 2
 
 
+def _answer():
+    return 42
+
+
+def test_on_every_worker(threads):
+    assert threads.on_every_worker(_answer) == [42, 42]
+
+
 def test_map_raises_the_function_error(threads):
     with pytest.raises(ValueError, match="three"):
         threads.map(_fail_on_three, range(6), chunk_size=2)
