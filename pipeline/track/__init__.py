@@ -15,6 +15,7 @@ from poses to a Measurement), ``record`` (the files).
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass, replace
 
@@ -91,6 +92,29 @@ def _cores() -> int:
         return os.cpu_count() or 1
 
 
+def _check_reaches_stroke(t: np.ndarray, z: np.ndarray, am, q0, name: str) -> None:
+    """A clip that ends before the base has travelled the spring stroke holds no separation:
+    say so in one line, with how long to record (twice the spring's separation time
+    pi/2 sqrt(m/k) for this arm, m the effective mass at the set-up attitude)."""
+    from pipeline.model import dynamics
+
+    ok = np.isfinite(z)
+    if ok.sum() < 2:
+        return
+    travel = z - float(np.median(z[ok][:5]))
+    stroke = am.arm.esd.compression
+    reached = float(np.nanmax(travel))
+    if reached >= stroke:
+        return
+    mass = (dynamics.effective_mass(am, q0, am.arm.plane_joints) if q0 is not None
+            else sum(b.mass for b in am.arm.bodies))
+    t_sep = 0.5 * math.pi * math.sqrt(mass / am.arm.esd.rail_stiffness)
+    raise PipelineError(f"{name}: the clip ends at {float(t[ok][-1]):.2f} s before the base has travelled the "
+                        f"{stroke * 1e3:.0f} mm stroke (it reached {max(reached, 0.0) * 1e3:.0f} mm); record at least "
+                        f"{2 * t_sep:.2f} s from the push start (twice the {t_sep:.2f} s separation time expected for "
+                        "this arm)")
+
+
 class _Keep:
     """Iterate a frame source, keep every ``every``-th frame and the last, and check the first
     frame's size against the camera's (a half-size video must not be measured at full scale)."""
@@ -106,12 +130,24 @@ class _Keep:
                 raise InputError(self.name, "", f"frames are {frame.shape[1]} x {frame.shape[0]} px, the camera file "
                                  f"{self.camera_file} says {self.size[0]} x {self.size[1]}: use the camera file of "
                                  "this footage (or calibrate one at this resolution)")
+            if i == 0:
+                shape = frame.shape
+            elif frame.shape != shape:
+                raise InputError(self.name, "", f"frame {i}{self._file(i)} is {frame.shape[1]} x {frame.shape[0]} px, "
+                                 f"the first is {shape[1]} x {shape[0]}: every frame of a clip must have one size")
             if i % self.every == 0:
                 self.kept[i] = frame
             last = (i, frame)
             yield frame
         if last is not None:
             self.kept[last[0]] = last[1]
+
+    def _file(self, i: int) -> str:
+        files = getattr(self.source, "files", None)
+        try:
+            return f" ({files()[i].name})" if files is not None else ""
+        except (IndexError, TypeError, AttributeError):
+            return ""
 
 
 def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackResult:
@@ -192,6 +228,7 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
             findings.append(Finding("group_gap", f"group {group} not seen at captures {a}..{b} "
                                     f"({(b - a + 1) / clip.fps * 1e3:.0f} ms; left empty)", "degraded",
                                     (int(a), int(b)), (b - a + 1) / clip.fps, "s"))
+    _check_reaches_stroke(t, poses[:, 0, 1], am, clip.q0, name)
     try:
         # a sidecar start time puts the clock's zero at the push (a trigger): times count from
         # it; without one the push start is measured and times count from that

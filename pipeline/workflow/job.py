@@ -148,4 +148,6 @@ def clip_of(test: Test):
         q0 = np.asarray(test.attitude.q, float)
     start = test.sidecar.start_time if test.sidecar is not None else None
     frames = test.sidecar.frames if test.sidecar is not None else None
-    return Clip(test.fps, start, test.layout, test.camera, test.am, q0, frames, str(test.video))
+    frame_times = test.sidecar.frame_times if test.sidecar is not None else None
+    return Clip(test.fps, start, test.layout, test.camera, test.am, q0, frames, str(test.video),
+                frame_times=frame_times)
