@@ -208,10 +208,21 @@ def resolve_attitude(arm, name: str | None, joints: str | None):
     return resolve(name, None, arm, "--attitude")
 
 
+def _check_damping(value: float | None) -> None:
+    """``--B`` must be a damping a model can have: the command line's mistake, not the file's."""
+    import math
+
+    from pipeline.errors import InputError
+
+    if value is not None and not (math.isfinite(value) and value >= 0):
+        raise InputError("--B", "", f"expected a joint damping >= 0 (N m s/rad), got {value:g}")
+
+
 def _cmd_model(args) -> int:
     from pipeline.model import dynamics
     from pipeline.model.data import load_manipulator
 
+    _check_damping(args.B)
     if args.state == "space":
         if args.uncertainty:
             raise PipelineError("--uncertainty: only for the plane state (the air-table test)")

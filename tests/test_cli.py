@@ -81,3 +81,19 @@ def test_track_command_prints_the_measurement(capsys, tmp_path):
     out = capsys.readouterr().out
     assert "ejection velocity (mm/s)" in out and "std. uncertainty" in out
     assert {p.name for p in (tmp_path / "t").iterdir()} >= {"tracks.csv", "signals.csv", "measured.json"}
+
+
+def test_negative_damping_blames_the_option(capsys):
+    assert main(["model", "--attitude", "attitude1", "--B", "-5"]) == 2
+    assert _error_line(capsys) == "pipeline model: error: --B: expected a joint damping >= 0 (N m s/rad), got -5"
+
+
+def test_singular_camera_matrix_names_the_camera_file(tmp_path):
+    from pipeline.errors import InputError
+    from pipeline.rig import load_camera
+
+    cam = tmp_path / "camera.toml"
+    text = (DEFAULT_MODEL.parents[1] / "markers" / "camera.toml").read_text()
+    cam.write_text("\n".join("fx_px = 1e-300" if l.startswith("fx_px") else l for l in text.splitlines()))
+    with pytest.raises(InputError, match=r"camera.toml: intrinsics.fx_px: 1e-300 px makes a singular camera matrix"):
+        load_camera(cam)

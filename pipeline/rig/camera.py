@@ -74,6 +74,12 @@ def load_camera(path: str | Path = DEFAULT_CAMERA) -> Camera:
     K = np.array([[it.number("fx_px", positive=True), 0.0, it.number("cx_px")],
                   [0.0, it.number("fy_px", positive=True), it.number("cy_px")], [0.0, 0.0, 1.0]])
     size = (int(it.number("width_px", positive=True)), int(it.number("height_px", positive=True)))
+    # a focal length under a pixel, or one 1000 times the image, is no camera: the matrix is
+    # (numerically) singular and every mapping through it meaningless
+    for key in ("fx_px", "fy_px"):
+        if not 1.0 <= it.number(key) <= 1000.0 * max(size):
+            raise InputError(path, f"intrinsics.{key}", f"{it.number(key):g} px makes a singular camera matrix "
+                             f"(expected 1 to {1000 * max(size)} px); recalibrate with pipeline camera calibrate")
     ds = top.sub("distortion")
     ds.check_keys({"k1", "k2", "p1", "p2", "k3"})
     dist = np.array([ds.number(k) for k in ("k1", "k2", "p1", "p2", "k3")])
