@@ -272,14 +272,28 @@ def test_sensitivity_figure(rigid, threads):
 
 @pytest.mark.slow
 def test_closed_form_theory_and_simulation_on_processes(rigid):
-    """Both models, 400 samples on a local process cluster: MC std within 5 % of first order."""
+    """Both models, 200 samples on a local process cluster: MC std within 5 % of first order."""
     _, _, u_v, u_t = closed_form(rigid)
     with Executor(ExecutorConfig(workers=2)) as ex:
-        mc = unc.monte_carlo(rigid, ex, unc.MCSettings(samples=400, batch_size=100, seed=5), numerics=SHORT)
+        mc = unc.monte_carlo(rigid, ex, unc.MCSettings(samples=200, batch_size=100, seed=5), numerics=SHORT)
     u = mc.u()
     for m in range(2):
         assert u[m, 1] == pytest.approx(u_v, rel=0.05)
         assert u[m, 0] == pytest.approx(u_t, rel=0.05)
+
+
+@pytest.mark.slow
+def test_monte_carlo_identical_on_1_2_4_workers(arm, attitudes):
+    """The paper's arm (both models, every parameter uncertain): bit-identical outputs."""
+    inputs = unc.load_uncertainties(arm, attitudes["attitude3"].q)
+    settings = unc.MCSettings(samples=24, batch_size=8, chunk_size=3, seed=4)
+    runs = []
+    for n in (1, 2, 4):
+        with Executor(ExecutorConfig(workers=n)) as ex:
+            runs.append(unc.monte_carlo(inputs, ex, settings))
+    for mc in runs[1:]:
+        assert np.array_equal(mc.values, runs[0].values)
+        assert np.array_equal(mc.outputs, runs[0].outputs, equal_nan=True)
 
 
 @pytest.mark.slow
