@@ -183,7 +183,8 @@ def _parser() -> argparse.ArgumentParser:
     lc.set_defaults(func=_cmd_layout_check)
 
     b = sub.add_parser("bench", help="benchmarks that print measured figures")
-    b.add_argument("stage", choices=["model", "render", "track", "calibrate", "geometry", "uncertainty"])
+    b.add_argument("stage", choices=["model", "render", "track", "geometry", "calibrate", "uncertainty", "design",
+                                     "theory-gap"])
     b.set_defaults(func=_cmd_bench)
     return p
 
@@ -371,13 +372,9 @@ def _cmd_layout_check(args) -> int:
 
 
 def _cmd_bench(args) -> int:
-    if args.stage == "uncertainty":
-        from pipeline.bench_uncertainty import main as bench_uncertainty
-
-        return bench_uncertainty([])
     from pipeline import bench
 
-    getattr(bench, f"bench_{args.stage}")()
+    bench.run(args.stage)
     return 0
 
 

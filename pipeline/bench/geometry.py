@@ -9,7 +9,11 @@ model and through the one-plane homography, against the render stage's truth:
   heights (base 400 mm, upper arm 300, forearm 330, wrist 280, references 250: up to 150 mm
   apart);
 - ``harsh``: ``sparse`` with mains flicker at 100 and 120 Hz, vignetting, slight defocus and a
-  specular glint crossing a base marker.
+  specular glint crossing a base marker; ``flicker``, ``vignetting``, ``defocus``, ``glint``:
+  each alone (one attitude), to say which costs what.
+
+Every clip has camera shake after the push (``SHAKE_PX``), which the camera model takes out
+as a small turn of the camera per frame.
 
 Per clip and mapping: the worst and rms position error on the table of every body marker's
 centre over all frames (mm; the tracked group pose against the true one, at the layout's
@@ -37,7 +41,7 @@ import numpy as np
 from pipeline.common import DEG, MM
 
 __all__ = ["CACHE", "Case", "HEIGHTS_MM", "SPARSE_REFERENCES_MM", "TARGETS", "bench", "default_cases",
-           "tilted_camera", "write_layout", "write_rig"]
+           "realism_of", "tilted_camera", "write_layout", "write_rig"]
 
 CACHE = Path(tempfile.gettempdir()) / "pipeline-geometry-bench"
 
@@ -49,11 +53,15 @@ HEIGHTS_MM = {"base": 400.0, "link2": 300.0, "link4": 330.0, "link6": 280.0, "re
 TARGETS = dict(position_mm=0.5, v_pct=0.2, dq_deg=0.02, realism_factor=1.5)
 #: The glint crosses this base marker.
 GLINT_MARKER = 12
+#: Camera shake after the push in every clip (px at the principal point).
+SHAKE_PX = 1.5
+#: The rigs with a single effect on top of ``sparse``.
+SINGLE = ("flicker", "vignetting", "defocus", "glint")
 
 
 @dataclass(frozen=True)
 class Case:
-    """One clip: ``rig`` ("sparse", "heights" or "harsh"), attitude name and seed."""
+    """One clip: ``rig`` ("sparse", "heights", "harsh" or one of SINGLE), attitude name and seed."""
 
     rig: str
     attitude: str
@@ -78,8 +86,19 @@ class Row:
 
 
 def default_cases() -> list[Case]:
-    """Each rig with attitudes 1 and 4 (the arm folded back over the base, and reaching out)."""
-    return [Case(r, a, s) for r in ("sparse", "heights", "harsh") for a, s in (("attitude1", 41), ("attitude4", 44))]
+    """sparse, heights and harsh with attitudes 1 and 4 (two arm reaches), each single effect
+    with attitude 1."""
+    return ([Case(r, a, s) for r in ("sparse", "heights", "harsh") for a, s in (("attitude1", 41), ("attitude4", 44))]
+            + [Case(r, "attitude1", 41) for r in SINGLE])
+
+
+def realism_of(rig_: str):
+    """The render options of a rig name."""
+    from pipeline.render.clip import Realism
+
+    return {"harsh": Realism.harsh(GLINT_MARKER), "flicker": Realism(flicker_hz=(100.0, 120.0)),
+            "vignetting": Realism(vignetting=True), "defocus": Realism(defocus=True),
+            "glint": Realism(glint=GLINT_MARKER)}.get(rig_, Realism())
 
 
 def tilted_camera(tilt_deg: float = 2.2):
@@ -134,14 +153,13 @@ def write_rig(folder: Path) -> dict[str, Path]:
 
 def _render(case: Case, files: dict[str, Path], folder: Path) -> Path:
     from pipeline.model.data import DEFAULT_MODEL
-    from pipeline.render.clip import Realism, render
+    from pipeline.render.clip import render
 
     video = folder / f"{case.name()}.mp4"
     if not video.exists() or not video.with_suffix(".truth.json").exists():
         layout = files["heights" if case.rig == "heights" else "sparse"]
-        realism = Realism.harsh(GLINT_MARKER) if case.rig == "harsh" else Realism()
         render(case.attitude, DEFAULT_MODEL, video, seed=case.seed, layout_path=layout, camera_path=files["camera"],
-               realism=realism, progress=False)
+               realism=realism_of(case.rig), shake_px=SHAKE_PX, progress=False)
     return video
 
 
@@ -229,7 +247,7 @@ def _worst(rows: list[Row], rig_: str, mapping: str) -> dict:
 def _verdicts(rows: list[Row]) -> list[str]:
     """One line per check of the issue's targets."""
     out = []
-    for rig_ in ("sparse", "heights", "harsh"):
+    for rig_ in ("sparse", "heights", "harsh") + SINGLE:
         cam, hom = _worst(rows, rig_, "camera model"), _worst(rows, rig_, "homography")
         if not cam:
             continue
@@ -239,11 +257,17 @@ def _verdicts(rows: list[Row]) -> list[str]:
                    f"{TARGETS['position_mm']}), velocity {cam['v_pct']:.3f} % ({TARGETS['v_pct']}), joint change "
                    f"{cam['dq_deg']:.4f} deg ({TARGETS['dq_deg']}): {'ok' if ok else 'MISSED'}; one-plane homography "
                    f"{hom['position_mm']:.2f} mm, {hom['v_pct']:.2f} %, {hom['dq_deg']:.4f} deg")
-    base, harsh = _worst(rows, "sparse", "camera model"), _worst(rows, "harsh", "camera model")
-    if base and harsh:
-        ratios = {k: harsh[k] / base[k] if base[k] > 0 else math.inf for k in base}
-        within = all(ratios[k] <= TARGETS["realism_factor"] or harsh[k] <= 0.5 * TARGETS[k] for k in ratios)
-        out.append("harsh / sparse (camera model): " + ", ".join(f"{k} x{v:.2f}" for k, v in ratios.items())
+    for rig_ in ("harsh",) + SINGLE:
+        same = [r for r in rows if r.case.rig == rig_]
+        attitudes = {r.case.attitude for r in same}
+        base = _worst([r for r in rows if r.case.attitude in attitudes], "sparse", "camera model")
+        worse = _worst(rows, rig_, "camera model")
+        if not (base and worse):
+            continue
+        ratios = {k: worse[k] / base[k] if base[k] > 0 else math.inf for k in base}
+        within = all(ratios[k] <= TARGETS["realism_factor"] or worse[k] <= 0.5 * TARGETS[k] for k in ratios)
+        out.append(f"{rig_} / sparse (camera model, same clips): "
+                   + ", ".join(f"{k} x{v:.2f}" for k, v in ratios.items())
                    + f" (target x{TARGETS['realism_factor']}; " + ("ok" if within else "MISSED")
-                   + ", a ratio counts as met when the harsh error is under half its target)")
+                   + "; a ratio counts as met when the error is under half its target)")
     return out

@@ -10,7 +10,7 @@ velocity (Eq. 37) but not the ejection time. This script compares the theory wit
 
 with and without joint friction, for the five attitudes. Run:
 
-    python bench/theory_gap.py
+    pipeline bench theory-gap
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ def pct(a: float, b: float) -> str:
     return f"{100 * (a / b - 1):+.2f}%"
 
 
-def main() -> None:
+def bench() -> None:
     arm = load_manipulator()
     real = simulate.pin.nonLinearEffects
     rows = []
@@ -54,4 +54,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    bench()

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["bench_design"]
+__all__ = ["bench", "bench_design"]
 
 
 def _spearman(a: np.ndarray, b: np.ndarray) -> float:
@@ -51,6 +51,10 @@ def bench_design(out: str | Path | None = None, workers: int | None = None) -> d
           f"{t['simulate_s']:.1f} s ({t['workers']} processes), test plan {t['plan_s']:.1f} s, "
           f"with outputs {total:.1f} s (target 300 s); outputs in {folder}")
     return dict(t, with_outputs_s=total, correlation=corr, front=len(res.front))
+
+
+def bench() -> dict:
+    return bench_design()
 
 
 if __name__ == "__main__":
