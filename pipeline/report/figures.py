@@ -152,13 +152,21 @@ def fig_calibration(curves: pd.DataFrame, estimates: dict[str, float], truth: fl
 
 
 def save_figure(fig, folder: Path, name: str) -> dict:
-    """Write ``name``.png and ``name``.svg; return {"name", "png", "svg", "data_uri"} for HTML."""
+    """Write ``name``.png; return {"name", "png", "data_uri"} for the HTML page."""
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
-    png = buf.getvalue()
+    return _saved(buf.getvalue(), folder, name)
+
+
+def save_image(image: np.ndarray, folder: Path, name: str) -> dict:
+    """Write an RGB picture (H, W, 3) uint8 as ``name``.png at its own resolution (no figure
+    around it: a frame is not redrawn by matplotlib); same return as :func:`save_figure`."""
+    import cv2
+
+    ok, png = cv2.imencode(".png", cv2.cvtColor(image, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 3])
+    return _saved(png.tobytes(), folder, name)
+
+
+def _saved(png: bytes, folder: Path, name: str) -> dict:
     (folder / f"{name}.png").write_bytes(png)
-    fig.savefig(folder / f"{name}.svg", format="svg")
-    return {"name": name, "png": f"{name}.png", "svg": f"{name}.svg",
-            "data_uri": "data:image/png;base64," + base64.b64encode(png).decode()}
-
-
+    return {"name": name, "png": f"{name}.png", "data_uri": "data:image/png;base64," + base64.b64encode(png).decode()}

@@ -63,6 +63,26 @@ def render_html(template: str, **context) -> str:
     return environment().get_template(template).render(**context)
 
 
+_WARM = None
+
+
+def warm_up() -> None:
+    """Import matplotlib's Agg canvas and WeasyPrint and lay out a one-line page (fontconfig
+    loads its fonts on the first layout), so that the first report of a run starts warm."""
+    global _WARM
+    if _WARM is not None:
+        return
+    _WARM = True
+    import matplotlib.backends.backend_agg  # noqa: F401  (the canvas figures draw on)
+    import matplotlib.figure  # noqa: F401
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        from weasyprint import HTML
+
+        HTML(string="<p>warm</p>").render()
+
+
 def write_pdf(html: str, path: Path, base_url: Path) -> None:
     import logging
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -177,6 +177,7 @@ class TestResult:
     measured: dict
     table_iv: pd.DataFrame
     findings: tuple
+    seconds: dict = None  # wall time (s) per stage: track, model, report
 
 
 def quality_lines(findings) -> list[dict]:
@@ -270,8 +271,7 @@ def write_test_report(test: Test, tr, m: Modelled, folder: Path, *, argv=None, p
     note_list = list(notes)
     image, caption = annotated_frame(test, tr, meas.get("ejection_time_s"))
     if image is not None:
-        figures.append((rp.save_figure(rp.fig_image(image, caption.split(":")[0]), folder, "fig_frame"),
-                        "Annotated frame " + caption))
+        figures.append((rp.save_image(image, folder, "fig_frame"), "Annotated frame " + caption))
     else:
         note_list.append(caption)
     bar.update()
@@ -346,16 +346,33 @@ class RunOutcome:
         return not self.failures
 
 
+def _warm_report() -> None:
+    """Load the report's libraries (matplotlib, WeasyPrint and its fonts) while tracking runs:
+    the tracker's loops run in OpenCV with the interpreter released, so this costs tracking
+    little and saves the report its start-up (about 1.5 s of a 4 s report here)."""
+    from pipeline.report.pages import warm_up
+
+    warm_up()
+
+
 def _one(test: Test, *, force, progress, damping, argv, tracked) -> TestResult:
+    import threading
+
     from tqdm import tqdm
 
+    threading.Thread(target=_warm_report, name="pipeline-warm-report", daemon=True).start()
     with atomic_folder(test.target, force) as folder:
+        t0 = time.perf_counter()
         tr = tracked[str(test.video)] if tracked and str(test.video) in tracked else run_track(test, progress)
+        t1 = time.perf_counter()
         mbar = tqdm(total=1, desc=f"{test.stem}: model", disable=not progress, leave=False)
         m = run_model(test, tr.measured, damping)
         mbar.update()
         mbar.close()
-        return write_test_report(test, tr, m, folder, argv=argv, progress=progress)
+        t2 = time.perf_counter()
+        result = write_test_report(test, tr, m, folder, argv=argv, progress=progress)
+        seconds = {"track": t1 - t0, "model": t2 - t1, "report": time.perf_counter() - t2}
+        return replace(result, seconds=seconds)
 
 
 def run(videos, *, out=None, force=False, fps=None, progress=True, model=None, damping=None,
@@ -417,6 +434,8 @@ def _rel(path: Path, start: Path) -> str:
 def summary(outcome: RunOutcome) -> str:
     """The terminal summary: one row per test reported, then failures and skips."""
     lines = [summary_rows(list(outcome.results))] if outcome.results else []
+    lines += [f"{r.test.stem}: track {r.seconds['track']:.1f} s, model {r.seconds['model']:.1f} s, report "
+              f"{r.seconds['report']:.1f} s" for r in outcome.results if r.seconds]
     lines += [f"report: {f}" for f in outcome.folders]
     lines += [f"skipped (report exists): {p}" for p in outcome.skipped]
     lines += [f"FAILED {f.video}: {f.reason}" for f in outcome.failures]

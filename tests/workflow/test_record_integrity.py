@@ -202,7 +202,9 @@ def test_corrupt_video_messages_are_our_own_lines(tmp_path):
 def test_sigterm_is_handled_like_ctrl_c(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "pipeline.cli", "run", str(SAMPLE), "--out", str(tmp_path)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(4.0)  # past start-up, into tracking
+    deadline = time.time() + 60
+    while not list(tmp_path.glob(".attitude1.tmp-*")) and time.time() < deadline:
+        time.sleep(0.02)  # until the run has started writing its report folder
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 143, err[-500:]
