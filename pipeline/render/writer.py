@@ -12,7 +12,7 @@ Writers (``WRITERS``):
 
 - ``mp4v``: OpenCV's FFmpeg writer, MPEG-4 part 2 in .mp4 (the original writer);
 - ``h264``, ``mpeg4``: PyAV (libx264, FFmpeg's mpeg4) in .mp4, keyframe interval, quality
-  (``crf`` for H.264, ``qscale`` for mpeg4), no B-frames;
+  (``crf`` for H.264, default 23; ``qscale`` for mpeg4, default MPEG4_QSCALE), no B-frames;
 - ``ffv1``: PyAV, lossless FFV1 in .mkv;
 - ``png``, ``tiff``: numbered image sequences ``frame_<capture>.png|tif`` in a folder: the
   number is the capture index, so lost captures are gaps in the numbering;
@@ -47,6 +47,8 @@ WRITERS = ("mp4v", "h264", "mpeg4", "ffv1", "png", "tiff", "cine", "mraw")
 VIDEO_WRITERS = ("mp4v", "h264", "mpeg4", "ffv1")
 _SUFFIX = {"mp4v": ".mp4", "h264": ".mp4", "mpeg4": ".mp4", "ffv1": ".mkv", "png": "", "tiff": "",
            "cine": ".cine", "mraw": ".cih"}
+#: mpeg4 quantiser scale when no quality is given (1 best .. 31).
+MPEG4_QSCALE = 4
 #: Cine trigger time written (s since 1970; any fixed instant: times are read relative to it).
 CINE_TRIGGER_S = 1_767_225_600
 
@@ -211,9 +213,9 @@ class Writer:
         stream.width, stream.height = self.size
         stream.pix_fmt = "gray" if self.opt.writer == "ffv1" else "yuv420p"
         stream.codec_context.gop_size = self.gop
-        if self.opt.writer == "mpeg4" and self.opt.quality is not None:
-            stream.codec_context.qscale = int(round(self.opt.quality))
-            stream.codec_context.flags |= "QSCALE"
+        if self.opt.writer == "mpeg4":  # a constant quantiser (FFmpeg's default bit rate starves 1 kHz footage)
+            q = int(round(self.opt.quality if self.opt.quality is not None else MPEG4_QSCALE))
+            stream.codec_context.qmin = stream.codec_context.qmax = max(1, min(q, 31))
 
         def write(frame):
             vf = av.VideoFrame.from_ndarray(frame, format="gray")

@@ -54,9 +54,11 @@ STEP_WINDOW = 40
 STEP_DEGREE = 4
 #: Posterior odds beyond which the motion decides an event (else it is undecided).
 DECISIVE_ODDS = 99.0
-#: Prior probability that a given frame of the push follows lost captures (recorders lose a
-#: few frames in a thousand at most): a step must be well confirmed to be taken.
-PRIOR_LOST = 0.003
+#: Prior probability that a given frame of the push follows lost captures. Recorders lose a
+#: few frames in a thousand at most, but the step statistic has heavier tails than a normal
+#: one (a lossy codec's artefacts are not white), so the prior is set lower: a step must be
+#: well confirmed to be taken (bench: no invented lost captures on 23 clips).
+PRIOR_LOST = 1e-4
 #: Prior probability that a repeat was inserted rather than put in place of a capture.
 PRIOR_INSERTED = 0.5
 #: How far (frames) a confirmed lost capture may be moved to where the frames fit it best.
@@ -263,11 +265,13 @@ def _robust_scale(x: np.ndarray) -> float:
     return float(1.4826 * np.median(np.abs(x - np.median(x)))) if len(x) else math.nan
 
 
-def _step_test(x: np.ndarray, s: np.ndarray, use: np.ndarray, e: int, lo: int, hi: int) -> tuple[float, float]:
+def _step_test(x: np.ndarray, s: np.ndarray, use: np.ndarray, e: int, lo: int, hi: int,
+               segment: np.ndarray | None = None) -> tuple[float, float]:
     """Persistent step of the samples after frame ``e`` in a polynomial (STEP_DEGREE) of the
     frame times ``x`` through frames lo..hi-1 (``use`` marks the usable ones; frame e itself
-    is left out), in frames of motion at e: (step, standard uncertainty). NaN where the
-    window cannot tell."""
+    is left out), with an offset per keyframe ``segment`` (F,) if given, in frames of motion
+    at e: (step, standard uncertainty). NaN where the window cannot tell (a step at a
+    keyframe is one with its offset)."""
     from pipeline.track.events import correlation_factor
 
     j = np.arange(lo, hi)
@@ -275,7 +279,14 @@ def _step_test(x: np.ndarray, s: np.ndarray, use: np.ndarray, e: int, lo: int, h
     if (j < e).sum() < 6 or (j > e).sum() < 4:
         return math.nan, math.nan
     tau = (x[j] - x[e]) / STEP_WINDOW
-    A = np.column_stack([tau**p for p in range(STEP_DEGREE + 1)] + [(j > e).astype(float)])
+    cols = [tau**p for p in range(STEP_DEGREE + 1)]
+    if segment is not None:
+        segs = np.unique(segment[j])
+        cols += [(segment[j] == g).astype(float) for g in segs[1:]]
+        if segment[e] != segment[min(e + 1, len(segment) - 1)] or (segment[j] == segment[e]).sum() < 2 \
+                or segment[e] != segment[max(e - 1, 0)]:
+            return math.nan, math.nan  # at a keyframe: the step is its offset
+    A = np.column_stack(cols + [(j > e).astype(float)])
     coef, *_ = np.linalg.lstsq(A, s[j], rcond=None)
     res = s[j] - A @ coef
     dof = len(j) - A.shape[1]
@@ -289,20 +300,23 @@ def _step_test(x: np.ndarray, s: np.ndarray, use: np.ndarray, e: int, lo: int, h
     return float(coef[-1] / v), float(math.sqrt(max(cov[-1, -1], 0.0)) / abs(v))
 
 
-def _sse(x: np.ndarray, s: np.ndarray, use: np.ndarray, lo: int, hi: int) -> float:
+def _sse(x: np.ndarray, s: np.ndarray, use: np.ndarray, lo: int, hi: int, segment=None) -> float:
     """Residual sum of squares of a polynomial (STEP_DEGREE) in the frame times ``x`` through
-    the usable frames lo..hi-1."""
+    the usable frames lo..hi-1 (with an offset per keyframe ``segment``)."""
     j = np.arange(lo, hi)
     j = j[use[lo:hi]]
     tau = (x[j] - x[(lo + hi) // 2]) / STEP_WINDOW
-    A = np.column_stack([tau**p for p in range(STEP_DEGREE + 1)])
+    cols = [tau**p for p in range(STEP_DEGREE + 1)]
+    if segment is not None:
+        cols += [(segment[j] == g).astype(float) for g in np.unique(segment[j])[1:]]
+    A = np.column_stack(cols)
     coef, *_ = np.linalg.lstsq(A, s[j], rcond=None)
     res = s[j] - A @ coef
     return float(res @ res)
 
 
 def _locate(shift: np.ndarray, s: np.ndarray, use: np.ndarray, stale: np.ndarray, e: int, h: int,
-            onset: int) -> int:
+            onset: int, segment=None) -> int:
     """Where near ``e`` (within LOCATE_FRAMES; not on a ``stale`` frame) a step of ``h``
     captures fits the frames best."""
     F = len(s)
@@ -317,7 +331,7 @@ def _locate(shift: np.ndarray, s: np.ndarray, use: np.ndarray, stale: np.ndarray
         trial = shift.copy()
         trial[e] -= h
         trial[c] += h
-        sse = _sse(np.arange(F) + np.cumsum(trial), s, near, lo, hi)
+        sse = _sse(np.arange(F) + np.cumsum(trial), s, near, lo, hi, segment)
         if sse < best:
             best, where = sse, c
     return where
@@ -349,6 +363,7 @@ def infer(s: np.ndarray, change: np.ndarray | None, fps: float) -> FrameTiming:
     F = len(s)
     s = np.asarray(s, float)
     repeat, held = _still_frames(s, change)
+    segment = _keyframes(change)
     d = np.full(F, np.nan)
     d[1:] = np.diff(s)
     d[repeat | held] = np.nan
@@ -380,7 +395,7 @@ def infer(s: np.ndarray, change: np.ndarray | None, fps: float) -> FrameTiming:
                 shift[e] -= decisions[e][0]
             x = np.arange(F) + np.cumsum(shift)
             lo = max(0, e - STEP_WINDOW) if e < onset else max(onset, e - STEP_WINDOW)
-            step, unc = _step_test(x, s, use, e, lo, min(F, e + STEP_WINDOW + 1))
+            step, unc = _step_test(x, s, use, e, lo, min(F, e + STEP_WINDOW + 1), segment)
             if kind == "gap":
                 options = tuple(range(MAX_GAP + 1))
                 prior = tuple([1.0 - sum(PRIOR_LOST**g for g in options[1:])] + [PRIOR_LOST**g for g in options[1:]])
@@ -391,7 +406,7 @@ def infer(s: np.ndarray, change: np.ndarray | None, fps: float) -> FrameTiming:
             decisions[e] = (applied, step, unc, u, p_wrong)
     for e, kind in found:  # a confirmed gap goes where the frames around it fit it best
         if kind == "gap" and decisions[e][0] > 0:
-            c = _locate(shift, s, use, repeat | held | spike, e, decisions[e][0], onset)
+            c = _locate(shift, s, use, repeat | held | spike, e, decisions[e][0], onset, segment)
             if c != e:
                 shift[e] -= decisions[e][0]
                 shift[c] += decisions[e][0]
@@ -426,10 +441,12 @@ def infer(s: np.ndarray, change: np.ndarray | None, fps: float) -> FrameTiming:
 
 
 def _still_frames(s: np.ndarray, change: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
-    """(repeats, held) (F,) bool. A still picture (it changed by less than a quarter of the
-    median change) in which the base visibly did not move is stale. It is a *repeat* (a
-    recorder event, examined) where the pictures around it do change (median of 7 on either
-    side above a quarter of the median), and *held* where they hardly do either (a codec
+    """(repeats, held) (F,) bool. A *stale* picture changed far less than the pictures around
+    it (under 0.4 of their median change, or under a quarter of the clip's median) while the
+    base did not move (its step under 0.3 of its neighbours' and under half the steps'
+    scatter). It is a *repeat* (a recorder event, examined) where the motion shows it (the
+    neighbours' step above 3 scatters) or the picture is the same to the grey level (change
+    under 0.05 of the neighbours' while they do change); else it is *held* (a lossy codec
     holding a slowly changing picture: left out, no event)."""
     F = len(s)
     none = np.zeros(F, bool)
@@ -439,16 +456,28 @@ def _still_frames(s: np.ndarray, change: np.ndarray | None) -> tuple[np.ndarray,
     level = float(np.nanmedian(change))
     if not level > 0:
         return none, none
-    still = np.isfinite(change) & (change < 0.25 * level)
+    around = _neighbour_median(change, 7)
     d = np.full(F, np.nan)
     d[1:] = np.diff(s)
     ref = _neighbour_median(d, 7)
-    around = _neighbour_median(np.where(still, np.nan, change), 7)
+    scatter = _robust_scale(d - ref)
     with np.errstate(invalid="ignore"):
-        stale = still & (np.abs(d) <= 0.3 * np.abs(ref))
-        lively = (np.isfinite(around) & (change < 0.05 * np.minimum(around, level))
-                  & (_neighbour_median(change, 3) > 0.5 * level))
-    return stale & lively, stale & ~lively
+        still = np.isfinite(change) & ((change < 0.4 * around) | (change < 0.25 * level))
+        stale = still & (np.abs(d) <= np.maximum(0.3 * np.abs(ref), 0.5 * scatter))
+        shown = (np.abs(ref) > 3 * scatter) | ((change < 0.05 * around) & (around > 0.5 * level))
+    return stale & shown, stale & ~shown
+
+
+def _keyframes(change: np.ndarray | None) -> np.ndarray:
+    """Segment number (F,) of each frame between the keyframes of a lossy video: a keyframe
+    changes the picture by more than 2.5 times the frames around it (a codec's picture, and
+    with it the tracked position, may shift at each keyframe until the next)."""
+    if change is None:
+        return None
+    change = np.asarray(change, float)
+    with np.errstate(invalid="ignore"):
+        key = np.isfinite(change) & (change > 2.5 * _neighbour_median(change, 7)) & (change > np.nanmedian(change))
+    return np.cumsum(key) if key.sum() >= 3 else None
 
 
 def _as_they_come(F: int, fps: float, repeated: np.ndarray, why: str, held=None) -> FrameTiming:
