@@ -43,6 +43,10 @@ from pipeline.model import dynamics
 from pipeline.model import simulate as sim
 from pipeline.model.data import load_manipulator
 
+#: rms joint residual at the best B above this many times the tracker's joint uncertainty:
+#: the model does not fit the tests (see calibrate_core)
+ADEQUACY = 5.0
+
 DAMPING_KEY = re.compile(r"^(\s*damping_Nms_rad\s*=\s*)([^#\n]*?)(\s*(#.*)?)$", re.M)
 
 
@@ -59,6 +63,7 @@ class CalTest:
     t_r: float
     t: np.ndarray
     changes: dict
+    u_change: float = math.nan  # the tracker's standard uncertainty of a joint change (rad)
 
 
 @dataclass(frozen=True)
@@ -101,8 +106,10 @@ def cal_test(name: str, attitude: str, q0, measured: dict, signals: pd.DataFrame
     after = signals["t_s"] >= t_r
     changes = {j: signals.loc[after, f"joint{j}_change_rad"].to_numpy(float)
                for j in joints if f"joint{j}_change_rad" in signals}
+    u = [v for v in (measured.get("joint_change_at_separation_deg_unc") or {}).values() if v is not None]
     return CalTest(name, attitude, tuple(q0), float(measured["ejection_velocity_mm_s"]) * 1e-3, t_r,
-                   signals.loc[after, "t_s"].to_numpy(float), changes)
+                   signals.loc[after, "t_s"].to_numpy(float), changes,
+                   math.radians(float(np.mean(u))) if u else math.nan)
 
 
 class Objectives:
@@ -213,8 +220,18 @@ def calibrate_core(arm, tests: list[CalTest], *, B0=4.8, dB=0.2, steps=20, windo
         notes.append(f"the joint-series minimum lies at the grid edge ({gq:g}); widen the grid (--B0, --dB, --steps)")
     if edge_v:
         notes.append(f"the paper objective's minimum lies at the grid edge ({gv:g}); widen the grid")
+    # model adequacy: at the best B the joint residuals must be of the size of the tracker's
+    # uncertainty; far above it, no B makes the model reproduce the tests and B is not measured
+    n = sum(len(t.t) * len(t.changes) for t in tests)
+    rms = math.sqrt(obj.joints(bq) / n) if n else math.nan
+    u = float(np.nanmean([t.u_change for t in tests])) if any(math.isfinite(t.u_change) for t in tests) else math.nan
+    if math.isfinite(u) and rms > ADEQUACY * u:
+        notes.append(f"the model does not reproduce the joint series at any B: rms residual {math.degrees(rms):.3f} deg "
+                     f"at B = {bq:.3f} is {rms / u:.0f} x the tracker's joint uncertainty; B is not identified by "
+                     "these tests (check the attitude, friction and the tracking)")
     curves = pd.DataFrame({"B_Nms_rad": Bs, "J_velocity_mm2_s2": Jv * 1e6, "J_joints_deg2": Jq * (180 / math.pi) ** 2})
-    return dict(B=bq, B_paper_objective=bv, B_grid_joints=gq, B_grid_paper=gv), curves, notes
+    return (dict(B=bq, B_paper_objective=bv, B_grid_joints=gq, B_grid_paper=gv, rms_joints_rad=rms), curves,
+            notes)
 
 
 # --------------------------------------------------------------------------------------------

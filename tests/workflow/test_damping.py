@@ -60,6 +60,22 @@ def test_core_recovers_true_damping_from_joint_series(model_48, tmp_path):
     assert jq[0] / jq.min() > 3
 
 
+def test_joint_series_no_damping_can_explain_is_rejected(model_48, tmp_path):
+    """The case the fit must reject: joint motion 1.6 times what the arm does at any damping
+    (e.g. a wrong attitude or friction). The fit still returns its best B, but says the model
+    does not reproduce the tests, instead of reporting a calibrated B."""
+    from dataclasses import replace
+
+    arm = load_manipulator(model_48)
+    good = _tests(arm, ["attitude4"], tmp=tmp_path)
+    bad = [replace(t, changes={j: 1.6 * v for j, v in t.changes.items()}) for t in good]
+    _, _, notes_good = cal.calibrate_core(arm, good, B0=4.8, dB=0.4, steps=6, progress=False)
+    est, _, notes_bad = cal.calibrate_core(arm, bad, B0=4.8, dB=0.4, steps=6, progress=False)
+    assert not any("does not reproduce" in n for n in notes_good)
+    assert any("does not reproduce the joint series at any B" in n for n in notes_bad), notes_bad
+    assert est["rms_joints_rad"] > cal.ADEQUACY * bad[0].u_change
+
+
 def test_grid_edge_is_reported(model_48, tmp_path):
     arm = load_manipulator(model_48)
     tests = _tests(arm, ["attitude4"], tmp=tmp_path)
