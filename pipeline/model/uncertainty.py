@@ -15,7 +15,10 @@ The pieces, each a small function over frozen data:
   it stops when the means and standard uncertainties of the chosen quantities are stable to
   ``n_dig`` significant digits (JCGM 101 clause 7.9, :func:`jcgm_stable`). Batch ``r`` is drawn
   from the seed sequence (seed, r), the model is deterministic and results are gathered in
-  order, so the result does not depend on the number of workers.
+  order, so the result does not depend on the number of workers. Given the sensitivity
+  coefficients, the first-order model serves as a control variate for the means and standard
+  uncertainties (its variance sum (c_i u_i)^2 is known exactly), so they settle to 2 digits in
+  far fewer samples when the model is near-linear; the spread is still measured per batch.
 - :func:`numerical_uncertainty`: u_num of the theory from halving its step dt, of the
   simulation from tightening the integrator tolerances 100-fold.
 - :func:`sensitivity_coefficients` (central differences over +-1 u, first-order
@@ -538,6 +541,31 @@ def _nanmean(x: np.ndarray, axis=0) -> np.ndarray:
     return np.where(n >= 1, np.nansum(x, axis=axis) / np.maximum(n, 1), np.nan)
 
 
+def _cv_stats(y: np.ndarray, lin: np.ndarray | None, var_lin: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and standard deviation along axis 0 of ``y``; with a control variate ``lin``
+    (the first-order model's deviation from the nominal output, zero mean, exactly known
+    variance ``var_lin``): mean(y - lin) and sqrt(var_lin + var(y - lin) + 2 cov(lin, y - lin)),
+    unbiased for any coefficients and as precise as the nonlinear remainder y - lin is small.
+    Columns whose control variate is not finite fall back to the plain estimates."""
+    mean, std = _nanmean(y), _nanstd(y)
+    if lin is None:
+        return mean, std
+    r = y - lin
+    ok = np.isfinite(r)
+    n = ok.sum(axis=0)
+    r0 = np.where(ok, r, 0.0)
+    l0 = np.where(ok, lin, 0.0)
+    r_mean = r0.sum(axis=0) / np.maximum(n, 1)
+    l_mean = l0.sum(axis=0) / np.maximum(n, 1)
+    dr = np.where(ok, r0 - r_mean, 0.0)
+    dl = np.where(ok, l0 - l_mean, 0.0)
+    var_r = (dr * dr).sum(axis=0) / np.maximum(n - 1, 1)
+    cov = (dl * dr).sum(axis=0) / np.maximum(n - 1, 1)
+    var = np.maximum(var_lin + var_r + 2 * cov, 0.0)
+    use = np.isfinite(var_lin) & (n >= 2) & (n == np.isfinite(y).sum(axis=0))
+    return np.where(use, r_mean, mean), np.where(use, np.sqrt(var), std)
+
+
 #: Quantities whose stability stops the adaptive Monte Carlo by default (Table IV's and t_r).
 DEFAULT_STOP_ON = ("ejection_time", "ejection_velocity", "joint*_change_at_separation")
 
@@ -547,20 +575,24 @@ class MCSettings:
     """Monte Carlo settings: ``seed``; ``method`` (``lhs`` or ``sobol``); ``batch_size`` h;
     ``samples``: a fixed sample count (no adaptive stopping; in batches of at most h and at
     least two batches, so the spread of u is still reported), else batches run until the
-    ``stop_on`` quantities (names, ``*`` wildcards) are stable to ``n_dig`` significant
-    digits or ``max_samples`` is reached; ``chunk_size`` samples per Dask task."""
+    ``stop_on`` quantities (names, ``*`` wildcards) have means and standard uncertainties
+    stable to ``n_dig`` significant digits (checked from ``min_batches`` batches on: the
+    spread of a few small batches is itself uncertain) or ``max_samples`` is reached;
+    ``chunk_size`` samples per Dask task. The rule is applied to the means and standard
+    uncertainties (what V&V 20 uses), not to the coverage interval's end points."""
 
     seed: int = 0
     method: str = "lhs"
     batch_size: int = 100
     samples: int | None = None
     max_samples: int = 5000
+    min_batches: int = 5
     n_dig: int = 2
     stop_on: tuple[str, ...] = DEFAULT_STOP_ON
     chunk_size: int = 10
 
     def __post_init__(self):
-        for name in ("batch_size", "max_samples", "chunk_size"):
+        for name in ("batch_size", "max_samples", "chunk_size", "min_batches"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise PipelineError(f"uncertainty: {name} must be a whole number >= 1, got {v!r}")
@@ -592,18 +624,25 @@ class MonteCarloResult:
     stable: np.ndarray
     converged: bool
     failures: tuple[str, ...] = ()
+    linear: "Sensitivity | None" = None
 
     @property
     def n(self) -> int:
         return len(self.outputs)
 
-    def mean(self) -> np.ndarray:
-        """(n_models, n_q) means, SI."""
-        return _nanmean(self.outputs)
+    def _lin(self, rows: slice = slice(None)):
+        if self.linear is None:
+            return None, None
+        return _linear_part(self.inputs, self.linear, self.values[rows]), self.linear.u_first_order**2
 
-    def u(self) -> np.ndarray:
-        """(n_models, n_q) standard uncertainties u_input, SI."""
-        return _nanstd(self.outputs)
+    def mean(self, plain: bool = False) -> np.ndarray:
+        """(n_models, n_q) means, SI (with the first-order control variate where there is one,
+        unless ``plain``)."""
+        return _cv_stats(self.outputs, *((None, None) if plain else self._lin()))[0]
+
+    def u(self, plain: bool = False) -> np.ndarray:
+        """(n_models, n_q) standard uncertainties u_input, SI (control variate as in :meth:`mean`)."""
+        return _cv_stats(self.outputs, *((None, None) if plain else self._lin()))[1]
 
     def interval(self, p: float = 0.95) -> tuple[np.ndarray, np.ndarray]:
         """Probabilistically symmetric coverage interval (low, high), each (n_models, n_q)."""
@@ -621,13 +660,25 @@ class MonteCarloResult:
         """(u_bar, 2 s_y, 2 s_u), each (n_models, n_q), of :func:`jcgm_spread` over the
         batches: how far the reported mean and standard uncertainty are settled."""
         bounds = np.cumsum((0,) + self.batches)
-        means = np.array([_nanmean(self.outputs[a:b]) for a, b in zip(bounds[:-1], bounds[1:])])
-        stds = np.array([_nanstd(self.outputs[a:b]) for a, b in zip(bounds[:-1], bounds[1:])])
-        return jcgm_spread(means, stds)
+        stats = [_cv_stats(self.outputs[a:b], *self._lin(slice(a, b))) for a, b in zip(bounds[:-1], bounds[1:])]
+        return jcgm_spread(np.array([m for m, _ in stats]), np.array([s for _, s in stats]))
 
     def u_difference(self, a: str = "theory", b: str = "simulation") -> np.ndarray:
         """(n_q) standard uncertainty of model ``a`` minus model ``b`` over the paired samples."""
-        return _nanstd(self.outputs[:, self.models.index(a)] - self.outputs[:, self.models.index(b)])
+        ia, ib = self.models.index(a), self.models.index(b)
+        y = self.outputs[:, ia] - self.outputs[:, ib]
+        if self.linear is None:
+            return _nanstd(y)
+        lin = _linear_part(self.inputs, self.linear, self.values)
+        dc = self.linear.contributions[ia] - self.linear.contributions[ib]
+        return _cv_stats(y, lin[:, ia] - lin[:, ib], np.sum(dc**2, axis=-1))[1]
+
+
+def _linear_part(inputs: Inputs, linear: "Sensitivity", values: np.ndarray) -> np.ndarray:
+    """(M, n_models, n_q) first-order prediction of the outputs' deviations from nominal."""
+    idx = list(linear.active)
+    dx = values[:, idx] - inputs.nominal[idx]
+    return np.einsum("md,nqd->mnq", dx, linear.coefficients)
 
 
 def _stop_mask(qs: Sequence[Quantity], patterns: Iterable[str]) -> np.ndarray:
@@ -638,9 +689,17 @@ def _stop_mask(qs: Sequence[Quantity], patterns: Iterable[str]) -> np.ndarray:
 
 
 def monte_carlo(inputs: Inputs, executor: Executor, settings: MCSettings = MCSettings(),
-                models: Sequence[str] = MODELS, numerics: Numerics = Numerics()) -> MonteCarloResult:
+                models: Sequence[str] = MODELS, numerics: Numerics = Numerics(),
+                linear: "Sensitivity | None" = None) -> MonteCarloResult:
     """JCGM 101 propagation of ``inputs`` through ``models`` on ``executor``; see
-    :class:`MCSettings`. Deterministic given the settings, whatever the number of workers."""
+    :class:`MCSettings`. Deterministic given the settings, whatever the number of workers.
+
+    ``linear``: sensitivity coefficients of the same inputs and models; the first-order model
+    then serves as a control variate for the means and standard uncertainties (and for the
+    stopping rule), which settle as fast as the nonlinear remainder allows. The samples and
+    coverage intervals are those of plain Monte Carlo either way."""
+    if linear is not None and (tuple(linear.models) != tuple(models) or linear.inputs.names != inputs.names):
+        raise PipelineError("uncertainty: the sensitivity coefficients are for other models or inputs")
     qs = quantities(inputs.arm)
     d = len(inputs.active)
     if d == 0:
@@ -650,17 +709,18 @@ def monte_carlo(inputs: Inputs, executor: Executor, settings: MCSettings = MCSet
         h = min(h, settings.samples // 2)          # at least two batches: the spread is reported
         sizes = [h] * (settings.samples // h) + ([settings.samples % h] if settings.samples % h else [])
     else:
-        sizes = [h] * max(2, -(-settings.max_samples // h))
+        sizes = [h] * max(2, settings.min_batches, -(-settings.max_samples // h))
     mask = _stop_mask(qs, settings.stop_on)
     resolution = np.array([q.resolution for q in qs])
     values, outputs, failures, done = [], [], [], []
     stable = np.zeros((len(models), len(qs)), bool)
     converged = False
-    # a fixed count runs as one submission; adaptive batches run two at a time at first (the
-    # rule needs h >= 2), then one by one
+    # a fixed count runs as one submission; adaptive batches run min_batches at once (the rule
+    # needs at least two), then one by one
+    first = max(2, settings.min_batches)
     r = 0
     while r < len(sizes):
-        step = len(sizes) if settings.samples is not None else (2 if r == 0 else 1)
+        step = len(sizes) if settings.samples is not None else (first if r == 0 else 1)
         for size in sizes[r:r + step]:
             unit = unit_samples(d, size, settings.seed, len(done), settings.method)
             values.append(_values(inputs, unit))
@@ -674,15 +734,18 @@ def monte_carlo(inputs: Inputs, executor: Executor, settings: MCSettings = MCSet
             outputs.append(out[start:start + size])
             start += size
         if len(outputs) >= 2:
-            means = np.array([_nanmean(o) for o in outputs])     # (h, n_models, n_q)
-            stds = np.array([_nanstd(o) for o in outputs])
+            var_lin = None if linear is None else linear.u_first_order**2
+            stats = [_cv_stats(o, None if linear is None else _linear_part(inputs, linear, v), var_lin)
+                     for o, v in zip(outputs, values)]
+            means = np.array([m for m, _ in stats])               # (h, n_models, n_q)
+            stds = np.array([sd for _, sd in stats])
             stable = jcgm_stable(means, stds, settings.n_dig, resolution[None, :])
             if settings.samples is None and stable[:, mask].all():
                 converged = True
                 break
     all_out = np.concatenate(outputs)
     return MonteCarloResult(inputs, qs, tuple(models), np.concatenate(values[:len(outputs)]), all_out, settings,
-                            tuple(done[:len(outputs)]), stable, converged, tuple(failures))
+                            tuple(done[:len(outputs)]), stable, converged, tuple(failures), linear)
 
 
 # --------------------------------------------------------------------------------------------
@@ -938,8 +1001,8 @@ def _study(inputs, ex, settings, numerics, sensitivity, t0):
 
     ex.start()
     study = numerical_uncertainty(inputs, numerics)
-    mc = monte_carlo(inputs, ex, settings, study.models, numerics)
     sens = sensitivity_coefficients(inputs, ex, study.models, numerics) if sensitivity else None
+    mc = monte_carlo(inputs, ex, settings, study.models, numerics, linear=sens)
     return UncertaintyStudy(study, mc, sens, ex.n_workers, time.perf_counter() - t0)
 
 
@@ -984,9 +1047,11 @@ def study_text(study: UncertaintyStudy, top: int = 3) -> str:
     stop = ("fixed sample count" if st.samples is not None else
             f"adaptive (JCGM 101 7.9, {st.n_dig} significant digits on {', '.join(st.stop_on)}): "
             + ("stable" if mc.converged else f"NOT stable after {mc.n} samples (max_samples)"))
+    estimator = ("means and u with the first-order model as control variate" if mc.linear is not None
+                 else "plain sample means and u")
     lines = [f"Monte Carlo: {mc.n} {st.method} samples in batches of {st.batch_size}, seed {st.seed}, "
              f"{len(mc.inputs.active)} uncertain parameters, {study.workers} Dask workers, "
-             f"{study.elapsed_s:.1f} s; {stop}",
+             f"{study.elapsed_s:.1f} s; {stop}; {estimator}",
              f"u_num: {study.numerical.description}"]
     if mc.failures:
         lines.append(f"{len(mc.failures)} samples refused by the model (left out), first: {mc.failures[0]}")
@@ -1019,4 +1084,5 @@ def study_json(study: UncertaintyStudy) -> dict:
             "adaptive": st.samples is None, "n_dig": st.n_dig, "stop_on": list(st.stop_on),
             "converged": mc.converged, "workers": study.workers, "elapsed_s": study.elapsed_s,
             "refused_samples": len(mc.failures), "u_num_method": study.numerical.description,
+            "control_variate": mc.linear is not None,
             "parameters": len(mc.inputs.active), "predictions": clean}

@@ -222,6 +222,33 @@ def test_monte_carlo_matches_first_order_on_the_closed_form(rigid, threads):
     assert top.parameter == "esd.compression"          # 2 % on l counts fully, 2 % on k by half
 
 
+def test_control_variate_is_unbiased_and_settles_faster():
+    """A synthetic near-linear output: the control-variate estimates agree with the plain ones
+    within their noise and their batch-to-batch spread is far smaller."""
+    rng = np.random.default_rng(0)
+    M, d = 400, 3
+    x = rng.normal(0, 1, (M, d))
+    c = np.array([2.0, 1.0, 0.5])
+    y = (x @ c + 0.05 * x[:, 0] ** 2)[:, None, None]
+    lin = (x @ c)[:, None, None]
+    var_lin = np.array([[np.sum(c**2)]])
+    m_cv, u_cv = unc._cv_stats(y, lin, var_lin)
+    m, u = unc._cv_stats(y, None, None)
+    assert u_cv[0, 0] == pytest.approx(u[0, 0], rel=0.1)
+    batches = [slice(i, i + 50) for i in range(0, M, 50)]
+    spread = np.std([unc._cv_stats(y[b], None, None)[1][0, 0] for b in batches])
+    spread_cv = np.std([unc._cv_stats(y[b], lin[b], var_lin)[1][0, 0] for b in batches])
+    assert spread_cv < spread / 5
+    exact = math.sqrt(np.sum(c**2) + 2 * 0.05**2)
+    err, err_cv = [], []
+    for seed in range(20):
+        xs = np.random.default_rng(seed + 1).normal(0, 1, (100, d))
+        ys, ls = (xs @ c + 0.05 * xs[:, 0] ** 2)[:, None, None], (xs @ c)[:, None, None]
+        err.append(unc._cv_stats(ys, None, None)[1][0, 0] - exact)
+        err_cv.append(unc._cv_stats(ys, ls, var_lin)[1][0, 0] - exact)
+    assert np.sqrt(np.mean(np.square(err_cv))) < np.sqrt(np.mean(np.square(err))) / 3
+
+
 def test_monte_carlo_is_reproducible(rigid, threads):
     s = unc.MCSettings(samples=8, batch_size=4, seed=11)
     a = unc.monte_carlo(rigid, threads, s, models=("theory",), numerics=SHORT)
@@ -303,6 +330,20 @@ def test_adaptive_stopping_converges_on_the_closed_form(rigid):
                                                        stop_on=("ejection_velocity", "ejection_time")),
                              models=("theory",), numerics=SHORT)
     assert mc.converged and mc.n < 3000 and mc.n % 50 == 0
+    assert mc.n >= 5 * 50                                   # min_batches
+
+
+@pytest.mark.slow
+def test_adaptive_stopping_with_the_control_variate_two_digits(rigid):
+    """With the first-order model as control variate the 2-digit rule holds at min_batches on
+    the near-linear closed form, and u agrees with first-order propagation to 2 digits."""
+    _, _, u_v, u_t = closed_form(rigid)
+    settings = unc.MCSettings(batch_size=50, max_samples=2000, n_dig=2, stop_on=("ejection_velocity", "ejection_time"))
+    with Executor(ExecutorConfig(workers=2)) as ex:
+        sens = unc.sensitivity_coefficients(rigid, ex, models=("theory",), numerics=SHORT)
+        mc = unc.monte_carlo(rigid, ex, settings, models=("theory",), numerics=SHORT, linear=sens)
+    assert mc.converged and mc.n == 250
+    assert mc.u()[0, 1] == pytest.approx(u_v, rel=0.005) and mc.u()[0, 0] == pytest.approx(u_t, rel=0.005)
 
 
 @pytest.mark.slow
