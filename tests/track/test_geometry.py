@@ -207,3 +207,20 @@ def test_overlay_and_contact_sheet_draw_the_result(tmp_path):
     assert sheet.shape[1] == 640 and sheet.shape[2] == 3
     path = ov.write_overlay((frames[f] for f in sorted(frames)), result, tmp_path / "o.mp4")
     assert path.stat().st_size > 0
+
+
+def test_layout_check_reads_height_errors_as_radial_offsets(tmp_path):
+    from pipeline.camera.layoutcheck import radial_offsets
+
+    write_layout(tmp_path / "layout.toml", HEIGHTS)
+    layout, camera = load_layout(tmp_path / "layout.toml"), tilted_camera()
+    ids, predicted, _ = scene_corners(layout, camera)
+    wrong = HEIGHTS.replace("link4 = 330.0", "link4 = 380.0")  # the forearm's faces 50 mm higher
+    write_layout(tmp_path / "real.toml", wrong)
+    _, detected, _ = scene_corners(load_layout(tmp_path / "real.toml"), camera)
+    out = radial_offsets(dict(zip(ids, predicted)), dict(zip(ids, detected)), layout, camera)
+    for mid, (rad, across, dh) in out.items():
+        if mid in (14, 15):  # the forearm
+            assert rad > 0.3 and abs(across) < 0.1 * rad and dh == pytest.approx(0.05, rel=0.1)
+        else:
+            assert abs(rad) < 1e-6 and (dh is None or abs(dh) < 1e-6)
