@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass, replace
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -209,7 +210,7 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
     gp = mk.fit_groups(pp, clip.layout, groups)
     timing, timing_findings = tm.decide(n, clip.fps, gp.poses[:, 0, 1], tracks.change,
                                         source_times=getattr(source, "timestamps", lambda: None)(),
-                                        frame_times=clip.frame_times, source=name)
+                                        frame_times=clip.frame_times, source=Path(name).name)
     findings += timing_findings
     capture, repeated = timing.capture, timing.left_out
     # analyse on the capture grid: lost captures and repeated frames are gaps
