@@ -249,11 +249,14 @@ def _cmd_model(args) -> int:
 
 
 def _cmd_model_uncertainty(args, arm, attitude) -> int:
-    from pipeline.executor import ExecutorConfig
+    from pipeline.executor import Executor, ExecutorConfig
     from pipeline.model import uncertainty as unc
 
-    study = unc.propagate(arm, attitude.q, settings=unc.MCSettings(seed=args.seed, samples=args.samples),
-                          executor=ExecutorConfig(scheduler=args.scheduler, workers=args.workers))
+    settings = unc.MCSettings(seed=args.seed, samples=args.samples)
+    config = ExecutorConfig(scheduler=args.scheduler, workers=args.workers)
+    inputs = unc.load_uncertainties(arm, attitude.q)          # bad input fails before a cluster starts
+    with Executor(config) as ex:
+        study = unc.propagate(inputs, ex, settings)
     print(json.dumps(unc.study_json(study), indent=2) if args.json else unc.study_text(study))
     return 0
 

@@ -24,35 +24,31 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Iterable, Mapping, Sequence
+from typing import Iterable, Mapping, Protocol, Sequence
 
 import pandas as pd
 
 __all__ = ["Quantity", "Comparison", "ModelComparison", "compare", "compare_models",
-           "validation_table", "verdict", "measurement_from_json", "COVERAGE_K"]
+           "validation_table", "verdict", "measurement_from_json", "comparisons", "validate", "COVERAGE_K"]
 
 #: Coverage factor of the model-error interval (about 95 %).
 COVERAGE_K = 2.0
 
 
-@dataclass(frozen=True)
-class Quantity:
-    """A compared quantity: ``name`` (e.g. ``joint2_change_at_separation``), ``unit`` (edge
-    unit label, e.g. ``deg``), ``scale`` (edge units per SI unit, e.g. 180/pi), ``json_key``
-    and ``joint`` (where the measured.json value lives: ``json_key`` or ``json_key[joint]``),
-    ``resolution`` (SI: a difference below it is numerically meaningless)."""
+class Quantity(Protocol):
+    """What a comparison needs to know of a quantity (e.g.
+    :class:`pipeline.model.uncertainty.Quantity`): ``name``, ``unit`` (edge unit label),
+    ``scale`` (edge units per SI unit), ``label`` (name with unit, for tables); for
+    :func:`measurement_from_json` also ``json_key`` and ``joint``."""
 
     name: str
     unit: str
     scale: float
     json_key: str
-    joint: int | None = None
-    resolution: float = 0.0
+    joint: int | None
 
     @property
-    def label(self) -> str:
-        """The name with its edge unit, e.g. ``ejection_velocity_mm_s``."""
-        return f"{self.name}_{self.unit.replace('/', '_')}"
+    def label(self) -> str: ...
 
 
 @dataclass(frozen=True)
@@ -223,3 +219,53 @@ def measurement_from_json(measured: Mapping, quantities: Iterable[Quantity]) -> 
                 and math.isfinite(value) and math.isfinite(unc) and unc >= 0:
             out[q.name] = (value / q.scale, unc / q.scale)
     return out
+
+
+def comparisons(study, measured: Mapping[str, tuple[float, float]], k: float = COVERAGE_K
+                ) -> tuple[list[Comparison], list[ModelComparison]]:
+    """The V&V 20 comparisons of each model with the test, for every quantity in ``measured``
+    (name -> (D, u_D), SI; see :func:`measurement_from_json`), and of theory with simulation.
+
+    ``study``: an uncertainty study (:class:`pipeline.model.uncertainty.UncertaintyStudy`):
+    ``study.numerical`` gives ``quantities``, ``models``, nominal ``S`` and ``u_num``
+    (n_models, n_q); ``study.monte_carlo`` gives ``u()`` (u_input, same shape) and
+    ``u_difference()`` (theory - simulation over the paired samples)."""
+    num, mc = study.numerical, study.monte_carlo
+    u_in = mc.u()
+    models = tuple(num.models)
+    both = "theory" in models and "simulation" in models
+    u_diff = mc.u_difference() if both else None
+    out, pairs = [], []
+    for kq, q in enumerate(num.quantities):
+        if q.name not in measured:
+            continue
+        D, u_D = measured[q.name]
+        for m, model in enumerate(models):
+            if math.isfinite(num.S[m, kq]):
+                out.append(compare(q, model, num.S[m, kq], D, _finite(num.u_num[m, kq]), _finite(u_in[m, kq]), u_D, k))
+        if both:
+            t, s = models.index("theory"), models.index("simulation")
+            if math.isfinite(num.S[t, kq]) and math.isfinite(num.S[s, kq]):
+                pairs.append(compare_models(q, num.S[t, kq], num.S[s, kq], _finite(num.u_num[t, kq]),
+                                            _finite(num.u_num[s, kq]), _finite(u_diff[kq]), k))
+    return out, pairs
+
+
+def validate(study, measured: Mapping, k: float = COVERAGE_K,
+             names: Iterable[str] | None = None) -> tuple[pd.DataFrame, str]:
+    """Table IV in V&V 20 form (:func:`validation_table`) and its :func:`verdict` for a
+    measured.json dict (edge units, with ``..._unc``): the quantities ``names`` (default: the
+    ejection velocity and the joints' changes at separation, Table IV's rows) that the test
+    measured. ``study`` as in :func:`comparisons`."""
+    qs = study.numerical.quantities
+    wanted = set(names) if names is not None else {q.name for q in qs if q.name == "ejection_velocity"
+                                                    or q.name.endswith("_change_at_separation")}
+    D = measurement_from_json(measured, [q for q in qs if q.name in wanted])
+    rows, pairs = comparisons(study, D, k)
+    return validation_table(rows), verdict(rows, pairs)
+
+
+def _finite(x: float) -> float:
+    """A missing uncertainty (NaN: nothing propagated) counts as 0."""
+    x = float(x)
+    return x if math.isfinite(x) else 0.0

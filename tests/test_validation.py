@@ -6,8 +6,8 @@ import math
 
 import pytest
 
-from pipeline.validation import (Quantity, compare, compare_models, measurement_from_json,
-                                 validation_table, verdict)
+from pipeline.model.uncertainty import Quantity
+from pipeline.validation import compare, compare_models, measurement_from_json, validation_table, verdict
 
 V = Quantity("ejection_velocity", "mm/s", 1e3, "ejection_velocity_mm_s")
 J2 = Quantity("joint2_change_at_separation", "deg", 180 / math.pi, "joint_change_at_separation_deg", 2)

@@ -11,7 +11,8 @@ The pieces, each a small function over frozen data:
 - :meth:`Inputs.apply` builds the perturbed :class:`~pipeline.model.data.Manipulator` for one
   sample (``dataclasses.replace``); :func:`evaluate` runs theory and simulation on it.
 - :func:`monte_carlo` draws seeded Latin hypercube (or scrambled Sobol) samples in batches and
-  evaluates them on an :class:`~pipeline.executor.Executor` (Dask); with no fixed sample count
+  evaluates them on an executor (:class:`pipeline.executor.Executor`, Dask; anything with an
+  ordered ``map``); with no fixed sample count
   it stops when the means and standard uncertainties of the chosen quantities are stable to
   ``n_dig`` significant digits (JCGM 101 clause 7.9, :func:`jcgm_stable`). Batch ``r`` is drawn
   from the seed sequence (seed, r), the model is deterministic and results are gathered in
@@ -24,8 +25,8 @@ The pieces, each a small function over frozen data:
 - :func:`sensitivity_coefficients` (central differences over +-1 u, first-order
   propagation) and :func:`sobol_indices` (SALib, grouped variance-based indices);
   :func:`sensitivity_figure` draws either.
-- :func:`comparisons` turns it all plus a measurement into the ASME V&V 20 comparisons of
-  :mod:`pipeline.validation`; :func:`propagate` runs the whole study for one attitude.
+- :func:`propagate` runs the whole study for one attitude; :func:`pipeline.validation.validate`
+  turns it and a measurement into Table IV in ASME V&V 20 form.
 
 Units: SI inside (m, kg, kg m^2, N/m, N m, N m s/rad, rad, s); every table converts to the
 edge units named by its ``unit`` column.
@@ -38,21 +39,18 @@ import math
 from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Iterable, Mapping, Sequence
+from typing import Callable, Iterable, Mapping, Protocol, Sequence
 
 import numpy as np
 import pandas as pd
 
 from pipeline.common import DEG, MM, PROJECT_ROOT, TomlTable, read_toml
 from pipeline.errors import InputError, PipelineError
-from pipeline.executor import Executor, ExecutorConfig
 from pipeline.model import dynamics
 from pipeline.model import simulate as sim
 from pipeline.model import theory
 from pipeline.model.data import Manipulator
 from pipeline.model.results import Characteristics
-from pipeline.validation import (COVERAGE_K, Comparison, ModelComparison, Quantity, compare,
-                                 compare_models)
 
 __all__ = [
     "DEFAULT_UNCERTAINTY", "DISTRIBUTIONS", "MODELS", "Parameter", "Inputs", "Numerics", "MCSettings",
@@ -60,7 +58,7 @@ __all__ = [
     "load_uncertainties", "joints_unc_from_measured", "quantities", "flatten", "standard_ppf",
     "unit_samples", "evaluate", "jcgm_tolerance", "jcgm_spread", "jcgm_stable", "monte_carlo",
     "numerical_uncertainty", "sensitivity_coefficients", "sobol_indices", "sensitivity_figure",
-    "comparisons", "validate", "propagate", "input_table", "prediction_table", "study_text", "study_json",
+    "propagate", "Quantity", "MapExecutor", "input_table", "prediction_table", "study_text", "study_json",
 ]
 
 #: The parameter uncertainties beside the model file.
@@ -309,6 +307,34 @@ def load_uncertainties(arm: Manipulator, q0: Sequence[float], path: str | Path =
 # the predicted quantities
 
 
+@dataclass(frozen=True)
+class Quantity:
+    """A predicted scalar: ``name`` (e.g. ``joint2_change_at_separation``), ``unit`` (edge
+    unit label, e.g. ``deg``), ``scale`` (edge units per SI unit, e.g. 180/pi), ``json_key``
+    and ``joint`` (where measured.json holds it: ``json_key`` or ``json_key[joint]``),
+    ``resolution`` (SI: a difference below it is numerically meaningless). It is what
+    :mod:`pipeline.validation` compares."""
+
+    name: str
+    unit: str
+    scale: float
+    json_key: str
+    joint: int | None = None
+    resolution: float = 0.0
+
+    @property
+    def label(self) -> str:
+        """The name with its edge unit, e.g. ``ejection_velocity_mm_s``."""
+        return f"{self.name}_{self.unit.replace('/', '_')}"
+
+
+class MapExecutor(Protocol):
+    """What the propagation needs of an executor (e.g. :class:`pipeline.executor.Executor`):
+    ``map(fn, items)`` returning ``[fn(item) for item in items]`` in order."""
+
+    def map(self, fn: Callable, items: Iterable, *, chunk_size: int = 1) -> list: ...
+
+
 def quantities(arm: Manipulator) -> tuple[Quantity, ...]:
     """Every ejection characteristic as a scalar :class:`Quantity` (per plane joint where it
     has one), in the order of :func:`flatten`."""
@@ -468,7 +494,7 @@ def _evaluate_task(task: _Task) -> tuple[np.ndarray, list[str]]:
     return out, failures
 
 
-def _run(inputs: Inputs, values: np.ndarray, executor: Executor, models, numerics, chunk_size: int):
+def _run(inputs: Inputs, values: np.ndarray, executor: MapExecutor, models, numerics, chunk_size: int):
     tasks = [_Task(inputs, values[i:i + chunk_size], tuple(models), numerics)
              for i in range(0, len(values), chunk_size)]
     results = executor.map(_evaluate_task, tasks)
@@ -688,7 +714,7 @@ def _stop_mask(qs: Sequence[Quantity], patterns: Iterable[str]) -> np.ndarray:
     return np.array([any(fnmatchcase(q.name, p) for p in pats) for q in qs], bool)
 
 
-def monte_carlo(inputs: Inputs, executor: Executor, settings: MCSettings = MCSettings(),
+def monte_carlo(inputs: Inputs, executor: MapExecutor, settings: MCSettings = MCSettings(),
                 models: Sequence[str] = MODELS, numerics: Numerics = Numerics(),
                 linear: "Sensitivity | None" = None) -> MonteCarloResult:
     """JCGM 101 propagation of ``inputs`` through ``models`` on ``executor``; see
@@ -823,7 +849,7 @@ class Sensitivity:
         return pd.DataFrame(rows)
 
 
-def sensitivity_coefficients(inputs: Inputs, executor: Executor, models: Sequence[str] = MODELS,
+def sensitivity_coefficients(inputs: Inputs, executor: MapExecutor, models: Sequence[str] = MODELS,
                              numerics: Numerics = Numerics(), *, step: float = 1.0,
                              chunk_size: int = 4) -> Sensitivity:
     """Central differences at nominal +- ``step`` u_i for every parameter with u > 0
@@ -859,7 +885,7 @@ class SobolResult:
     seed: int
 
 
-def sobol_indices(inputs: Inputs, executor: Executor, models: Sequence[str] = MODELS,
+def sobol_indices(inputs: Inputs, executor: MapExecutor, models: Sequence[str] = MODELS,
                   numerics: Numerics = Numerics(), *, n: int = 64, seed: int = 0, grouped: bool = True,
                   chunk_size: int = 10) -> SobolResult:
     """First-order and total Sobol indices of every quantity over the parameter groups
@@ -923,49 +949,6 @@ def sensitivity_figure(table: pd.DataFrame, value: str = "share", by: str = "gro
 # V&V 20 and the whole study
 
 
-def comparisons(study: NumericalStudy, mc: MonteCarloResult, measured: Mapping[str, tuple[float, float]],
-                k: float = COVERAGE_K) -> tuple[list[Comparison], list[ModelComparison]]:
-    """The V&V 20 comparisons of each model with the test for every quantity in ``measured``
-    (name -> (D, u_D), SI; see :func:`pipeline.validation.measurement_from_json`), and of
-    theory with simulation: S nominal, u_num from ``study``, u_input from ``mc``."""
-    u_in = mc.u()
-    out, pairs = [], []
-    for kq, q in enumerate(study.quantities):
-        if q.name not in measured:
-            continue
-        D, u_D = measured[q.name]
-        for m, model in enumerate(study.models):
-            S = study.S[m, kq]
-            if not math.isfinite(S):
-                continue
-            out.append(compare(q, model, S, D, _finite(study.u_num[m, kq]), _finite(u_in[m, kq]), u_D, k))
-        if {"theory", "simulation"} <= set(study.models):
-            t, s = study.models.index("theory"), study.models.index("simulation")
-            if math.isfinite(study.S[t, kq]) and math.isfinite(study.S[s, kq]):
-                pairs.append(compare_models(q, study.S[t, kq], study.S[s, kq], _finite(study.u_num[t, kq]),
-                                            _finite(study.u_num[s, kq]), _finite(mc.u_difference()[kq]), k))
-    return out, pairs
-
-
-def validate(study: "UncertaintyStudy", measured: Mapping, k: float = COVERAGE_K,
-             names: Iterable[str] | None = None) -> tuple[pd.DataFrame, str]:
-    """Table IV in V&V 20 form and its verdict for a measured.json dict (edge units, with
-    ``..._unc``): the quantities ``names`` (default: ejection velocity and the plane joints'
-    changes at separation, Table IV's rows) that the test measured."""
-    from pipeline.validation import measurement_from_json, validation_table, verdict
-
-    qs = study.numerical.quantities
-    wanted = set(names) if names is not None else {q.name for q in qs if q.name == "ejection_velocity"
-                                                    or q.name.endswith("_change_at_separation")}
-    D = measurement_from_json(measured, [q for q in qs if q.name in wanted])
-    rows, pairs = comparisons(study.numerical, study.monte_carlo, D, k)
-    return validation_table(rows), verdict(rows, pairs)
-
-
-def _finite(x: float) -> float:
-    return float(x) if math.isfinite(x) else 0.0
-
-
 @dataclass(frozen=True)
 class UncertaintyStudy:
     """Everything :func:`propagate` computed for one attitude."""
@@ -977,33 +960,19 @@ class UncertaintyStudy:
     elapsed_s: float = field(default=0.0)
 
 
-def propagate(arm: Manipulator, q0: Sequence[float], *, uncertainty_file: str | Path = DEFAULT_UNCERTAINTY,
-              joints_unc: Mapping[int, float] | None = None,
-              overrides: Mapping[str, tuple[float, float]] | None = None,
-              settings: MCSettings = MCSettings(), executor: ExecutorConfig | Executor | None = None,
+def propagate(inputs: Inputs, executor: MapExecutor, settings: MCSettings = MCSettings(),
               numerics: Numerics = Numerics(), sensitivity: bool = True) -> UncertaintyStudy:
-    """The study for one attitude: inputs from ``uncertainty_file`` (+ tracker ``joints_unc``,
-    calibration ``overrides``), u_num, the Monte Carlo and (``sensitivity``) the first-order
-    coefficients, on ``executor`` (a running one, or a config to start; default: a local
-    cluster on every core). Bad input fails before any cluster starts."""
+    """The study for one attitude on a running ``executor``: u_num (here), the first-order
+    sensitivity coefficients (``sensitivity``; also the Monte Carlo's control variate) and the
+    Monte Carlo. ``inputs`` from :func:`load_uncertainties` (load them before starting a
+    cluster, so that bad input fails first)."""
     import time
 
     t0 = time.perf_counter()
-    inputs = load_uncertainties(arm, q0, uncertainty_file, joints_unc=joints_unc, overrides=overrides)
-    if isinstance(executor, Executor):
-        return _study(inputs, executor, settings, numerics, sensitivity, t0)
-    with Executor(executor if executor is not None else ExecutorConfig()) as ex:
-        return _study(inputs, ex, settings, numerics, sensitivity, t0)
-
-
-def _study(inputs, ex, settings, numerics, sensitivity, t0):
-    import time
-
-    ex.start()
     study = numerical_uncertainty(inputs, numerics)
-    sens = sensitivity_coefficients(inputs, ex, study.models, numerics) if sensitivity else None
-    mc = monte_carlo(inputs, ex, settings, study.models, numerics, linear=sens)
-    return UncertaintyStudy(study, mc, sens, ex.n_workers, time.perf_counter() - t0)
+    sens = sensitivity_coefficients(inputs, executor, study.models, numerics) if sensitivity else None
+    mc = monte_carlo(inputs, executor, settings, study.models, numerics, linear=sens)
+    return UncertaintyStudy(study, mc, sens, int(getattr(executor, "n_workers", 1)), time.perf_counter() - t0)
 
 
 def input_table(inputs: Inputs) -> pd.DataFrame:

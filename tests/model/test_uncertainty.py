@@ -256,35 +256,22 @@ def test_monte_carlo_is_reproducible(rigid, threads):
     assert np.array_equal(a.values, b.values) and np.array_equal(a.outputs, b.outputs, equal_nan=True)
 
 
-def test_unreachable_scheduler_fails_before_any_work(rigid, tmp_path):
-    with pytest.raises(PipelineError) as err:
-        unc.propagate(rigid.arm, rigid.q0, uncertainty_file=tmp_path / "missing.toml",
-                      executor=ExecutorConfig(scheduler="tcp://127.0.0.1:9", connect_timeout=0.3))
-    assert "missing.toml" in str(err.value)                 # bad input first, no cluster needed
-    path = tmp_path / "closed.toml"
-    path.write_text(CLOSED_FORM)
-    with pytest.raises(PipelineError) as err:
-        unc.propagate(rigid.arm, rigid.q0, uncertainty_file=path,
-                      executor=ExecutorConfig(scheduler="tcp://127.0.0.1:9", connect_timeout=0.3))
-    assert "cannot reach" in str(err.value) and "\n" not in str(err.value)
-    assert [p.name for p in tmp_path.iterdir()] == ["closed.toml"]          # nothing written
-
-
 def test_vv20_glue(rigid, threads):
-    from pipeline.validation import validation_table, verdict
+    from pipeline.validation import comparisons, validate, validation_table, verdict
 
     study = unc.numerical_uncertainty(rigid, SHORT)
     assert study.u_num.shape == (2, len(study.quantities)) and np.all(study.u_num[np.isfinite(study.u_num)] >= 0)
     mc = unc.monte_carlo(rigid, threads, unc.MCSettings(samples=8, batch_size=4), numerics=SHORT)
     v = study.S[1, 1]
-    rows, pairs = unc.comparisons(study, mc, {"ejection_velocity": (v * 0.95, 0.002)})
+    whole = unc.UncertaintyStudy(study, mc, None, 1)
+    rows, pairs = comparisons(whole, {"ejection_velocity": (v * 0.95, 0.002)})
     df = validation_table(rows)
     assert list(df.model) == ["theory", "simulation"] and df.disagrees.all()
     assert "simulation disagrees" in verdict(rows, pairs)
     measured = {"ejection_velocity_mm_s": v * 1e3, "ejection_velocity_mm_s_unc": 2.0,
                 "joint_change_at_separation_deg": {"1": 0.0, "2": 0.0, "3": 0.0},
                 "joint_change_at_separation_deg_unc": {"1": 0.1, "2": 0.1, "3": 0.1}}
-    table, text = unc.validate(unc.UncertaintyStudy(study, mc, None, 1), measured)
+    table, text = validate(whole, measured)
     assert len(table) == 2 * 4 and not table.disagrees.any() and "agree within" in text
 
 
@@ -369,7 +356,7 @@ def test_verdict_on_a_wrong_damping(arm, attitudes):
     (as rendered footage is), the model at B = 4.8 with only B uncertain (u = 0.3; the other
     parameters are exactly those the footage was made with), tracker-like u_D. The simulation
     disagrees with the test on the ejection velocity; so does the theory (model-form error)."""
-    from pipeline.validation import validation_table, verdict
+    from pipeline.validation import comparisons, validation_table, verdict
 
     q0 = attitudes["attitude3"].q
     truth = unc.evaluate(arm.with_damping(6.0), q0, ("simulation",))[0]
@@ -382,7 +369,7 @@ def test_verdict_on_a_wrong_damping(arm, attitudes):
     study = unc.numerical_uncertainty(inputs)
     with Executor(ExecutorConfig(workers=2)) as ex:
         mc = unc.monte_carlo(inputs, ex, unc.MCSettings(samples=32, batch_size=16))
-    rows, pairs = unc.comparisons(study, mc, measured)
+    rows, pairs = comparisons(unc.UncertaintyStudy(study, mc, None, 2), measured)
     df = validation_table(rows).set_index(["quantity", "model"])
     assert df.loc[("ejection_velocity_mm_s", "simulation"), "disagrees"]
     assert df.loc[("ejection_velocity_mm_s", "theory"), "disagrees"]

@@ -7,7 +7,8 @@ run, the wall time, samples per second (total and per worker), the speed-up over
 and whether the outputs are bit-identical to the one-worker run; then the propagated
 standard uncertainties of the Table IV quantities. Nothing is written.
 
-Run as ``pipeline bench uncertainty`` or ``python -m pipeline.bench_uncertainty``.
+Run as ``pipeline bench uncertainty`` or ``python -m pipeline.bench.uncertainty [--samples N
+--workers 1,2,4 --attitude NAME --seed N]``.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from pipeline.executor import Executor, ExecutorConfig
 from pipeline.model import uncertainty as unc
 from pipeline.model.data import DEFAULT_ATTITUDES, DEFAULT_MODEL, load_attitudes, load_manipulator
 
-__all__ = ["BenchRun", "bench", "main", "runs_table"]
+__all__ = ["BenchRun", "bench", "measure", "main", "runs_table"]
 
 
 @dataclass(frozen=True)
@@ -59,8 +60,8 @@ def _timed(inputs, workers: int, settings: unc.MCSettings) -> tuple[BenchRun, un
     return BenchRun(workers, mc.n, t2 - t1, t1 - t0, mc.outputs), mc
 
 
-def bench(attitude: str = "attitude1", samples: int = 1000, workers: tuple[int, ...] = (1, 2, 4),
-          seed: int = 0, model: str = DEFAULT_MODEL) -> tuple[list[BenchRun], unc.MonteCarloResult]:
+def measure(attitude: str = "attitude1", samples: int = 1000, workers: tuple[int, ...] = (1, 2, 4),
+            seed: int = 0, model: str = DEFAULT_MODEL) -> tuple[list[BenchRun], unc.MonteCarloResult]:
     """Time the ``samples``-sample Monte Carlo of ``attitude`` on each worker count; returns
     the runs and the first run's result."""
     arm = load_manipulator(model)
@@ -90,25 +91,33 @@ def runs_table(runs: list[BenchRun]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def bench(attitude: str = "attitude1", samples: int = 1000, workers: tuple[int, ...] = (1, 2, 4),
+          seed: int = 0) -> dict:
+    """Run, print the tables, return the figures: per worker count wall_s, samples_per_s,
+    samples_per_s_per_worker, speedup, identical; and the propagated u (edge units)."""
+    runs, mc = measure(attitude, samples, workers, seed)
+    print(f"Monte Carlo of {attitude}: theory + simulation, {samples} Latin hypercube samples, "
+          f"{len(mc.inputs.active)} uncertain parameters, seed {seed}")
+    table = runs_table(runs)
+    print(table.to_string(index=False))
+    u = mc.u()
+    rows = [{"quantity": q.label, "u_input_theory": u[0, k] * q.scale, "u_input_simulation": u[1, k] * q.scale}
+            for k, q in enumerate(mc.quantities)]
+    print("\nPropagated standard uncertainties (plain Monte Carlo estimates):")
+    print(pd.DataFrame(rows).to_string(index=False, float_format=lambda x: f"{x:.4g}"))
+    if mc.failures:
+        print(f"\n{len(mc.failures)} samples refused by the model, first: {mc.failures[0]}")
+    return {"runs": table.to_dict(orient="records"), "u_input": rows, "refused": len(mc.failures)}
+
+
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="pipeline bench uncertainty", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="python -m pipeline.bench.uncertainty", description=__doc__.splitlines()[0])
     ap.add_argument("--attitude", default="attitude1")
     ap.add_argument("--samples", type=int, default=1000)
     ap.add_argument("--workers", default="1,2,4", help="comma-separated worker counts (default 1,2,4)")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
-    workers = tuple(int(w) for w in args.workers.split(","))
-    runs, mc = bench(args.attitude, args.samples, workers, args.seed)
-    print(f"Monte Carlo of {args.attitude}: theory + simulation, {args.samples} Latin hypercube samples, "
-          f"{len(mc.inputs.active)} uncertain parameters, seed {args.seed}")
-    print(runs_table(runs).to_string(index=False))
-    u = mc.u()
-    rows = [{"quantity": q.label, "u_input_theory": u[0, k] * q.scale, "u_input_simulation": u[1, k] * q.scale}
-            for k, q in enumerate(mc.quantities)]
-    print()
-    print(pd.DataFrame(rows).to_string(index=False, float_format=lambda x: f"{x:.4g}"))
-    if mc.failures:
-        print(f"\n{len(mc.failures)} samples refused by the model, first: {mc.failures[0]}")
+    bench(args.attitude, args.samples, tuple(int(w) for w in args.workers.split(",")), args.seed)
     return 0
 
 
