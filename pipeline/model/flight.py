@@ -125,15 +125,18 @@ def _support(t: TomlTable, arm: Manipulator) -> Support:
                    t.vector("position_mm", 3) * MM, inertia)
 
 
-def load_flight(path: str | Path = DEFAULT_FLIGHT, arm_path: str | Path | None = None) -> FlightArm:
+def load_flight(path: str | Path = DEFAULT_FLIGHT, arm_path: str | Path | None = None, *,
+                arm: Manipulator | None = None) -> FlightArm:
     """Read a flight file: the arm file it names (relative to the flight file; ``arm_path``
-    overrides it) and its supports. Returns the plane and space arms."""
+    overrides it, an already loaded ``arm`` is used as it is) and its supports. Returns the
+    plane and space arms."""
     path = Path(path)
     top = TomlTable(path, "", read_toml(path))
     top.check_keys({"arm"}, {"units", "support", "fit"})
-    if arm_path is None:
-        arm_path = path.parent / top.string("arm")
-    plane = load_manipulator(arm_path)
+    if arm is not None:
+        plane = arm
+    else:
+        plane = load_manipulator(arm_path if arm_path is not None else path.parent / top.string("arm"))
     if "support" not in top.data or not top.data["support"]:
         raise InputError(path, "support", "no air-float supports listed: the plane state needs "
                          "them (Table II includes them), the space state leaves them out")

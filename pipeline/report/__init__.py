@@ -10,12 +10,12 @@ from pipeline.report.figures import (fig_angular_velocity, fig_base_velocity, fi
 from pipeline.report.pages import Table, render_html, write_page, write_pdf, write_tables
 from pipeline.report.tables import (COVERAGE_K, MASS_SETS, REPORT_JOINTS, THEORY_UNCERTAINTY, attitude_table,
                                     campaign_table_iii, campaign_table_iv, mass_table,
-                                    measured_attitude_deg, metadata_table, paper_iv_rows, paper_table_iii,
+                                    measured_attitude_deg, metadata_table, orbit_table, paper_iv_rows, paper_table_iii,
                                     paper_table_iv, table_iii, table_iv, unc)
 
 __all__ = ["COVERAGE_K", "MASS_SETS", "REPORT_JOINTS", "THEORY_UNCERTAINTY", "Table", "attitude_table",
            "campaign_table_iii", "campaign_table_iv", "fig_angular_velocity",
            "fig_base_velocity", "fig_calibration", "fig_image", "fig_joints", "fig_tracking_quality",
-           "mass_table", "measured_attitude_deg", "metadata_table", "paper_iv_rows", "paper_table_iii",
+           "mass_table", "measured_attitude_deg", "metadata_table", "orbit_table", "paper_iv_rows", "paper_table_iii",
            "paper_table_iv", "render_html", "save_figure", "save_image", "table_iii", "table_iv", "unc", "write_page",
            "write_pdf", "write_tables"]

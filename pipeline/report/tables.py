@@ -228,3 +228,22 @@ def _num(v) -> float:
     return math.nan if v is None else float(v)
 
 
+
+
+def orbit_table(space: dict) -> pd.DataFrame:
+    """The report's "prediction for orbit": the space-state theory and simulation (the
+    ``pipeline model --state space --json`` contract) as rows quantity, unit, theory,
+    simulation; vectors one row per world axis."""
+    th, si = space["theory"], space["simulation"]
+    rows = [("ejection time t_r", "s", th["ejection_time_s"], si["ejection_time_s"]),
+            ("ejection velocity", "mm/s", th["ejection_velocity_mm_s"], si["ejection_velocity_mm_s"])]
+    for key, label, unit in (("base_velocity_mm_s", "base velocity at t_r", "mm/s"),
+                             ("spin_deg_s", "final spin", "deg/s"),
+                             ("com_velocity_mm_s", "centre-of-mass velocity", "mm/s")):
+        rows += [(f"{label} {axis}", unit, _num(th[key][i]), _num(si[key][i])) for i, axis in enumerate("xyz")]
+    rows.append(("final spin magnitude", "deg/s", th["spin_magnitude_deg_s"], si["spin_magnitude_deg_s"]))
+    rows.append(("stable instant", "s", _num(th["stable_time_s"]), _num(si["stable_time_s"])))
+    for j in th["joint_change_at_separation_deg"]:
+        rows.append((f"joint {j} change at t_r", "deg", th["joint_change_at_separation_deg"][j],
+                     si["joint_change_at_separation_deg"][j]))
+    return pd.DataFrame(rows, columns=["quantity", "unit", "theory", "simulation"])

@@ -144,6 +144,23 @@ def model_series(m: Modelled, times: np.ndarray) -> pd.DataFrame:
 
 
 
+def predict_orbit(test: Test, m: Modelled) -> tuple[dict | None, str]:
+    """The space-state prediction at the tested attitude with the arm and damping the report
+    used (the flight file's supports removed): (its JSON form or None, a note)."""
+    from pipeline.model import space
+    from pipeline.model.flight import DEFAULT_FLIGHT, load_flight
+
+    try:
+        flight = load_flight(DEFAULT_FLIGHT, arm=m.arm)
+        pred = space.predict_orbit(m.prediction.attitude, flight)
+    except PipelineError as exc:
+        return None, f"prediction for orbit unavailable: {exc}"
+    return pred.to_json(), (f"Supports of {Path(flight.source).name} removed ({pred.support_mass:.1f} kg); no "
+                            "physically plausible support set reproduces the paper's Space column "
+                            "(tools/fit_supports.py), so these are estimates. Theory: the paper's Section 2.3 "
+                            "with the configuration frozen after separation; simulation: pinocchio free flyer.")
+
+
 def tracking_quality(tracks: pd.DataFrame) -> pd.DataFrame:
     """t_s, body, markers_seen, residual_mm per frame and group, from the SI tracks table."""
     return pd.DataFrame({"t_s": tracks["t_s"], "body": tracks["body"], "markers_seen": tracks["markers"],
@@ -244,6 +261,13 @@ def write_test_report(test: Test, tr, m: Modelled, folder: Path, *, argv=None, p
     if tr.findings:
         tables["data_quality"] = rp.Table("data_quality", "Data quality: what the tracker noticed",
                                           pd.DataFrame(quality_lines(tr.findings)))
+    orbit, orbit_note = predict_orbit(test, m)
+    if orbit is not None:
+        tables["orbit"] = rp.Table("orbit", "Prediction for orbit: the flight arm (air-float supports removed) at the "
+                                   "tested attitude, with this report's joint damping B", rp.orbit_table(orbit), {},
+                                   orbit_note)
+    else:
+        note_list_orbit = orbit_note
     piv = rp.paper_iv_rows(label)
     if piv is not None:
         tables["paper_table_iv"] = rp.Table("paper_table_iv", f"The paper's Table IV for {label} (reference only)", piv)
@@ -269,6 +293,8 @@ def write_test_report(test: Test, tr, m: Modelled, folder: Path, *, argv=None, p
                     "Tracking quality: markers seen per body and fit residual"))
     bar.update()
     note_list = list(notes)
+    if orbit is None:
+        note_list.append(note_list_orbit)
     image, caption = annotated_frame(test, tr, meas.get("ejection_time_s"))
     if image is not None:
         figures.append((rp.save_image(image, folder, "fig_frame"), "Annotated frame " + caption))
