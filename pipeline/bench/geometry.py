@@ -15,13 +15,18 @@ model and through the one-plane homography, against the render stage's truth:
 Every clip has camera shake after the push (``SHAKE_PX``), which the camera model takes out
 as a small turn of the camera per frame.
 
-Per clip and mapping: the worst and rms position error on the table of every body marker's
-centre over all frames (mm; the tracked group pose against the true one, at the layout's
-marker positions), the ejection velocity error (%), the worst joint-change error at separation
-(deg), the ejection-time error (frames), and the mapping's own accuracy statement
-(:class:`pipeline.track.markers.MappingInfo`). Targets (issue): camera model 0.5 mm, 0.2 %,
-0.02 deg; ``harsh`` within a factor 1.5 of ``sparse`` in each error (compared with the
-targets too: errors far below them make the ratio a ratio of noise).
+Per clip and mapping: the position error on the table of every body marker's centre (the
+tracked group pose against the true one, at the layout's marker positions): "sys", the worst
+of its 21-frame running mean (the mapping's error where the arm is, frame noise averaged
+out), "max" the worst single frame, "rms" over all frames (mm); the ejection velocity error
+(%) and the uncertainty the tracker states for it; the worst joint-change error at separation
+(deg) and its stated uncertainty; the ejection-time error (frames); the mapping's own
+accuracy statement (:class:`pipeline.track.markers.MappingInfo`). Targets (issue): camera
+model 0.5 mm, 0.2 %, 0.02 deg. The cost of an effect is the ratio of the harder rig's figures
+to ``sparse``'s on the same clips (target at most 1.5) for the figures that measure spread
+(position rms and sys, the stated velocity and joint-change uncertainties): one clip's
+velocity or joint-change error is one draw of the tracker's noise, so a ratio of two such
+draws says little.
 
 The rig files (declared formats: layout, camera) are written to the cache folder; the render
 stage and the track stage share nothing else.
@@ -83,6 +88,9 @@ class Row:
     dq: float
     t_frames: float
     info: object = field(default=None, compare=False)
+    pos_sys: float = math.nan
+    v_unc: float = math.nan
+    dq_unc: float = math.nan
 
 
 def default_cases() -> list[Case]:
@@ -185,28 +193,36 @@ def _measure(case: Case, video: Path, mapping: str) -> Row:
     dq = max(abs(m["joint_change_at_separation_deg"][k] - truth["joint_change_at_separation_deg"][k])
              for k in truth["joint_change_at_separation_deg"]) * DEG
     t_frames = (m["ejection_time_s"] - truth["ejection_time_s"]) * sc.capture_fps
-    err = _position_errors(r.tracks, pd.read_csv(video.with_suffix(".truth.csv")), layout)
-    return Row(case, mapping, float(np.max(err)), float(np.sqrt(np.mean(err**2))), v_rel, dq, t_frames, r.mapping)
+    err, sys_ = _position_errors(r.tracks, pd.read_csv(video.with_suffix(".truth.csv")), layout)
+    v_unc = m["ejection_velocity_mm_s_unc"] / m["ejection_velocity_mm_s"]
+    dq_unc = max(m["joint_change_at_separation_deg_unc"].values()) * DEG
+    return Row(case, mapping, float(np.max(err)), float(np.sqrt(np.mean(err**2))), v_rel, dq, t_frames, r.mapping,
+               sys_, float(v_unc), float(dq_unc))
 
 
-def _position_errors(tracks, truth, layout) -> np.ndarray:
+def _position_errors(tracks, truth, layout, window: int = 21) -> tuple[np.ndarray, float]:
     """Distances (m) between tracked and true world (x, z) of every body marker's centre, all
-    frames where its group was measured (not gap-filled)."""
+    frames where its group was measured (not gap-filled), and the worst distance of the error
+    vectors' running mean over ``window`` frames (m)."""
     from pipeline.rig import planar_to_world
 
-    out = []
+    out, worst = [], 0.0
     for body, g in tracks.groupby("body"):
         g = g[~g["filled"].astype(bool)].dropna(subset=["x_m"])
         uw = np.array([m.position for m in layout.on_body(body)])
-        if not len(uw) or f"{body}_x_mm" not in truth:
+        if not len(uw) or f"{body}_x_mm" not in truth or not len(g):
             continue
         tr = truth.set_index("frame").loc[g["frame"]]
-        for (x, z, a), (X, Z, A) in zip(g[["x_m", "z_m", "heading_rad"]].to_numpy(),
-                                        np.column_stack([tr[f"{body}_x_mm"] * MM, tr[f"{body}_z_mm"] * MM,
-                                                         tr[f"{body}_angle_deg"] * DEG])):
-            d = planar_to_world(np.array([x, z, a]), uw) - planar_to_world(np.array([X, Z, A]), uw)
-            out.append(np.hypot(d[:, 0], d[:, 1]))
-    return np.concatenate(out) if out else np.array([math.nan])
+        d = np.stack([planar_to_world(np.array([x, z, a]), uw) - planar_to_world(np.array([X, Z, A]), uw)
+                      for (x, z, a), (X, Z, A) in zip(g[["x_m", "z_m", "heading_rad"]].to_numpy(),
+                                                      np.column_stack([tr[f"{body}_x_mm"] * MM, tr[f"{body}_z_mm"] * MM,
+                                                                       tr[f"{body}_angle_deg"] * DEG]))])
+        out.append(np.hypot(d[..., 0], d[..., 1]).ravel())
+        if len(d) >= window:
+            c = np.cumsum(np.concatenate([np.zeros((1,) + d.shape[1:]), d]), axis=0)
+            mean = (c[window:] - c[:-window]) / window
+            worst = max(worst, float(np.max(np.hypot(mean[..., 0], mean[..., 1]))))
+    return (np.concatenate(out) if out else np.array([math.nan])), worst
 
 
 def bench(cases: list[Case] | None = None, folder: str | Path | None = None) -> dict:
@@ -222,10 +238,11 @@ def bench(cases: list[Case] | None = None, folder: str | Path | None = None) -> 
         video = _render(case, files, root)
         for mapping in ("camera model", "homography"):
             rows.append(_measure(case, video, mapping))
-    print(table(["clip", "mapping", "pos max mm", "pos rms mm", "v err %", "dq err deg", "t err frames",
-                 "mapping says"],
-                [[r.case.name(), r.mapping, f"{r.pos_max / MM:.2f}", f"{r.pos_rms / MM:.2f}", f"{100 * r.v_rel:+.3f}",
-                  f"{r.dq / DEG:.4f}", f"{r.t_frames:+.2f}", f"+/-{r.info.position_unc / MM:.2f} mm"
+    print(table(["clip", "mapping", "pos sys mm", "max", "rms", "v err %", "(unc)", "dq err deg", "(unc)",
+                 "t err frames", "mapping says"],
+                [[r.case.name(), r.mapping, f"{r.pos_sys / MM:.2f}", f"{r.pos_max / MM:.2f}", f"{r.pos_rms / MM:.2f}",
+                  f"{100 * r.v_rel:+.3f}", f"{100 * r.v_unc:.3f}", f"{r.dq / DEG:.4f}", f"{r.dq_unc / DEG:.4f}",
+                  f"{r.t_frames:+.2f}", f"+/-{r.info.position_unc / MM:.2f} mm"
                   + ("" if not r.info.one_plane_error else f", one plane {100 * r.info.one_plane_error:.1f} %")]
                  for r in rows],
                 title="geometry: tilted camera with distortion, sparse references, marker heights, harsh light"))
@@ -240,8 +257,10 @@ def _worst(rows: list[Row], rig_: str, mapping: str) -> dict:
     sel = [r for r in rows if r.case.rig == rig_ and r.mapping == mapping]
     if not sel:
         return {}
-    return dict(position_mm=max(r.pos_max for r in sel) / MM, v_pct=max(abs(r.v_rel) for r in sel) * 100,
-                dq_deg=max(r.dq for r in sel) / DEG)
+    return dict(position_mm=max(r.pos_sys for r in sel) / MM, v_pct=max(abs(r.v_rel) for r in sel) * 100,
+                dq_deg=max(r.dq for r in sel) / DEG, position_max_mm=max(r.pos_max for r in sel) / MM,
+                position_rms_mm=max(r.pos_rms for r in sel) / MM, v_unc_pct=max(r.v_unc for r in sel) * 100,
+                dq_unc_deg=max(r.dq_unc for r in sel) / DEG)
 
 
 def _verdicts(rows: list[Row]) -> list[str]:
@@ -254,8 +273,9 @@ def _verdicts(rows: list[Row]) -> list[str]:
         ok = all(cam[k] <= TARGETS[k] for k in ("v_pct", "dq_deg")) and (
             rig_ == "heights" or cam["position_mm"] <= TARGETS["position_mm"])
         out.append(f"{rig_}: camera model worst position {cam['position_mm']:.2f} mm (target "
-                   f"{TARGETS['position_mm']}), velocity {cam['v_pct']:.3f} % ({TARGETS['v_pct']}), joint change "
-                   f"{cam['dq_deg']:.4f} deg ({TARGETS['dq_deg']}): {'ok' if ok else 'MISSED'}; one-plane homography "
+                   f"{TARGETS['position_mm']}; single frames {cam['position_max_mm']:.2f}), velocity "
+                   f"{cam['v_pct']:.3f} % ({TARGETS['v_pct']}), joint change {cam['dq_deg']:.4f} deg "
+                   f"({TARGETS['dq_deg']}): {'ok' if ok else 'MISSED'}; one-plane homography "
                    f"{hom['position_mm']:.2f} mm, {hom['v_pct']:.2f} %, {hom['dq_deg']:.4f} deg")
     for rig_ in ("harsh",) + SINGLE:
         same = [r for r in rows if r.case.rig == rig_]
@@ -264,10 +284,10 @@ def _verdicts(rows: list[Row]) -> list[str]:
         worse = _worst(rows, rig_, "camera model")
         if not (base and worse):
             continue
-        ratios = {k: worse[k] / base[k] if base[k] > 0 else math.inf for k in base}
-        within = all(ratios[k] <= TARGETS["realism_factor"] or worse[k] <= 0.5 * TARGETS[k] for k in ratios)
+        keys = ("position_mm", "position_rms_mm", "v_unc_pct", "dq_unc_deg")
+        ratios = {k: worse[k] / base[k] if base[k] > 0 else math.inf for k in keys}
+        within = all(v <= TARGETS["realism_factor"] for v in ratios.values())
         out.append(f"{rig_} / sparse (camera model, same clips): "
                    + ", ".join(f"{k} x{v:.2f}" for k, v in ratios.items())
-                   + f" (target x{TARGETS['realism_factor']}; " + ("ok" if within else "MISSED")
-                   + "; a ratio counts as met when the error is under half its target)")
+                   + f" (target x{TARGETS['realism_factor']}: " + ("ok" if within else "MISSED") + ")")
     return out

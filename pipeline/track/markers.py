@@ -399,7 +399,7 @@ def mapping_info(tracks: MarkerTracks, pp: PlanePoints, layout: Layout, camera: 
 def _one_plane_error(layout: Layout, camera: Camera, kind: str) -> float | None:
     """Worst relative scale error (dimensionless) of taking body markers to lie in the
     references' plane, seen from the camera centre's height."""
-    if kind == "camera model":
+    if kind == "camera model" or layout.one_plane():
         return 0.0
     if not camera.located:
         return None
