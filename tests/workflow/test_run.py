@@ -56,7 +56,7 @@ def test_each_test_gets_a_complete_report_folder(campaign):
     a3 = root / "reports" / "a3_trial1"
     assert folders[:3] == [root / "reports" / v.stem for v in videos]
     for name in ("report.html", "report.pdf", "measured.json", "theory.json", "provenance.json", "table_iii.csv",
-                 "table_iv.csv", "effective_masses.csv", "attitude.csv", "metadata.csv", "fig_base_velocity.png",
+                 "table_iv.csv", "effective_masses.csv", "attitude.csv", "metadata.csv", "orbit.csv", "fig_base_velocity.png",
                  "fig_joints.png", "fig_angular_velocity.png", "fig_tracking_quality.png", "fig_frame.png"):
         assert (a3 / name).is_file(), name
     prov = json.loads((a3 / "provenance.json").read_text())
@@ -248,7 +248,7 @@ def test_pdf_has_every_table_and_figure(campaign):
     text = subprocess.run(["pdftotext", "-layout", str(pdf), "-"], capture_output=True, text=True, timeout=60).stdout
     for caption in ("Test metadata", "Initial attitude", "Effective mass along the rail", "Table III style",
                     "Table IV style", "Joint 4 free", "cf. paper Fig. 8", "cf. paper Fig. 10", "cf. paper Fig. 9",
-                    "Tracking quality", "Annotated frame"):
+                    "Tracking quality", "Annotated frame", "Prediction for orbit", "Data quality", "Verdict"):
         assert caption in text, caption
     info = subprocess.run(["pdfinfo", str(pdf)], capture_output=True, text=True, timeout=60).stdout
     assert int(next(l for l in info.splitlines() if l.startswith("Pages:")).split()[1]) >= 3
