@@ -3,7 +3,6 @@ mains flicker, vignetting, defocus, a glint crossing a marker, camera shake as a
 
 from __future__ import annotations
 
-
 import cv2
 import numpy as np
 import pytest
