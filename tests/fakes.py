@@ -139,3 +139,13 @@ class FakeTheory:
 
 def fake_theory_predict(am, q0, **kw):
     return FakeTheory(am, q0)
+
+
+class _FakeTheoryModule:
+    """Stands in for the theory module as the plane-state prediction sees it
+    (``pipeline.model.predict.theory``), leaving the space state's own theory alone."""
+
+    predict = staticmethod(fake_theory_predict)
+
+
+FAKE_THEORY = _FakeTheoryModule()

@@ -16,7 +16,7 @@ import fakes
 from pipeline.workflow import damping as cal
 from pipeline.workflow import run as rn
 from pipeline.errors import InputError
-from pipeline.model import theory
+from pipeline.model import predict as prediction
 from pipeline.model.data import DEFAULT_ATTITUDES, load_attitudes, load_manipulator
 
 TRUE_B = 6.0
@@ -105,7 +105,7 @@ def test_calibrate_command_end_to_end(model_48, tmp_path, monkeypatch):
         return fakes.fake_track_result(test.arm, test.attitude.q, B=TRUE_B, duration=1.0, noise_deg=0.05)
 
     monkeypatch.setattr(rn, "run_track", track_with_true_b)
-    monkeypatch.setattr(theory, "predict", fakes.fake_theory_predict)
+    monkeypatch.setattr(prediction, "theory", fakes.FAKE_THEORY)
     videos = [fakes.write_test_inputs(tmp_path / "videos", n, n, frames=250, model=model_48)
               for n in ("attitude3", "attitude4")]
     res = cal.calibrate(videos, B0=4.8, dB=0.4, steps=5, out=tmp_path / "reports", progress=False)

@@ -19,7 +19,7 @@ import fakes
 from pipeline import rig
 from pipeline.common import Finding
 from pipeline.errors import InputError, PipelineError
-from pipeline.model import theory
+from pipeline.model import predict as prediction
 from pipeline.workflow import run as rn
 from pipeline.workflow.atomic import STALE_AFTER_S, atomic_folder, remove_stale
 from pipeline.workflow.job import make_test
@@ -31,7 +31,7 @@ SAMPLE = ROOT / "videos" / "attitude1.mp4"
 @pytest.fixture()
 def patched(monkeypatch):
     monkeypatch.setattr(rn, "run_track", lambda test, progress: fakes.fake_track_result(test.arm, test.attitude.q))
-    monkeypatch.setattr(theory, "predict", fakes.fake_theory_predict)
+    monkeypatch.setattr(prediction, "theory", fakes.FAKE_THEORY)
 
 
 def _frames_folder(folder: Path, sizes) -> Path:

@@ -18,7 +18,7 @@ import pytest
 
 import fakes
 from pipeline.workflow import run as rn
-from pipeline.model import theory
+from pipeline.model import predict as prediction
 from pipeline.model.data import load_manipulator
 from pipeline.workflow.provenance import sha256
 
@@ -31,7 +31,7 @@ def _fake_track(test, progress):
 def patched():
     with pytest.MonkeyPatch.context() as mp:
         mp.setattr(rn, "run_track", _fake_track)
-        mp.setattr(theory, "predict", fakes.fake_theory_predict)
+        mp.setattr(prediction, "theory", fakes.FAKE_THEORY)
         yield mp
 
 
@@ -166,7 +166,7 @@ def test_model_option_is_used_by_every_stage(tmp_path, monkeypatch):
         return fakes.fake_track_result(test.arm, test.attitude.q, duration=1.2)
 
     monkeypatch.setattr(rn, "run_track", spy)
-    monkeypatch.setattr(theory, "predict", fakes.fake_theory_predict)
+    monkeypatch.setattr(prediction, "theory", fakes.FAKE_THEORY)
     heavy = tmp_path / "heavy.toml"
     text = Path(load_manipulator().source).read_text()
     base_mass = load_manipulator().bodies[0].mass
