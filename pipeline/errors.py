@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+__all__ = ["InputError", "PipelineError"]
+
 
 class PipelineError(Exception):
     """A caller's mistake or bad input: printed as one line, exit code 2, no traceback."""

@@ -23,6 +23,8 @@ from pipeline.model import dynamics, simulate, theory
 from pipeline.model.data import DEFAULT_ATTITUDES, load_attitudes, load_manipulator
 from pipeline.common.console import table
 
+__all__ = ["bench", "pct"]
+
 
 def pct(a: float, b: float) -> str:
     return f"{100 * (a / b - 1):+.2f}%"

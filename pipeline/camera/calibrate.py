@@ -31,6 +31,12 @@ from pipeline.rig import Board, load_board
 from pipeline.errors import PipelineError
 from pipeline.rig import Camera, Layout, load_camera, load_layout, square_corners, write_camera
 
+__all__ = ["BoardView", "CALIB_CRITERIA", "CalibrationReport", "LOCATE_FRAMES", "Location", "MAX_FRAMES",
+           "MAX_VIEWS", "MIN_CORNERS", "MIN_VIEWS", "OUTLIER_FACTOR", "OUTLIER_FLOOR_PX", "SHARP_FRACTION",
+           "SUBPIX_CRITERIA", "calibrate_camera", "charuco_detector", "detect_markers", "find_board",
+           "fit_camera", "locate", "locate_camera", "reference_world_corners", "refine_corners",
+           "select_views", "sharpness", "solve_pose", "view_feature"]
+
 MIN_CORNERS = 12          # a view needs this many ChArUco corners, not all on one row/column
 MIN_VIEWS = 8             # fewer usable views than this: refuse to calibrate
 MAX_VIEWS = 32            # views kept for the fit (coverage beats numbers past ~30)

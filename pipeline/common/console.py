@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+__all__ = ["fmt", "prediction_table", "table"]
+
 
 def table(headers: list[str], rows: list[list], title: str | None = None) -> str:
     """A fixed-width text table; floats are printed as given (format them before)."""

@@ -17,6 +17,10 @@ import numpy as np
 from pipeline.common import DEG, MM, PROJECT_ROOT, TomlTable, read_toml
 from pipeline.errors import InputError
 
+__all__ = ["Attitude", "Body", "DEFAULT_ATTITUDES", "DEFAULT_MODEL", "ESD", "Friction", "Joint",
+           "Manipulator", "NAMED_SETS", "attitude_from_joints_deg", "check_joints", "load_attitudes",
+           "load_manipulator", "resolve_attitude"]
+
 #: Default data files, beside the package in the project tree.
 DEFAULT_MODEL = PROJECT_ROOT / "model" / "manipulator.toml"
 DEFAULT_ATTITUDES = PROJECT_ROOT / "model" / "attitudes.toml"

@@ -7,6 +7,8 @@ from dataclasses import dataclass
 from pipeline.model import dynamics, simulate as sim, theory
 from pipeline.model.data import Attitude
 
+__all__ = ["Prediction", "predict"]
+
 
 @dataclass(frozen=True)
 class Prediction:

@@ -38,6 +38,8 @@ from pipeline.model import dynamics
 from pipeline.model.dynamics import IX, IYAW, IZ, N_BASE, ArmModel
 from pipeline.model.results import Characteristics
 
+__all__ = ["MAX_MODES", "Mode", "Rigid", "Samples", "Segment", "Simulation", "simulate"]
+
 RAIL, FLIGHT = "rail", "flight"
 RTOL, ATOL = 1e-10, 1e-12
 MAX_MODES = 5000

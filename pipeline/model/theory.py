@@ -75,6 +75,10 @@ from pipeline.model import dynamics as dy
 from pipeline.model.dynamics import ArmModel
 from pipeline.model.results import Characteristics
 
+__all__ = ["FlightSystem", "Modes", "RailSystem", "Segment", "TheoryResult", "first_stop", "flight_system",
+           "mode_response", "modes", "predict", "rail_force", "rail_impulse", "rail_segment", "rail_system",
+           "rail_velocity_change", "segment", "settle", "spring_step", "time_to_release"]
+
 #: Sub-intervals per ESD step (and per dt in flight) scanned for a joint's rate crossing zero.
 _SCAN_PER_STEP = 8
 #: Guard against an endless stick/slip chatter at one instant.

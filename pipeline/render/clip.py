@@ -183,7 +183,10 @@ class Realism:
 
     def describe(self) -> str:
         """One line for the sidecar ("none" when all are off)."""
-        parts = ([f"references {','.join(map(str, self.references))}"] if self.references is not None else []) +             ([f"flicker {','.join(f'{f:g}' for f in self.flicker_hz)} Hz"] if self.flicker_hz else []) +             (["vignetting"] if self.vignetting else []) + (["defocus"] if self.defocus else []) +             ([f"glint on {self.glint}"] if self.glint is not None else [])
+        parts = ([f"references {','.join(map(str, self.references))}"] if self.references is not None else []) + \
+            ([f"flicker {','.join(f'{f:g}' for f in self.flicker_hz)} Hz"] if self.flicker_hz else []) + \
+            (["vignetting"] if self.vignetting else []) + (["defocus"] if self.defocus else []) + \
+            ([f"glint on {self.glint}"] if self.glint is not None else [])
         return "; ".join(parts) or "none"
 
     @classmethod

@@ -11,6 +11,8 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
+__all__ = ["draw_markers", "random_quads"]
+
 
 def draw_markers(shape: tuple[int, int], quads: dict[int, np.ndarray], dictionary: str,
                  rng: np.random.Generator, *, blur: float = 0.8, noise: float = 1.5,

@@ -13,6 +13,9 @@ import pandas as pd
 
 from pipeline.report.tables import REPORT_JOINTS
 
+__all__ = ["MAX_TEST_POINTS", "SOURCE_STYLE", "fig_angular_velocity", "fig_base_velocity", "fig_calibration",
+           "fig_image", "fig_joints", "fig_tracking_quality", "save_figure", "save_image"]
+
 
 
 # --------------------------------------------------------------------------------------------

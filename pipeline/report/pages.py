@@ -13,6 +13,9 @@ import pandas as pd
 
 from pipeline.errors import PipelineError
 
+__all__ = ["TEMPLATES", "Table", "environment", "render_html", "warm_up", "write_page", "write_pdf",
+           "write_tables"]
+
 
 TEMPLATES = Path(__file__).resolve().parent / "templates"
 

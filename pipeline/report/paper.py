@@ -11,6 +11,8 @@ from pathlib import Path
 
 from pipeline.common import PROJECT_ROOT, read_toml
 
+__all__ = ["PAPER_FILE", "table_iii", "table_iv"]
+
 PAPER_FILE = PROJECT_ROOT / "model" / "paper.toml"
 
 

@@ -19,6 +19,11 @@ import math
 import numpy as np
 import pandas as pd
 
+__all__ = ["COVERAGE_K", "MASS_SETS", "REPORT_JOINTS", "THEORY_UNCERTAINTY", "attitude_table",
+           "campaign_table_iii", "campaign_table_iv", "mass_table", "measured_attitude_deg",
+           "metadata_table", "orbit_table", "paper_iv_rows", "paper_table_iii", "paper_table_iv",
+           "table_iii", "table_iv", "unc"]
+
 
 
 COVERAGE_K = 2.0

@@ -16,6 +16,8 @@ from pipeline.errors import InputError
 from pipeline.common import MM, PROJECT_ROOT, TomlTable, read_toml
 from pipeline.rig.layout import aruco_dictionary
 
+__all__ = ["Board", "DEFAULT_BOARD", "load_board"]
+
 DEFAULT_BOARD = PROJECT_ROOT / "markers" / "board.toml"
 
 

@@ -16,6 +16,9 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+__all__ = ["ECC_CRITERIA", "Finder", "MIN_CORRELATION", "Pattern", "Stack", "Template", "Templates",
+           "detect", "detector", "fit_batch", "pattern", "refine_ecc", "stack", "window"]
+
 Corners = dict[int, np.ndarray]  # marker id -> (4, 2) px
 
 

@@ -20,6 +20,9 @@ from scipy import optimize
 from pipeline.model import dynamics
 from pipeline.model.dynamics import ArmModel
 
+__all__ = ["Groups", "attitude_from_poses", "attitude_from_rest", "centroidal_series", "coordinates",
+           "groups_at", "joint_changes", "locked_inertia", "wrap"]
+
 
 @dataclass(frozen=True)
 class Groups:

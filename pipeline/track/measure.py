@@ -18,6 +18,9 @@ from pipeline.track import events as ev
 from pipeline.track import joints as jt
 from pipeline.track.poses import unwrap_headings
 
+__all__ = ["HALF_JOINTS", "HALF_REST", "HALF_SEPARATION", "HALF_SMOOTH", "HALF_STICK", "Measurement",
+           "REST_MARGIN", "STABLE_CONFIRM", "analyse"]
+
 #: Half-widths of the local fits (s): at separation, at the start, for smoothing rates.
 HALF_SEPARATION = 0.100  # base travel (bench: model bias < 0.25 %, noise 0.1-0.3 %)
 HALF_JOINTS = 0.050

@@ -12,6 +12,8 @@ import numpy as np
 
 from pipeline.track.plane import rot
 
+__all__ = ["fill_gaps", "fit_rigid", "fit_rigid_batch", "unwrap_headings"]
+
 
 def fit_rigid(P: np.ndarray, Q: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
     """Least-squares 2D rigid fit Q ~ [X, Z] + rot(phi) @ P of planar points P (N, 2) to

@@ -446,8 +446,9 @@ def _still_frames(s: np.ndarray, change: np.ndarray | None) -> tuple[np.ndarray,
     base did not move (its step under 0.3 of its neighbours' and under half the steps'
     scatter). It is a *repeat* (a recorder event, examined) where the motion shows it (the
     neighbours' step above 3 scatters) or the picture is the same to the grey level (change
-    under 0.05 of the neighbours' while they do change); else it is *held* (a lossy codec
-    holding a slowly changing picture: left out, no event)."""
+    under 0.05 of the neighbours' while they do change); else, where the base moves, it is
+    *held* (a lossy codec holding a slowly changing picture: left out, no event; at rest a
+    held picture shows the right position and stays)."""
     F = len(s)
     none = np.zeros(F, bool)
     if change is None or np.isfinite(change).sum() <= 10:
@@ -465,7 +466,8 @@ def _still_frames(s: np.ndarray, change: np.ndarray | None) -> tuple[np.ndarray,
         still = np.isfinite(change) & ((change < 0.4 * around) | (change < 0.25 * level))
         stale = still & (np.abs(d) <= np.maximum(0.3 * np.abs(ref), 0.5 * scatter))
         shown = (np.abs(ref) > 3 * scatter) | ((change < 0.05 * around) & (around > 0.5 * level))
-    return stale & shown, stale & ~shown
+        moving = np.abs(ref) > 2 * scatter / math.sqrt(2 * STEP_WINDOW)  # at rest a held picture is right
+    return stale & shown, stale & ~shown & moving
 
 
 def _keyframes(change: np.ndarray | None) -> np.ndarray:

@@ -43,6 +43,9 @@ from pipeline.model import dynamics
 from pipeline.model import simulate as sim
 from pipeline.model.data import load_manipulator
 
+__all__ = ["ADEQUACY", "CalTest", "CalibrationResult", "DAMPING_KEY", "Objectives", "cal_test", "calibrate",
+           "calibrate_core", "grid", "joint_coordinates", "refine", "summary", "write_calibrated_model"]
+
 #: rms joint residual at the best B above this many times the tracker's joint uncertainty:
 #: the model does not fit the tests (see calibrate_core)
 ADEQUACY = 5.0
