@@ -31,7 +31,8 @@ __all__ = ["BenchRun", "bench", "measure", "main", "runs_table"]
 class BenchRun:
     """One timed Monte Carlo: ``workers``, ``samples``, ``wall_s`` (s, sampling + evaluation +
     gathering; cluster start and the workers' imports excluded), ``startup_s`` (s, those),
-    ``outputs``
+    ``cpu_s`` (s, CPU time the worker processes used during the run: on a shared machine
+    wall_s depends on the other load, cpu_s much less), ``outputs``
     (samples, models, quantities; SI)."""
 
     workers: int
@@ -39,6 +40,7 @@ class BenchRun:
     wall_s: float
     startup_s: float
     outputs: np.ndarray
+    cpu_s: float = float("nan")
 
 
 def _warm_up() -> int:
@@ -50,14 +52,21 @@ def _warm_up() -> int:
     return os.getpid()
 
 
+def _cpu_time() -> float:
+    """On a worker: CPU seconds its process has used."""
+    return time.process_time()
+
+
 def _timed(inputs, workers: int, settings: unc.MCSettings) -> tuple[BenchRun, unc.MonteCarloResult]:
     t0 = time.perf_counter()
     with Executor(ExecutorConfig(workers=workers)) as ex:
         ex.on_every_worker(_warm_up)                       # workers up, the model imported
+        cpu0 = sum(ex.on_every_worker(_cpu_time))
         t1 = time.perf_counter()
         mc = unc.monte_carlo(inputs, ex, settings)
         t2 = time.perf_counter()
-    return BenchRun(workers, mc.n, t2 - t1, t1 - t0, mc.outputs), mc
+        cpu = sum(ex.on_every_worker(_cpu_time)) - cpu0
+    return BenchRun(workers, mc.n, t2 - t1, t1 - t0, mc.outputs, cpu), mc
 
 
 def measure(attitude: str = "attitude1", samples: int = 1000, workers: tuple[int, ...] = (1, 2, 4),
@@ -78,7 +87,9 @@ def measure(attitude: str = "attitude1", samples: int = 1000, workers: tuple[int
 
 def runs_table(runs: list[BenchRun]) -> pd.DataFrame:
     """Per run: workers, samples, wall_s, samples_per_s, samples_per_s_per_worker,
-    speedup (over the first run), identical (bit for bit to the first run's outputs)."""
+    speedup (over the first run), worker_cpu_s, cpu_s_per_sample, cpu_share (worker CPU over
+    wall time x workers: below 1 the workers waited, for the scheduler or for other programs
+    on the machine), identical (bit for bit to the first run's outputs)."""
     ref = runs[0]
     rows = []
     for r in runs:
@@ -87,6 +98,9 @@ def runs_table(runs: list[BenchRun]) -> pd.DataFrame:
                      "wall_s": round(r.wall_s, 2), "samples_per_s": round(rate, 1),
                      "samples_per_s_per_worker": round(rate / r.workers, 1),
                      "speedup": round(ref.wall_s / r.wall_s, 2),
+                     "worker_cpu_s": round(r.cpu_s, 1),
+                     "cpu_s_per_sample": round(r.cpu_s / r.samples, 4),
+                     "cpu_share": round(r.cpu_s / (r.wall_s * r.workers), 2),
                      "identical": bool(np.array_equal(r.outputs, ref.outputs, equal_nan=True))})
     return pd.DataFrame(rows)
 
