@@ -115,7 +115,9 @@ def _parser() -> argparse.ArgumentParser:
     t.add_argument("--fps", type=float, default=None, metavar="F", help="capture rate (1/s) if there is no sidecar")
     t.add_argument("--out", type=Path, default=None, metavar="DIR",
                    help="output folder (default: reports/<video stem>.track in the working directory)")
-    t.add_argument("--force", action="store_true", help="replace an existing track record")
+    t.add_argument("--force", action="store_true", help="replace an existing track record (and overlay)")
+    t.add_argument("--overlay", type=Path, default=None, metavar="FILE.mp4",
+                   help="also write the footage with the detected markers, body frames, chain and event times")
     t.add_argument("--model", type=Path, default=None, metavar="FILE", help="model file instead of the sidecar's")
     t.set_defaults(func=_cmd_track)
 
@@ -299,7 +301,7 @@ def _cmd_track(args) -> int:
     from pipeline.workflow import run
 
     folder, result = run.track_record(args.video, out=args.out, sidecar=args.sidecar, fps=args.fps,
-                                      model=args.model, force=args.force)
+                                      model=args.model, force=args.force, overlay=args.overlay)
     m = result.measured
     rows = [["ejection time (s)", fmt(m["ejection_time_s"], 5), fmt(m["ejection_time_s_unc"], 5)],
             ["ejection velocity (mm/s)", fmt(m["ejection_velocity_mm_s"], 1), fmt(m["ejection_velocity_mm_s_unc"], 1)]]

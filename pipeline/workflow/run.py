@@ -179,6 +179,24 @@ def annotated_frame(test: Test, result, t: float | None) -> tuple[np.ndarray | N
     return annotate(result.frames[frame], frame, result.tracks, test.layout, test.camera, test.arm.esd.compression)
 
 
+def contact_sheet(result) -> tuple[np.ndarray | None, str]:
+    """Rest, push start, separation and end, annotated by the track stage's overlay: (RGB
+    sheet or None, caption or the reason it is missing)."""
+    import cv2
+
+    from pipeline.track.overlay import contact_sheet as sheet
+
+    if not result.frames or getattr(result, "markers", None) is None:
+        return None, "contact sheet unavailable: no frames were kept while tracking (a reopened record)"
+    try:
+        bgr = sheet(result.frames, result)
+    except PipelineError as exc:
+        return None, f"contact sheet unavailable: {exc}"
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), ("Contact sheet: rest, push start, separation and end, with the "
+                                                   "detected markers (green), the fitted body frames (red u, blue w), "
+                                                   "the chain (yellow) and the times")
+
+
 # --------------------------------------------------------------------------------------------
 # one test's report
 
@@ -298,6 +316,11 @@ def write_test_report(test: Test, tr, m: Modelled, folder: Path, *, argv=None, p
     image, caption = annotated_frame(test, tr, meas.get("ejection_time_s"))
     if image is not None:
         figures.append((rp.save_image(image, folder, "fig_frame"), "Annotated frame " + caption))
+    else:
+        note_list.append(caption)
+    sheet, caption = contact_sheet(tr)
+    if sheet is not None:
+        figures.append((rp.save_image(sheet, folder, "fig_contact_sheet"), caption))
     else:
         note_list.append(caption)
     bar.update()
@@ -436,19 +459,58 @@ def run(videos, *, out=None, force=False, fps=None, progress=True, model=None, d
     return outcome
 
 
-def track_record(video, *, out=None, sidecar=None, fps=None, model=None, force=False, progress=True):
+def track_record(video, *, out=None, sidecar=None, fps=None, model=None, force=False, progress=True,
+                 overlay=None):
     """``pipeline track``: track one footage and write its record (tracks.csv, signals.csv,
     measured.json) atomically to ``out`` (default ``reports/<stem>.track``); an existing
-    record is replaced only with ``force``. Returns (folder, TrackResult)."""
+    record is replaced only with ``force``. With ``overlay`` (an .mp4 path) also the footage
+    annotated by the track stage (markers, body frames, chain, event times). Returns
+    (folder, TrackResult)."""
     from pipeline.track.record import write_record
 
     folder = Path(out) if out is not None else DEFAULT_OUT / f"{stem_of(Path(video))}.track"
     check_writable(folder, force, "track record folder")
+    if overlay is not None:
+        _check_overlay(Path(overlay), force)
     test = make_test(video, out=folder.parent, fps=fps, model=model, sidecar=sidecar)
     with atomic_folder(folder, force) as tmp:
         result = run_track(test, progress)
         write_record(tmp, result)
+        if overlay is not None:
+            _write_overlay(test, result, Path(overlay), progress)
     return folder, result
+
+
+def _check_overlay(path: Path, force: bool) -> None:
+    if path.suffix.lower() != ".mp4":
+        raise InputError(path, "--overlay", "expected an .mp4 file name")
+    if path.exists() and not force:
+        raise InputError(path, "--overlay", "exists; pass --force to replace it")
+    check_writable(path.parent / f".{path.name}.probe", True, "overlay")
+
+
+def _write_overlay(test: Test, result, path: Path, progress: bool) -> None:
+    """The annotated footage, written beside ``path`` and renamed into place when complete."""
+    import os
+    import tempfile
+
+    from tqdm import tqdm
+
+    from pipeline.track.overlay import write_overlay
+
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.tmp-", suffix=".mp4", dir=path.parent)
+    os.close(fd)
+    try:
+        frames = tqdm(iter(test.source), total=result.n_frames, desc="overlay", unit="frame", disable=not progress,
+                      leave=False)
+        write_overlay(frames, result, tmp)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes it private; the overlay is an ordinary output
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 def _rel(path: Path, start: Path) -> str:
