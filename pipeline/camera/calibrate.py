@@ -335,11 +335,11 @@ class Location:
 
 
 def reference_world_corners(layout: Layout) -> dict[int, np.ndarray]:
-    """World corners (4, 3) m of every reference marker, in ArUco corner order."""
+    """World corners (4, 3) m of every reference marker at its own height, in ArUco corner order."""
     out = {}
     for r in layout.references:
         xz = square_corners(r.position, r.angle, layout.side)
-        out[r.id] = np.column_stack([xz[:, 0], np.full(4, layout.plane_height), xz[:, 1]])
+        out[r.id] = np.column_stack([xz[:, 0], np.full(4, layout.height_of(r)), xz[:, 1]])
     return out
 
 
@@ -364,12 +364,15 @@ def detect_markers(gray: np.ndarray, det: cv2.aruco.ArucoDetector, templates=Non
 
 def solve_pose(world: np.ndarray, img: np.ndarray, K: np.ndarray, dist: np.ndarray,
                plane_height: float) -> tuple[np.ndarray, np.ndarray, float]:
-    """World->camera pose (rvec (3,), tvec (3,)) of coplanar world points (N, 3) m at height
-    ``plane_height`` seen at ``img`` (N, 2) px: IPPE's two solutions, each refined (LM), the
-    one with the camera above the plane and the smaller error; and its RMS (px)."""
+    """World->camera pose (rvec (3,), tvec (3,)) of world points (N, 3) m, highest at
+    ``plane_height``, seen at ``img`` (N, 2) px: for coplanar points IPPE's two solutions, for
+    points at several heights SQPnP's, each refined (LM); the one with the camera above the
+    points and the smaller error; and its RMS (px)."""
     obj = world.reshape(-1, 1, 3).astype(np.float64)
     pts = img.reshape(-1, 1, 2).astype(np.float64)
-    n, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, pts, K, dist, flags=cv2.SOLVEPNP_IPPE)
+    coplanar = float(np.ptp(world[:, 1])) < 1e-9
+    n, rvecs, tvecs, _ = cv2.solvePnPGeneric(obj, pts, K, dist,
+                                             flags=cv2.SOLVEPNP_IPPE if coplanar else cv2.SOLVEPNP_SQPNP)
     best = None
     for r, t in zip(rvecs, tvecs):
         r, t = cv2.solvePnPRefineLM(obj, pts, K, dist, r.copy(), t.copy(),
@@ -420,7 +423,7 @@ def locate(video: str | Path, layout_path: str | Path, camera_path: str | Path,
     ids = tuple(sorted(seen))
     img_pts = np.concatenate([np.median(np.stack(seen[i]), axis=0) for i in ids])
     obj_pts = np.concatenate([world[i] for i in ids])
-    rvec, tvec, rms = solve_pose(obj_pts, img_pts, camera.K, camera.dist, layout.plane_height)
+    rvec, tvec, rms = solve_pose(obj_pts, img_pts, camera.K, camera.dist, float(obj_pts[:, 1].max()))
     return Location(replace(camera, rvec=rvec, tvec=tvec), rms, ids, frames)
 
 

@@ -214,3 +214,20 @@ def test_unknown_dictionary_names_file_and_field(source, tmp_path):
     bad.write_text(re.sub(r'(?m)^dictionary = ".*"$', 'dictionary = "DICT_9X9_7"', text))
     with pytest.raises(InputError, match=r"dictionary: expected an OpenCV ArUco dictionary name.*DICT_9X9_7"):
         loader(bad)
+
+
+@pytest.mark.parametrize("heights_mm", [(250.0, 250.0, 250.0, 250.0), (250.0, 100.0, 400.0, 180.0)])
+def test_pose_from_references_at_their_own_heights(heights_mm):
+    """camera locate's solver on reference corners at several heights (SQPnP) and in one plane
+    (IPPE): the true pose back to 1e-6, corners projected here with OpenCV directly."""
+    true = rig.load_camera()
+    side = 0.19
+    world = []
+    for (x, z), h in zip([(-0.6, -0.7), (1.8, -0.7), (-2.5, 2.4), (2.0, 2.9)], heights_mm):
+        c = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], float) * side / 2 + [x, z]
+        world.append(np.column_stack([c[:, 0], np.full(4, h / 1000.0), c[:, 1]]))
+    world = np.concatenate(world)
+    img = cv2.projectPoints(world, true.rvec, true.tvec, true.K, true.dist)[0].reshape(-1, 2)
+    rvec, tvec, rms = cal.solve_pose(world, img, true.K, true.dist, float(world[:, 1].max()))
+    assert rms < 1e-6
+    assert np.allclose(rvec, true.rvec, atol=1e-6) and np.allclose(tvec, true.tvec, atol=1e-6)
