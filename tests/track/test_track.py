@@ -408,7 +408,7 @@ def test_base_markers_never_found(tmp_path, am, attitudes):
 def test_no_push_in_clip(tmp_path, am, attitudes):
     folder = tmp_path / "clip"
     make_clip(folder, am, attitudes["attitude1"], duration=0.03)
-    with pytest.raises(PipelineError, match="never travels"):
+    with pytest.raises(PipelineError, match=r"the clip ends at 0.03 s before the base has travelled the 86 mm stroke"):
         track_file(folder, fps=500.0, progress=False)
 
 
