@@ -59,8 +59,11 @@ DECISIVE_ODDS = 99.0
 #: one (a lossy codec's artefacts are not white), so the prior is set lower: a step must be
 #: well confirmed to be taken (bench: no invented lost captures on 23 clips).
 PRIOR_LOST = 1e-4
-#: Prior probability that a repeat was inserted rather than put in place of a capture.
+#: Prior probability that a repeat was inserted rather than put in place of a capture, and
+#: the posterior odds it takes to move the later frames back for one (a fit that fits
+#: neither model well must not).
 PRIOR_INSERTED = 0.5
+REPEAT_ODDS = 9.0
 #: How far (frames) a confirmed lost capture may be moved to where the frames fit it best.
 LOCATE_FRAMES = 4
 #: Largest number of captures one gap may lose.
@@ -338,12 +341,12 @@ def _locate(shift: np.ndarray, s: np.ndarray, use: np.ndarray, stale: np.ndarray
 
 
 def _judge(step: float, unc: float, options: tuple[int, ...], prior: tuple[float, ...],
-           decisive_only: bool) -> tuple[int, float, float]:
+           odds: float = 1.0) -> tuple[int, float, float]:
     """(chosen shift, standard uncertainty of the shift about it (frames), posterior
     probability that it is wrong) for a measured step and its standard uncertainty (frames)
     among ``options`` (0 first: the frames as they come) with their prior probabilities.
-    The most probable option is taken; with ``decisive_only`` an option other than 0 only at
-    posterior odds of DECISIVE_ODDS. Without evidence the prior decides."""
+    The most probable option is taken, one other than 0 only at posterior odds of at least
+    ``odds`` against 0. Without evidence the prior decides."""
     h = np.array(options, float)
     logp = np.log(np.array(prior, float))
     if math.isfinite(step) and math.isfinite(unc) and unc > 0:
@@ -351,7 +354,7 @@ def _judge(step: float, unc: float, options: tuple[int, ...], prior: tuple[float
     p = np.exp(logp - logp.max())
     p /= p.sum()
     k = int(np.argmax(p))
-    if decisive_only and k != 0 and p[k] < DECISIVE_ODDS / (1.0 + DECISIVE_ODDS):
+    if k != 0 and p[k] < odds * p[0]:
         k = 0
     return int(h[k]), float(math.sqrt(float(p @ (h - h[k]) ** 2))), float(1.0 - p[k])
 
@@ -364,10 +367,9 @@ def infer(s: np.ndarray, change: np.ndarray | None, fps: float) -> FrameTiming:
     s = np.asarray(s, float)
     repeat, held = _still_frames(s, change)
     segment = _keyframes(change)
-    d = np.full(F, np.nan)
-    d[1:] = np.diff(s)
-    d[repeat | held] = np.nan
-    d[1:][(repeat | held)[:-1]] = np.nan  # the step after a repeat spans two captures if it replaced one
+    d = _steps(np.where(held, np.nan, s))  # over a held picture: the mean step across it
+    d[repeat] = np.nan
+    d[1:][repeat[:-1]] = np.nan  # the step after a repeat spans two captures if it replaced one
     ref = _neighbour_median(d, 7)
     dev = d - ref
     scatter = _robust_scale(dev)
@@ -401,7 +403,7 @@ def infer(s: np.ndarray, change: np.ndarray | None, fps: float) -> FrameTiming:
                 prior = tuple([1.0 - sum(PRIOR_LOST**g for g in options[1:])] + [PRIOR_LOST**g for g in options[1:]])
             else:
                 options, prior = (0, -1), (1.0 - PRIOR_INSERTED, PRIOR_INSERTED)
-            applied, u, p_wrong = _judge(step, unc, options, prior, decisive_only=kind == "repeat")
+            applied, u, p_wrong = _judge(step, unc, options, prior, REPEAT_ODDS if kind == "repeat" else 1.0)
             shift[e] += applied
             decisions[e] = (applied, step, unc, u, p_wrong)
     for e, kind in found:  # a confirmed gap goes where the frames around it fit it best
@@ -440,13 +442,25 @@ def infer(s: np.ndarray, change: np.ndarray | None, fps: float) -> FrameTiming:
                        u_extra, held)
 
 
+def _steps(s: np.ndarray) -> np.ndarray:
+    """Step per frame (F,) to each finite sample from the previous finite one, divided by the
+    frames between them (NaN for the first and for missing samples)."""
+    F = len(s)
+    out = np.full(F, np.nan)
+    idx = np.flatnonzero(np.isfinite(s))
+    if len(idx) > 1:
+        out[idx[1:]] = np.diff(s[idx]) / np.diff(idx)
+    return out
+
+
 def _still_frames(s: np.ndarray, change: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
     """(repeats, held) (F,) bool. A *stale* picture changed far less than the pictures around
-    it (under 0.4 of their median change, or under a quarter of the clip's median) while the
-    base did not move (its step under 0.3 of its neighbours' and under half the steps'
-    scatter). It is a *repeat* (a recorder event, examined) where the motion shows it (the
-    neighbours' step above 3 scatters) or the picture is the same to the grey level (change
-    under 0.05 of the neighbours' while they do change); else, where the base moves, it is
+    it (under 0.6 of their median change, or under a quarter of the clip's median) while the
+    base did not move (its step under 0.3 of its neighbours' or under half the steps'
+    scatter). It is a *repeat* (a recorder event, examined) where the picture is the same to
+    the grey level (change under 0.05 of the neighbours' while they do change) or the motion
+    shows it (the neighbours' step above 3 scatters) away from a keyframe (a codec holds the
+    picture after one); else, where the base moves, it is
     *held* (a lossy codec holding a slowly changing picture: left out, no event; at rest a
     held picture shows the right position and stays)."""
     F = len(s)
@@ -462,10 +476,16 @@ def _still_frames(s: np.ndarray, change: np.ndarray | None) -> tuple[np.ndarray,
     d[1:] = np.diff(s)
     ref = _neighbour_median(d, 7)
     scatter = _robust_scale(d - ref)
+    segment = _keyframes(change)
+    near_key = np.zeros(F, bool)
+    if segment is not None:  # a keyframe or the frame after it: a codec holds its picture there
+        near_key[1:] = np.diff(segment) > 0
+        near_key[1:] |= near_key[:-1].copy()
     with np.errstate(invalid="ignore"):
-        still = np.isfinite(change) & ((change < 0.4 * around) | (change < 0.25 * level))
+        still = np.isfinite(change) & ((change < 0.6 * around) | (change < 0.25 * level))
         stale = still & (np.abs(d) <= np.maximum(0.3 * np.abs(ref), 0.5 * scatter))
-        shown = (np.abs(ref) > 3 * scatter) | ((change < 0.05 * around) & (around > 0.5 * level))
+        same = (change < 0.05 * around) & (around > 0.5 * level)
+        shown = same | ((np.abs(ref) > 3 * scatter) & ~near_key)
         moving = np.abs(ref) > 2 * scatter / math.sqrt(2 * STEP_WINDOW)  # at rest a held picture is right
     return stale & shown, stale & ~shown & moving
 
