@@ -273,6 +273,11 @@ def test_vv20_glue(rigid, threads):
                 "joint_change_at_separation_deg_unc": {"1": 0.1, "2": 0.1, "3": 0.1}}
     table, text = validate(whole, measured)
     assert len(table) == 2 * 4 and not table.disagrees.any() and "agree within" in text
+    import json
+
+    record = json.loads(json.dumps(unc.study_json(whole)))
+    assert record["samples"] == 8 and not record["adaptive"] and len(record["predictions"]) == 2 * len(study.quantities)
+    assert "Monte Carlo: 8 lhs samples" in unc.study_text(whole)
 
 
 def test_sensitivity_figure(rigid, threads):
