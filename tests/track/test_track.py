@@ -25,7 +25,7 @@ from pipeline.track import detect, events, frames, joints, poses
 from pipeline.bench.track import DEGRADED, SAMPLE, TARGETS
 from pipeline.track.record import SIGNAL_FILE, TRACK_FILE, write_record
 from pipeline.workflow.job import make_test
-from pipeline.workflow.run import run_track
+from pipeline.workflow.stages import run_track
 
 
 def track_file(video, *, sidecar=None, fps=None, out_dir=None, model=None, progress=False):

@@ -20,6 +20,7 @@ from pipeline import rig
 from pipeline.common import Finding
 from pipeline.errors import InputError, PipelineError
 from pipeline.model import predict as prediction
+from pipeline.workflow import document
 from pipeline.workflow import run as rn
 from pipeline.workflow.atomic import STALE_AFTER_S, atomic_folder, remove_stale
 from pipeline.workflow.job import make_test
@@ -63,17 +64,17 @@ def test_track_refuses_an_existing_record_and_writes_atomically(tmp_path, patche
 def test_findings_reach_measured_json_the_report_box_and_the_verdict():
     t4 = __import__("pandas").DataFrame({"within_uncertainty": [True, True, True]})
     lost = Finding("lost_captures", "the recorder lost 3 capture(s)", "degraded", (100, 130), 3.0, "captures")
-    assert rn.verdict(t4, ()) == "within uncertainty (k=2)"
-    v = rn.verdict(t4, (lost,))
+    assert document.verdict(t4, ()) == "within uncertainty (k=2)"
+    v = document.verdict(t4, (lost,))
     assert v.startswith("within uncertainty (k=2), but data were lost") and "lost_captures" in v
-    assert rn.quality_lines((lost,)) == [{"severity": "degraded", "code": "lost_captures",
+    assert document.quality_lines((lost,)) == [{"severity": "degraded", "code": "lost_captures",
                                           "message": "the recorder lost 3 capture(s)", "frames": "100..130"}]
     from pipeline import report as rp
 
     df = __import__("pandas").DataFrame({"a": [1.0]})
     tables = {k: rp.Table(k, k, df) for k in ("metadata", "attitude", "effective_masses", "table_iii", "table_iv")}
     html = rp.render_html("report.html.j2", title="t", generated="now", tables=tables, figures=[], notes=[],
-                          quality=rn.quality_lines((lost,)), verdict=v)
+                          quality=document.quality_lines((lost,)), verdict=v)
     box = html[html.index('id="data-quality"'):]
     assert "the recorder lost 3 capture(s)" in box[:box.index("</div>")]
     assert html.index('id="verdict"') < html.index("<h2>")  # at the top of the report

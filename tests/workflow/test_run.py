@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 
 import fakes
+from pipeline import report as rp
 from pipeline.workflow import run as rn
 from pipeline.model import predict as prediction
 from pipeline.model.data import load_manipulator
@@ -106,7 +107,7 @@ def test_failed_or_interrupted_run_leaves_no_half_report(campaign, monkeypatch):
     def boom(*a, **k):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(rn.rp, "write_page", boom)
+    monkeypatch.setattr(rp, "write_page", boom)
     with pytest.raises(KeyboardInterrupt):
         rn.run([videos[2]], out=root / "reports", force=True, progress=False, print_summary=False)
     assert _tree(root / "reports" / "a4") == before  # --force, but the old report survives a failure

@@ -8,6 +8,7 @@ import cv2
 import pytest
 
 from pipeline.errors import InputError
+from pipeline.workflow import document
 from pipeline.workflow import run as rn
 
 SAMPLE = Path(__file__).resolve().parents[2] / "videos" / "attitude1.mp4"
@@ -23,7 +24,7 @@ def test_overlay_and_contact_sheet_of_the_sample(tmp_path):
     while cap.read()[0]:
         n += 1
     assert n == result.n_frames  # every decoded frame, annotated
-    sheet, caption = rn.contact_sheet(result)
+    sheet, caption = document.contact_sheet(result)
     assert sheet.shape[1] == 1280 and sheet.ndim == 3 and "separation" in caption
     with pytest.raises(InputError, match="overlay.mp4: --overlay: exists; pass --force"):
         rn.track_record(SAMPLE, out=tmp_path / "record2", overlay=overlay, progress=False)
