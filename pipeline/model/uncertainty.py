@@ -592,8 +592,13 @@ def _cv_stats(y: np.ndarray, lin: np.ndarray | None, var_lin: np.ndarray | None)
     return np.where(use, r_mean, mean), np.where(use, np.sqrt(var), std)
 
 
-#: Quantities whose stability stops the adaptive Monte Carlo by default (Table IV's and t_r).
-DEFAULT_STOP_ON = ("ejection_time", "ejection_velocity", "joint*_change_at_separation")
+#: Quantities whose stability stops the adaptive Monte Carlo by default: Table IV's (the
+#: ejection velocity, joints 2 and 4 at separation) and t_r. Not every joint: one that static
+#: friction holds in most samples and lets slip in a few (joint 6 of the paper's attitudes) has
+#: a u made of rare events that does not settle to 2 digits in any affordable run; it is still
+#: reported, with its spread (u_input_2s).
+DEFAULT_STOP_ON = ("ejection_time", "ejection_velocity", "joint2_change_at_separation",
+                   "joint4_change_at_separation")
 
 
 @dataclass(frozen=True)
