@@ -366,7 +366,6 @@ def infer(s: np.ndarray, change: np.ndarray | None, fps: float) -> FrameTiming:
     F = len(s)
     s = np.asarray(s, float)
     repeat, held = _still_frames(s, change)
-    segment = _keyframes(change)
     d = _steps(np.where(held, np.nan, s))  # over a held picture: the mean step across it
     d[repeat] = np.nan
     d[1:][repeat[:-1]] = np.nan  # the step after a repeat spans two captures if it replaced one
@@ -381,54 +380,18 @@ def infer(s: np.ndarray, change: np.ndarray | None, fps: float) -> FrameTiming:
     back = np.r_[dev[1:], np.nan]
     with np.errstate(invalid="ignore"):
         spike = (dev * back < 0) & (np.minimum(np.abs(dev), np.abs(back)) > 3 * scatter)
-    found = [(int(i), "gap") for i in np.flatnonzero(gap)] + [(int(i), "repeat") for i in np.flatnonzero(repeat)]
-    found.sort()
+    found = sorted([(int(i), "gap") for i in np.flatnonzero(gap)] + [(int(i), "repeat") for i in np.flatnonzero(repeat)])
     use = np.isfinite(s) & ~repeat & ~held & ~spike
     use[[c for c, _ in found]] = False
     # the push starts with a jump of the acceleration that no polynomial follows: windows start
     # after the first sustained run of visible motion
     run = np.convolve(moving.astype(float), np.ones(10), "valid") >= 10
     onset = int(np.flatnonzero(run)[0]) if run.any() else F
-    shift = np.zeros(F, int)
-    decisions: dict[int, tuple] = {}
-    for _ in range(2):  # the second pass sees every other event's decision
-        for e, kind in found:
-            if e in decisions:
-                shift[e] -= decisions[e][0]
-            x = np.arange(F) + np.cumsum(shift)
-            lo = max(0, e - STEP_WINDOW) if e < onset else max(onset, e - STEP_WINDOW)
-            step, unc = _step_test(x, s, use, e, lo, min(F, e + STEP_WINDOW + 1), segment)
-            if kind == "gap":
-                options = tuple(range(MAX_GAP + 1))
-                prior = tuple([1.0 - sum(PRIOR_LOST**g for g in options[1:])] + [PRIOR_LOST**g for g in options[1:]])
-            else:
-                options, prior = (0, -1), (1.0 - PRIOR_INSERTED, PRIOR_INSERTED)
-            applied, u, p_wrong = _judge(step, unc, options, prior, REPEAT_ODDS if kind == "repeat" else 1.0)
-            shift[e] += applied
-            decisions[e] = (applied, step, unc, u, p_wrong)
-    for e, kind in found:  # a confirmed gap goes where the frames around it fit it best
-        if kind == "gap" and decisions[e][0] > 0:
-            c = _locate(shift, s, use, repeat | held | spike, e, decisions[e][0], onset, segment)
-            if c != e:
-                shift[e] -= decisions[e][0]
-                shift[c] += decisions[e][0]
-                decisions[c] = decisions.pop(e)
-                found = [(f, k) for f, k in found if f != c and f in decisions] + [(c, "gap")]
-    found.sort()
-    outlier = spike.copy()
-    events = []
-    for e, kind in found:
-        applied, step, unc, u, p_wrong = decisions[e]
-        decided = p_wrong <= 1.0 / (1.0 + DECISIVE_ODDS)
-        if kind == "gap":
-            big = decided and not applied and dev[e] * np.sign(ref[e]) > max(0.5 * abs(ref[e]), 3 * scatter)
-            outlier[e] = (outlier[e] or big) and not applied
-            decision = "lost" if applied else ("outlier" if outlier[e] else "none")
-            if decision == "lost":
-                use[e] = np.isfinite(s[e])
-        else:
-            decision = "inserted" if applied else "replaced"
-        events.append(TimingEvent(e, kind, decision, applied, step, unc, decided, u))
+    segment = _keyframes(change)
+    shift, decisions = _decide_events(s, use, found, onset, segment)
+    found = _relocate(shift, decisions, found, s, use, repeat | held | spike, onset, segment)
+    big = dev * np.sign(ref) > np.maximum(0.5 * np.abs(ref), 3 * scatter)
+    events, outlier = _events(found, decisions, spike, big)
     capture = np.arange(F) + np.cumsum(shift)
     u_extra = math.sqrt(sum(ev.u_frames**2 for ev in events)) / fps
     lost = int(capture[-1] + 1 - len(np.unique(capture)))
@@ -440,6 +403,62 @@ def infer(s: np.ndarray, change: np.ndarray | None, fps: float) -> FrameTiming:
         evidence += f"; {int(held.sum())} held picture(s) (codec) left out"
     return FrameTiming(capture, capture / fps, repeat, outlier, float(fps), "inferred", evidence, tuple(events),
                        u_extra, held)
+
+
+def _decide_events(s, use, found, onset, segment) -> tuple[np.ndarray, dict]:
+    """The shift (F,) of the time base at each examined place and each place's decision
+    {frame: (shift, step, step_unc, u_frames, p_wrong)}: two passes (the second sees every
+    other place's decision)."""
+    F = len(s)
+    shift = np.zeros(F, int)
+    decisions: dict[int, tuple] = {}
+    gap_options = tuple(range(MAX_GAP + 1))
+    gap_prior = tuple([1.0 - sum(PRIOR_LOST**g for g in gap_options[1:])] + [PRIOR_LOST**g for g in gap_options[1:]])
+    for _ in range(2):
+        for e, kind in found:
+            if e in decisions:
+                shift[e] -= decisions[e][0]
+            x = np.arange(F) + np.cumsum(shift)
+            lo = max(0, e - STEP_WINDOW) if e < onset else max(onset, e - STEP_WINDOW)
+            step, unc = _step_test(x, s, use, e, lo, min(F, e + STEP_WINDOW + 1), segment)
+            if kind == "gap":
+                applied, u, p_wrong = _judge(step, unc, gap_options, gap_prior)
+            else:
+                applied, u, p_wrong = _judge(step, unc, (0, -1), (1.0 - PRIOR_INSERTED, PRIOR_INSERTED), REPEAT_ODDS)
+            shift[e] += applied
+            decisions[e] = (applied, step, unc, u, p_wrong)
+    return shift, decisions
+
+
+def _relocate(shift, decisions, found, s, use, stale, onset, segment) -> list[tuple[int, str]]:
+    """Move each confirmed gap (in place, ``shift`` and ``decisions``) to where the frames
+    around it fit it best; the examined places afterwards."""
+    for e, kind in list(found):
+        if kind == "gap" and e in decisions and decisions[e][0] > 0:
+            c = _locate(shift, s, use, stale, e, decisions[e][0], onset, segment)
+            if c != e:
+                shift[e] -= decisions[e][0]
+                shift[c] += decisions[e][0]
+                decisions[c] = decisions.pop(e)
+                found = [(f, k) for f, k in found if f != c and f in decisions] + [(c, "gap")]
+    return sorted(found)
+
+
+def _events(found, decisions, spike, big) -> tuple[list[TimingEvent], np.ndarray]:
+    """The examined places as TimingEvents, and the outliers (F,): one-frame spikes, and
+    decided non-gaps whose step stood out (``big``)."""
+    outlier = spike.copy()
+    events = []
+    for e, kind in found:
+        applied, step, unc, u, p_wrong = decisions[e]
+        decided = p_wrong <= 1.0 / (1.0 + DECISIVE_ODDS)
+        if kind == "gap":
+            outlier[e] = (outlier[e] or (decided and bool(big[e]))) and not applied
+            decision = "lost" if applied else ("outlier" if outlier[e] else "none")
+        else:
+            decision = "inserted" if applied else "replaced"
+        events.append(TimingEvent(e, kind, decision, applied, step, unc, decided, u))
+    return events, outlier
 
 
 def _steps(s: np.ndarray) -> np.ndarray:
