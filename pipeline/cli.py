@@ -129,6 +129,16 @@ def _parser() -> argparse.ArgumentParser:
     ru.add_argument("--model", type=Path, default=None, metavar="FILE", help="model file instead of the sidecar's")
     ru.add_argument("--skip-existing", action="store_true",
                     help="leave tests that already have a report as they are (resume a campaign)")
+    ru.add_argument("--samples", type=int, default=None, metavar="N",
+                    help="Monte Carlo samples of the input uncertainty (default: adaptive, until the standard "
+                         "uncertainties are stable to 2 significant digits)")
+    ru.add_argument("--seed", type=int, default=0, metavar="N", help="Monte Carlo seed (default 0)")
+    ru.add_argument("--uncertainty-file", type=Path, default=None, metavar="FILE",
+                    help="parameter uncertainties (default model/uncertainty.toml)")
+    ru.add_argument("--scheduler", default=None, metavar="ADDRESS", help="a Dask scheduler (default: a local cluster)")
+    ru.add_argument("--workers", type=int, default=None, metavar="N", help="local Dask workers (default: every core)")
+    ru.add_argument("--no-uncertainty", action="store_true",
+                    help="skip the input-uncertainty study (the report then says the verdict rests on a stand-in)")
     ru.set_defaults(func=_cmd_run)
 
     ca = sub.add_parser("calibrate", help="least-squares joint damping B over a campaign")
@@ -140,6 +150,9 @@ def _parser() -> argparse.ArgumentParser:
     ca.add_argument("--fps", type=float, default=None, metavar="F")
     ca.add_argument("--model", type=Path, default=None, metavar="FILE")
     ca.add_argument("--json", action="store_true", help="print the result as JSON")
+    ca.add_argument("--samples", type=int, default=None, metavar="N",
+                    help="regenerate the reports with the input uncertainty (N Monte Carlo samples, the calibrated "
+                         "B with its uncertainty); default: reports without it, said so")
     ca.set_defaults(func=_cmd_calibrate)
 
     r = sub.add_parser("render", help="synthetic test footage with exact ground truth")
@@ -318,17 +331,24 @@ def _cmd_track(args) -> int:
 def _cmd_run(args) -> int:
     from pipeline.workflow import run
 
+    from pipeline.workflow.stages import UncertaintyOptions
+
+    options = None if args.no_uncertainty else UncertaintyOptions(
+        samples=args.samples, seed=args.seed, scheduler=args.scheduler, workers=args.workers, file=args.uncertainty_file)
     outcome = run.run(args.videos, out=args.out, force=args.force, fps=args.fps, model=args.model,
-                      argv=["pipeline", *sys.argv[1:]], skip_existing=args.skip_existing)
+                      argv=["pipeline", *sys.argv[1:]], skip_existing=args.skip_existing, uncertainty=options)
     return EXIT_OK if outcome.ok else EXIT_FAILED
 
 
 def _cmd_calibrate(args) -> int:
     from pipeline.workflow import damping as calibrate
 
+    from pipeline.workflow.stages import UncertaintyOptions
+
+    options = None if args.samples is None else UncertaintyOptions(samples=args.samples)
     result = calibrate.calibrate(args.videos, B0=args.B0, dB=args.dB, steps=args.steps, out=args.out,
                                  fps=args.fps, model=args.model, progress=not args.json,
-                                 argv=["pipeline", *sys.argv[1:]])
+                                 argv=["pipeline", *sys.argv[1:]], uncertainty=options)
     print(json.dumps(result.to_json(), indent=2) if args.json else calibrate.summary(result))
     return 0
 

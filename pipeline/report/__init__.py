@@ -8,12 +8,13 @@ HTML and WeasyPrint PDF), ``paper`` (the paper's Tables III/IV as labelled refer
 from pipeline.report.figures import (fig_angular_velocity, fig_base_velocity, fig_calibration, fig_image,
                                      fig_joints, fig_tracking_quality, save_figure, save_image)
 from pipeline.report.pages import Table, render_html, write_page, write_pdf, write_tables
-from pipeline.report.tables import (COVERAGE_K, MASS_SETS, REPORT_JOINTS, THEORY_UNCERTAINTY, attitude_table,
+from pipeline.report.tables import (COVERAGE_K, MASS_SETS, REPORT_JOINTS, THEORY_UNCERTAINTY, VV20_NOTE,
+                                    attitude_table,
                                     campaign_table_iii, campaign_table_iv, mass_table,
                                     measured_attitude_deg, metadata_table, orbit_table, paper_iv_rows, paper_table_iii,
                                     paper_table_iv, table_iii, table_iv, unc)
 
-__all__ = ["COVERAGE_K", "MASS_SETS", "REPORT_JOINTS", "THEORY_UNCERTAINTY", "Table", "attitude_table",
+__all__ = ["COVERAGE_K", "MASS_SETS", "REPORT_JOINTS", "THEORY_UNCERTAINTY", "Table", "VV20_NOTE", "attitude_table",
            "campaign_table_iii", "campaign_table_iv", "fig_angular_velocity",
            "fig_base_velocity", "fig_calibration", "fig_image", "fig_joints", "fig_tracking_quality",
            "mass_table", "measured_attitude_deg", "metadata_table", "orbit_table", "paper_iv_rows", "paper_table_iii",

@@ -19,7 +19,7 @@ import math
 import numpy as np
 import pandas as pd
 
-__all__ = ["COVERAGE_K", "MASS_SETS", "REPORT_JOINTS", "THEORY_UNCERTAINTY", "attitude_table",
+__all__ = ["COVERAGE_K", "MASS_SETS", "REPORT_JOINTS", "THEORY_UNCERTAINTY", "VV20_NOTE", "attitude_table",
            "campaign_table_iii", "campaign_table_iv", "mass_table", "measured_attitude_deg",
            "metadata_table", "orbit_table", "paper_iv_rows", "paper_table_iii", "paper_table_iv",
            "table_iii", "table_iv", "unc"]
@@ -28,6 +28,10 @@ __all__ = ["COVERAGE_K", "MASS_SETS", "REPORT_JOINTS", "THEORY_UNCERTAINTY", "at
 
 COVERAGE_K = 2.0
 REPORT_JOINTS = (2, 4)  # the joints the paper's Tables III/IV compare
+
+VV20_NOTE = ("theory standard uncertainty u_theory = sqrt(u_num^2 + u_input^2) from the Monte Carlo input "
+             "study; within means |test - theory| <= k u_val, u_val = sqrt(u_num^2 + u_input^2 + u_D^2) "
+             f"(ASME V&V 20), k = {COVERAGE_K:g}")
 
 THEORY_UNCERTAINTY = ("theory standard uncertainty u_theory = |theory - simulation| (the paper's "
                       "semi-analytic theory against the full multibody simulation, taken as the "
@@ -132,30 +136,41 @@ def table_iii(pred: dict, attitude: str | None = None) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
-def table_iv(pred: dict, measured: dict, k: float = COVERAGE_K) -> pd.DataFrame:
+def table_iv(pred: dict, measured: dict, k: float = COVERAGE_K, vv: pd.DataFrame | None = None) -> pd.DataFrame:
     """Table IV style: theory / test / error for the ejection velocity (error in percent of the
-    theory, as the paper) and the joint 2 and 4 changes (error in degrees), with the combined
-    uncertainty check (see the module docstring)."""
+    theory, as the paper) and the joint 2 and 4 changes (error in degrees), with the check
+    whether the difference lies within the uncertainty. With ``vv`` (the V&V 20 table of
+    :func:`pipeline.validation.validation_table`) the uncertainty is the theory's validation
+    uncertainty u_val (``basis`` "ASME V&V 20"); without it the stand-in u_theory =
+    |theory - simulation| combined with u_test (``basis`` says so)."""
     th, si = pred["theory"], pred["simulation"]
-    items = [("ejection velocity", "mm/s", th["ejection_velocity_mm_s"], si["ejection_velocity_mm_s"],
-              measured["ejection_velocity_mm_s"], unc(measured, "ejection_velocity_mm_s"))]
+    items = [("ejection velocity", "mm/s", "ejection_velocity_mm_s", th["ejection_velocity_mm_s"],
+              si["ejection_velocity_mm_s"], measured["ejection_velocity_mm_s"], unc(measured, "ejection_velocity_mm_s"))]
     for j in REPORT_JOINTS:
-        items.append((f"joint {j} change at t_r", "deg", _get(th["joint_change_at_separation_deg"], j),
-                      _get(si["joint_change_at_separation_deg"], j),
+        items.append((f"joint {j} change at t_r", "deg", f"joint{j}_change_at_separation_deg",
+                      _get(th["joint_change_at_separation_deg"], j), _get(si["joint_change_at_separation_deg"], j),
                       _get(measured["joint_change_at_separation_deg"], j),
                       unc(measured, "joint_change_at_separation_deg", j)))
+    theory_vv = {} if vv is None else {r.quantity: r for r in vv[vv["model"] == "theory"].itertuples()}
     rows = []
-    for label, u, t, s, m, um in items:
-        u_th = abs(t - s)
-        U = k * math.hypot(um, u_th)
+    for label, u, key, t, s, m, um in items:
         diff = m - t
+        r = theory_vv.get(key)
+        if r is not None:
+            u_th, U, basis = math.hypot(r.u_num, r.u_input), k * r.u_val, "ASME V&V 20"
+            within = not bool(r.disagrees)
+        else:
+            u_th = abs(t - s)
+            U = k * math.hypot(um, u_th)
+            basis = "stand-in: u_theory = |theory - simulation|"
+            within = bool(abs(diff) <= U) if math.isfinite(U) else None
         if u == "mm/s":
             err, err_unit = 100.0 * abs(diff) / abs(t), "%"
         else:
             err, err_unit = abs(diff), "deg"
         rows.append({"quantity": label, "unit": u, "theory": t, "test": m, "test_minus_theory": diff,
                      "error": err, "error_unit": err_unit, "u_test": um, "u_theory": u_th,
-                     "U_combined_k2": U, "within_uncertainty": bool(abs(diff) <= U) if math.isfinite(U) else None})
+                     "U_combined_k2": U, "within_uncertainty": within, "basis": basis})
     return pd.DataFrame(rows)
 
 

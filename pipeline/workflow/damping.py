@@ -26,7 +26,7 @@ import json
 import math
 import re
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -86,9 +86,11 @@ class CalibrationResult:
     folder: str | None = None
     reports: tuple[str, ...] = ()
     notes: tuple[str, ...] = field(default_factory=tuple)
+    B_unc: float = math.nan  # standard uncertainty of B (N m s/rad), from the curvature of J_q
 
     def to_json(self) -> dict:
-        return {"B_Nms_rad": self.B, "B_paper_objective_Nms_rad": self.B_paper_objective,
+        return {"B_Nms_rad": self.B, "B_Nms_rad_unc": None if not math.isfinite(self.B_unc) else self.B_unc,
+                "B_paper_objective_Nms_rad": self.B_paper_objective,
                 "B_grid_joint_series_Nms_rad": self.B_grid_joints, "B_grid_paper_objective_Nms_rad": self.B_grid_paper,
                 "B0_Nms_rad": self.B0, "dB_Nms_rad": self.dB,
                 "grid_Nms_rad": [float(b) for b in self.curves["B_Nms_rad"]],
@@ -143,9 +145,10 @@ class Objectives:
             J += (v_pred - np.mean([t.velocity for t in trials])) ** 2
         return float(J)
 
-    def joints(self, B: float) -> float:
-        """Sum of squared joint-change residuals after separation (rad^2)."""
-        J = 0.0
+    def residuals(self, B: float) -> list[np.ndarray]:
+        """Joint-change residuals model - measurement after separation (rad), one array per
+        test and joint, in time order."""
+        out = []
         for t in self.tests:
             s = self._sim(B, t.q0)
             keep = np.ones(len(t.t), bool) if self.window is None else (t.t <= t.t_r + self.window)
@@ -153,10 +156,31 @@ class Objectives:
             q = joint_coordinates(s, times)
             am = s.am
             for j, meas in t.changes.items():
-                model = q[:, am.joint_index(j)] - t.q0[j - 1]
-                r = model - meas[keep]
-                J += float(np.nansum(r * r))
-        return J
+                out.append(q[:, am.joint_index(j)] - t.q0[j - 1] - meas[keep])
+        return out
+
+    def joints(self, B: float) -> float:
+        """Sum of squared joint-change residuals after separation (rad^2)."""
+        return float(sum(np.nansum(r * r) for r in self.residuals(B)))
+
+
+def damping_uncertainty(obj: Objectives, B: float, h: float) -> float:
+    """Standard uncertainty of the least-squares B (N m s/rad) from the curvature of J_q:
+    u(B)^2 = 2 s^2 / J''(B), s^2 = J(B) / (n_eff - 1) the residual variance, n_eff the
+    residual count reduced for their lag-1 autocorrelation rho (a densely sampled joint series
+    is far from independent): n_eff = n (1 - rho) / (1 + rho). NaN where J is not convex."""
+    r = obj.residuals(B)
+    flat = np.concatenate([x[np.isfinite(x)] for x in r])
+    n = flat.size
+    rho = float(np.mean([np.corrcoef(x[np.isfinite(x)][:-1], x[np.isfinite(x)][1:])[0, 1]
+                         for x in r if np.isfinite(x).sum() > 3]))
+    rho = min(max(rho, 0.0), 0.999) if math.isfinite(rho) else 0.0
+    n_eff = max(n * (1 - rho) / (1 + rho), 2.0)
+    J0, Jm, Jp = obj.joints(B), obj.joints(B - h), obj.joints(B + h)
+    curvature = (Jp - 2 * J0 + Jm) / h ** 2
+    if not curvature > 0:
+        return math.nan
+    return math.sqrt(2 * (J0 / (n_eff - 1)) / curvature)
 
 
 def joint_coordinates(s: sim.Simulation, times: np.ndarray) -> np.ndarray:
@@ -233,8 +257,9 @@ def calibrate_core(arm, tests: list[CalTest], *, B0=4.8, dB=0.2, steps=20, windo
                      f"at B = {bq:.3f} is {rms / u:.0f} x the tracker's joint uncertainty; B is not identified by "
                      "these tests (check the attitude, friction and the tracking)")
     curves = pd.DataFrame({"B_Nms_rad": Bs, "J_velocity_mm2_s2": Jv * 1e6, "J_joints_deg2": Jq * (180 / math.pi) ** 2})
-    return (dict(B=bq, B_paper_objective=bv, B_grid_joints=gq, B_grid_paper=gv, rms_joints_rad=rms), curves,
-            notes)
+    u_B = damping_uncertainty(obj, bq, dB / 2)
+    return (dict(B=bq, B_unc=u_B, B_paper_objective=bv, B_grid_joints=gq, B_grid_paper=gv, rms_joints_rad=rms),
+            curves, notes)
 
 
 # --------------------------------------------------------------------------------------------
@@ -277,8 +302,8 @@ def _reusable_track(test: Test):
 
 def calibrate(videos, *, B0: float = 4.8, dB: float = 0.2, steps: int = 20, out=None, fps=None,
               model=None, window: float | None = None, progress: bool = True, regenerate: bool = True,
-              reuse: bool = True, tracked: dict | None = None, argv=None, truth: float | None = None
-              ) -> CalibrationResult:
+              reuse: bool = True, tracked: dict | None = None, argv=None, truth: float | None = None,
+              uncertainty=None) -> CalibrationResult:
     """Track every video (or reuse an earlier report's track record of the same footage),
     estimate B both ways, write the calibration folder and regenerate the reports with B."""
     from tqdm import tqdm
@@ -313,14 +338,17 @@ def calibrate(videos, *, B0: float = 4.8, dB: float = 0.2, steps: int = 20, out=
     with atomic_folder(target, False) as folder:
         calibrated = write_calibrated_model(model_path, est["B"], folder / "manipulator.calibrated.toml")
         curves.to_csv(folder / "objective.csv", index=False)
-        result = CalibrationResult(B=est["B"], B_paper_objective=est["B_paper_objective"],
+        result = CalibrationResult(B=est["B"], B_unc=est["B_unc"], B_paper_objective=est["B_paper_objective"],
                                    B_grid_joints=est["B_grid_joints"], B_grid_paper=est["B_grid_paper"],
                                    B0=B0, dB=dB, curves=curves, tests=tuple(t.name for t in cal),
                                    input_model=str(model_path), notes=tuple(notes))
         if regenerate:
+            options = uncertainty
+            if options is not None and math.isfinite(est["B_unc"]):  # the calibrated B with its uncertainty
+                options = replace(options, overrides=(("friction.damping", est["B"], est["B_unc"]),))
             outcome = rn.run([t.video for t in tests], out=folder / "reports", fps=fps, model=calibrated,
                              progress=progress, argv=argv, tracked=results, campaign_name="campaign",
-                             print_summary=False)
+                             print_summary=False, uncertainty=options)
             if outcome.failures:
                 raise PipelineError(outcome.failures[0].reason)
             reports = [str(target / p.relative_to(folder)) for p in outcome.folders]
@@ -354,10 +382,11 @@ def _write_page(folder: Path, result: CalibrationResult, truth: float | None) ->
 def summary(result: CalibrationResult) -> str:
     from pipeline.common.console import fmt, table
 
-    return table(["estimate", "grid", "refined"],
-                 [["joint series after t_r (calibrated B)", fmt(result.B_grid_joints, 2), fmt(result.B, 4)],
+    return table(["estimate", "grid", "refined", "std. uncertainty"],
+                 [["joint series after t_r (calibrated B)", fmt(result.B_grid_joints, 2), fmt(result.B, 4),
+                   fmt(result.B_unc, 3)],
                   ["ejection velocity (paper Eq. 43)", fmt(result.B_paper_objective and result.B_grid_paper, 2),
-                   fmt(result.B_paper_objective, 4)],
-                  ["paper's B_s (reference)", "5.40", "-"]],
+                   fmt(result.B_paper_objective, 4), "(poorly determined: see the objective's profile)"],
+                  ["paper's B_s (reference)", "5.40", "-", "-"]],
                  title=f"pipeline calibrate: joint damping B (N m s/rad), {len(result.tests)} tests") + \
         f"\ncalibrated model: {result.calibrated_model}\nfolder: {result.folder}"

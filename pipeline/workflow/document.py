@@ -15,6 +15,8 @@ from pipeline import report as rp
 from pipeline.errors import PipelineError
 from pipeline.workflow.job import Test
 from pipeline.workflow.provenance import provenance
+from pipeline.model import uncertainty as unc
+from pipeline.validation import validate
 from pipeline.workflow.stages import Modelled, predict_orbit
 
 __all__ = ["TestResult", "annotated_frame", "contact_sheet", "model_series", "quality_lines", "summary_rows",
@@ -106,12 +108,15 @@ def quality_lines(findings) -> list[dict]:
 
 
 def verdict(table_iv: pd.DataFrame, findings) -> str:
-    """One line: whether the test agrees with the theory within the combined uncertainty,
-    and what in the data bears on that."""
+    """One line: whether the test agrees with the theory within the uncertainty (the V&V 20
+    validation uncertainty where the input uncertainty was propagated, else the stand-in, said
+    so), and what in the data bears on that."""
     within = all(bool(x) for x in table_iv["within_uncertainty"])
     degraded = [f for f in findings if f.severity == "degraded"]
     warned = [f for f in findings if f.severity == "warning"]
     text = "within uncertainty (k=2)" if within else "NOT within uncertainty (k=2)"
+    if "basis" in table_iv and not (table_iv["basis"] == "ASME V&V 20").all():
+        text += " [stand-in u_theory = |theory - simulation|: the input uncertainty was not propagated]"
     if degraded:
         text += f", but data were lost or invented ({', '.join(sorted({f.code for f in degraded}))}): " \
                 "the comparison rests on degraded data"
@@ -120,10 +125,51 @@ def verdict(table_iv: pd.DataFrame, findings) -> str:
     return text
 
 
+#: the predictions whose sensitivity the report draws
+SENSITIVITY_SHOWN = ("ejection_time", "ejection_velocity", "joint2_change_at_separation", "joint4_change_at_separation")
+
+
+def _uncertainty_tables(vv: pd.DataFrame, study, inputs) -> dict:
+    """Table IV in V&V 20 form, the predictions' uncertainty, the sensitivity, the inputs."""
+    mc = study.monte_carlo
+    out = {"table_iv_vv20": rp.Table("table_iv_vv20", "Table IV in ASME V&V 20 form: comparison error E = S - D, "
+                                     "validation uncertainty u_val, the model error's interval E -+ k u_val", vv, {},
+                                     f"u_input by Monte Carlo (JCGM 101; {mc.n} samples, {mc.settings.method} seed "
+                                     f"{mc.settings.seed}, " + ("adaptive stop: stable to 2 significant digits"
+                                                                if mc.settings.samples is None and mc.converged else
+                                                                "fixed count" if mc.settings.samples is not None else
+                                                                "NOT converged to 2 digits at the sample limit")
+                                     + "); u_num from a solver-tolerance study; u_D the tracker's standard "
+                                     "uncertainty."),
+           "prediction_uncertainty": rp.Table("prediction_uncertainty", "Predictions with their input uncertainty",
+                                              unc.prediction_table(study)),
+           "inputs": rp.Table("inputs", "Parameter uncertainties propagated (assumptions stated; "
+                              "model/uncertainty.toml)", unc.input_table(inputs))}
+    if study.sensitivity is not None:
+        full = study.sensitivity.table()
+        out["sensitivity_full"] = rp.Table("sensitivity_full", "Sensitivity of every prediction to every parameter",
+                                           full)
+        out["sensitivity"] = rp.Table("sensitivity", "What drives each prediction: the three parameter groups with "
+                                      "the largest share of its input variance (every parameter: sensitivity_full.csv)",
+                                      top_groups(full), {"share": 3})
+    return out
+
+
+def top_groups(sensitivity: pd.DataFrame, n: int = 3, shown=None) -> pd.DataFrame:
+    """The ``n`` parameter groups with the largest variance share per model and prediction
+    (the predictions SENSITIVITY_SHOWN by default): model, quantity, group, share."""
+    shown = SENSITIVITY_SHOWN if shown is None else shown
+    keep = sensitivity[sensitivity["quantity"].str.replace(r"_(s|mm_s|deg|deg_s)$", "", regex=True).isin(shown)]
+    g = keep.groupby(["model", "quantity", "group"], sort=False)["share"].sum().reset_index()
+    g = g.sort_values(["model", "quantity", "share"], ascending=[True, True, False], kind="stable")
+    return g.groupby(["model", "quantity"], sort=False).head(n).reset_index(drop=True)
+
+
 def write_test_report(test: Test, tr, m: Modelled, folder: Path, *, argv=None, progress=True,
-                      notes: tuple[str, ...] = ()) -> TestResult:
+                      notes: tuple[str, ...] = (), study=None, inputs=None) -> TestResult:
     """Everything of one test's report into ``folder`` (tables, figures, HTML, PDF, JSON,
-    the track record)."""
+    the track record). ``study``/``inputs``: the input-uncertainty study of the prediction
+    (:func:`pipeline.workflow.stages.propagate`) and its inputs, for Table IV in V&V 20 form."""
     import json
 
     from tqdm import tqdm
@@ -141,7 +187,8 @@ def write_test_report(test: Test, tr, m: Modelled, folder: Path, *, argv=None, p
             "model file": test.model_path.name, "attitude": label,
             "joints_deg (model input)": ", ".join(f"{v:g}" for v in pred["joints_deg"]),
             "joint damping B (N m s/rad)": m.arm.friction.damping}
-    table_iv = rp.table_iv(pred, meas)
+    vv, vv_verdict = (None, None) if study is None else validate(study, meas)
+    table_iv = rp.table_iv(pred, meas, vv=vv)
     tables = {
         "metadata": rp.Table("metadata", "Test metadata", rp.metadata_table(meta)),
         "attitude": rp.Table("attitude", "Initial attitude: sidecar (model input) and measured from the first frames",
@@ -157,9 +204,11 @@ def write_test_report(test: Test, tr, m: Modelled, folder: Path, *, argv=None, p
                               "the paper's attitudes are not stated, ours were fitted to its effective masses; "
                               "the paper gives one angular velocity per attitude, shown as paper_simulation."),
         "table_iv": rp.Table("table_iv", "Theory against test at the zero-force separation instant (Table IV style)",
-                             table_iv, {}, rp.THEORY_UNCERTAINTY + ". Velocity error in percent "
-                             "of the theory, angle errors in degrees, as the paper."),
+                             table_iv, {}, (rp.VV20_NOTE if vv is not None else rp.THEORY_UNCERTAINTY)
+                             + ". Velocity error in percent of the theory, angle errors in degrees, as the paper."),
     }
+    if vv is not None:
+        tables.update(_uncertainty_tables(vv, study, inputs))
     if tr.findings:
         tables["data_quality"] = rp.Table("data_quality", "Data quality: what the tracker noticed",
                                           pd.DataFrame(quality_lines(tr.findings)))
@@ -208,9 +257,16 @@ def write_test_report(test: Test, tr, m: Modelled, folder: Path, *, argv=None, p
     else:
         note_list.append(caption)
     bar.update()
+    if study is not None and study.sensitivity is not None:
+        shown = [q.name for q in study.numerical.quantities if q.name in SENSITIVITY_SHOWN]
+        figures.append((rp.save_figure(unc.sensitivity_figure(study.sensitivity.table(), value="share",
+                                                              quantities_shown=shown), folder, "fig_sensitivity"),
+                        "What drives each prediction: share of the input variance by parameter group "
+                        "(first-order sensitivity coefficients)"))
     rp.write_page(folder, "report.html.j2", "report", title=f"Ejection test {test.stem} ({label})",
                   generated=time.strftime("%Y-%m-%d %H:%M:%S"), tables=tables, figures=figures, notes=note_list,
-                  quality=quality_lines(tr.findings), verdict=verdict(table_iv, tr.findings))
+                  quality=quality_lines(tr.findings), verdict=verdict(table_iv, tr.findings),
+                  vv_verdict=vv_verdict.splitlines() if vv_verdict else [])
     bar.update()
     write_record(folder, tr)
     (folder / "theory.json").write_text(json.dumps(pred, indent=2))

@@ -19,7 +19,7 @@ from pipeline.errors import InputError, PipelineError
 from pipeline.workflow.atomic import atomic_folder, check_writable
 from pipeline.workflow.job import Test, make_test, stem_of
 from pipeline.workflow.document import TestResult, summary_rows, write_campaign, write_test_report
-from pipeline.workflow.stages import run_model, run_track
+from pipeline.workflow.stages import UncertaintyOptions, propagate, run_model, run_track, uncertainty_inputs
 
 __all__ = ["Failure", "RunOutcome", "prepare", "run", "summary", "track_record"]
 
@@ -93,7 +93,7 @@ def _warm_report() -> None:
     warm_up()
 
 
-def _one(test: Test, *, force, progress, damping, argv, tracked) -> TestResult:
+def _one(test: Test, *, force, progress, damping, argv, tracked, uncertainty, executor) -> TestResult:
     import threading
 
     from tqdm import tqdm
@@ -107,30 +107,66 @@ def _one(test: Test, *, force, progress, damping, argv, tracked) -> TestResult:
         m = run_model(test, tr.measured, damping)
         mbar.update()
         mbar.close()
+        study = inputs = None
+        if uncertainty is not None:
+            inputs = uncertainty_inputs(test, m, tr.measured, uncertainty)
+            study = propagate(inputs, executor(), uncertainty)
         t2 = time.perf_counter()
-        result = write_test_report(test, tr, m, folder, argv=argv, progress=progress)
+        result = write_test_report(test, tr, m, folder, argv=argv, progress=progress, study=study, inputs=inputs)
         seconds = {"track": t1 - t0, "model": t2 - t1, "report": time.perf_counter() - t2}
         return replace(result, seconds=seconds)
 
 
+class _LazyExecutor:
+    """The Dask executor, started at the first test that needs it and closed at the end."""
+
+    def __init__(self, options: UncertaintyOptions | None):
+        self.options, self.executor = options, None
+
+    def __call__(self):
+        if self.executor is None:
+            from pipeline.executor import Executor
+
+            self.executor = Executor(self.options.executor_config()).__enter__()
+        return self.executor
+
+    def close(self) -> None:
+        if self.executor is not None:
+            self.executor.close()
+            self.executor = None
+
+
 def run(videos, *, out=None, force=False, fps=None, progress=True, model=None, damping=None,
         argv=None, tracked: dict | None = None, campaign_name: str | None = None,
-        print_summary=True, skip_existing=False) -> RunOutcome:
+        print_summary=True, skip_existing=False,
+        uncertainty: UncertaintyOptions | None = UncertaintyOptions()) -> RunOutcome:
     """Track, model and report every video; with several, also a campaign report (listing
     any test that failed, with its reason). ``tracked`` may map a video path to a TrackResult
-    already made (reused instead of tracking again)."""
+    already made (reused instead of tracking again). ``uncertainty``: how the input
+    uncertainty is propagated for Table IV in V&V 20 form (None: not propagated, and the
+    report says so)."""
     from tqdm import tqdm
 
     tests, failures, skipped = prepare(videos, out=out, force=force, fps=fps, model=model,
                                        skip_existing=skip_existing)
+    if uncertainty is not None:
+        uncertainty.executor_config()  # a bad --workers/--scheduler fails before any work
+        _check_uncertainty_file(uncertainty, tests)
     out_root = Path(out) if out is not None else DEFAULT_OUT
     results, folders = [], []
-    for test in tqdm(tests, desc="tests", disable=not progress or len(tests) < 2):
-        try:
-            results.append(_one(test, force=force, progress=progress, damping=damping, argv=argv, tracked=tracked))
-            folders.append(test.target)
-        except PipelineError as exc:
-            failures.append(Failure(test.video, str(exc)))
+    executor = _LazyExecutor(uncertainty)
+    if uncertainty is not None and uncertainty.scheduler is not None and tests:
+        executor()  # a scheduler that cannot be reached: one line before any work, nothing written
+    try:
+        for test in tqdm(tests, desc="tests", disable=not progress or len(tests) < 2):
+            try:
+                results.append(_one(test, force=force, progress=progress, damping=damping, argv=argv,
+                                    tracked=tracked, uncertainty=uncertainty, executor=executor))
+                folders.append(test.target)
+            except PipelineError as exc:
+                failures.append(Failure(test.video, str(exc)))
+    finally:
+        executor.close()
     if len(videos) > 1 and results:
         name = campaign_name or time.strftime("campaign-%Y%m%d-%H%M%S")
         target = out_root / name
@@ -146,6 +182,16 @@ def run(videos, *, out=None, force=False, fps=None, progress=True, model=None, d
     if print_summary:
         print(summary(outcome))
     return outcome
+
+
+def _check_uncertainty_file(options: UncertaintyOptions, tests) -> None:
+    """Read the parameter-uncertainty file once before any work (one line if it is bad)."""
+    from pipeline.model import uncertainty as unc
+
+    if tests:
+        t = tests[0]
+        q0 = t.attitude.q if t.attitude is not None else [0.0] * t.arm.n_joints
+        unc.load_uncertainties(t.arm, q0, options.file if options.file is not None else unc.DEFAULT_UNCERTAINTY)
 
 
 def track_record(video, *, out=None, sidecar=None, fps=None, model=None, force=False, progress=True,

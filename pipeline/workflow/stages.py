@@ -13,7 +13,8 @@ from pipeline.errors import InputError, PipelineError
 from pipeline.model.data import Attitude
 from pipeline.workflow.job import SIDECAR_HELP, Test, clip_of
 
-__all__ = ["Modelled", "predict_orbit", "run_model", "run_track"]
+__all__ = ["Modelled", "UncertaintyOptions", "predict_orbit", "propagate", "run_model", "run_track",
+           "uncertainty_inputs"]
 
 
 def run_track(test: Test, progress: bool):
@@ -71,3 +72,49 @@ def predict_orbit(test: Test, m: Modelled) -> tuple[dict | None, str]:
                             "physically plausible support set reproduces the paper's Space column "
                             "(tools/fit_supports.py), so these are estimates. Theory: the paper's Section 2.3 "
                             "with the configuration frozen after separation; simulation: pinocchio free flyer.")
+
+
+@dataclass(frozen=True)
+class UncertaintyOptions:
+    """How ``pipeline run`` propagates the input uncertainty (JCGM 101 Monte Carlo on Dask):
+    ``samples`` a fixed count or None (adaptive: stop when the standard uncertainties are
+    stable to 2 significant digits), ``seed``, ``scheduler`` (a Dask scheduler's address, or
+    None for a local cluster of ``workers`` processes), ``file`` (the parameter uncertainties;
+    None: ``model/uncertainty.toml``), ``processes`` (local workers as processes),
+    ``overrides`` (parameter name, value, standard uncertainty; SI), e.g. B from calibrate."""
+
+    samples: int | None = None
+    seed: int = 0
+    scheduler: str | None = None
+    workers: int | None = None
+    file: Path | None = None
+    processes: bool = True
+    overrides: tuple = ()  # (parameter, value SI, standard uncertainty SI), e.g. a calibrated B
+
+    def settings(self):
+        from pipeline.model import uncertainty as unc
+
+        return unc.MCSettings(seed=self.seed, samples=self.samples)
+
+    def executor_config(self):
+        from pipeline.executor import ExecutorConfig
+
+        return ExecutorConfig(scheduler=self.scheduler, workers=self.workers, processes=self.processes)
+
+
+def uncertainty_inputs(test: Test, m: Modelled, measured: dict, options: UncertaintyOptions):
+    """The uncertain inputs of the test's prediction: the parameter file's, the initial joint
+    angles' from the tracker's measured attitude (read before any cluster starts)."""
+    from pipeline.model import uncertainty as unc
+
+    path = options.file if options.file is not None else unc.DEFAULT_UNCERTAINTY
+    return unc.load_uncertainties(m.arm, m.prediction.attitude.q, path,
+                                  joints_unc=unc.joints_unc_from_measured(measured),
+                                  overrides={name: (value, u) for name, value, u in options.overrides} or None)
+
+
+def propagate(inputs, executor, options: UncertaintyOptions):
+    """The input-uncertainty study of one test on ``executor`` (u_num, sensitivity, Monte Carlo)."""
+    from pipeline.model import uncertainty as unc
+
+    return unc.propagate(inputs, executor, settings=options.settings(), sensitivity=True)

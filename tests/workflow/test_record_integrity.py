@@ -148,7 +148,7 @@ def test_force_onto_a_file_target_leaves_nothing(tmp_path, patched):
     video = fakes.write_test_inputs(tmp_path / "v", "t", "attitude3")
     (tmp_path / "r").mkdir()
     (tmp_path / "r" / "t").write_text("a file, not a report folder")
-    outcome = rn.run([video], out=tmp_path / "r", force=True, progress=False, print_summary=False)
+    outcome = rn.run([video], out=tmp_path / "r", force=True, progress=False, print_summary=False, uncertainty=None)
     (failure,) = outcome.failures
     assert "t: exists and is a file" in failure.reason
     assert (tmp_path / "r" / "t").read_text() == "a file, not a report folder"
@@ -160,9 +160,9 @@ def test_out_is_a_file_or_unwritable_is_one_line_before_tracking(tmp_path, monke
     calls = []
     monkeypatch.setattr(rn, "run_track", lambda *a: calls.append(a))
     (tmp_path / "file").write_text("x")
-    outcome = rn.run([video], out=tmp_path / "file", progress=False, print_summary=False)
+    outcome = rn.run([video], out=tmp_path / "file", progress=False, print_summary=False, uncertainty=None)
     assert "is a file, not a folder" in outcome.failures[0].reason
-    outcome = rn.run([video], out=Path("/proc/pipeline-cannot-write-here"), progress=False, print_summary=False)
+    outcome = rn.run([video], out=Path("/proc/pipeline-cannot-write-here"), progress=False, print_summary=False, uncertainty=None)
     assert "cannot write here" in outcome.failures[0].reason
     assert calls == []  # refused before any tracking
 

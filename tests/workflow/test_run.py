@@ -42,7 +42,7 @@ def campaign(tmp_path_factory, patched):
     videos = [fakes.write_test_inputs(root / "videos", "a3_trial1", "attitude3"),
               fakes.write_test_inputs(root / "videos", "a3_trial2", "attitude3"),
               fakes.write_test_inputs(root / "videos", "a4", "attitude4")]
-    outcome = rn.run(videos, out=root / "reports", progress=False, print_summary=False)
+    outcome = rn.run(videos, out=root / "reports", progress=False, print_summary=False, uncertainty=None)
     assert outcome.ok
     return root, videos, list(outcome.folders)
 
@@ -89,13 +89,13 @@ def test_campaign_report_groups_repeated_trials_and_shows_the_paper(campaign):
 def test_existing_report_folder_is_refused_and_untouched(campaign):
     root, videos, _ = campaign
     before = _tree(root / "reports" / "a4")
-    outcome = rn.run([videos[2]], out=root / "reports", progress=False, print_summary=False)
+    outcome = rn.run([videos[2]], out=root / "reports", progress=False, print_summary=False, uncertainty=None)
     (failure,) = outcome.failures
     assert "a4" in failure.reason and "report folder exists; pass --force" in failure.reason
     assert "\n" not in failure.reason
     assert _tree(root / "reports" / "a4") == before
     # --skip-existing resumes a campaign: the finished test is left as it is, no failure
-    outcome = rn.run([videos[2]], out=root / "reports", progress=False, print_summary=False, skip_existing=True)
+    outcome = rn.run([videos[2]], out=root / "reports", progress=False, print_summary=False, uncertainty=None, skip_existing=True)
     assert outcome.ok and outcome.skipped == (root / "reports" / "a4",) and _tree(root / "reports" / "a4") == before
 
 
@@ -109,11 +109,11 @@ def test_failed_or_interrupted_run_leaves_no_half_report(campaign, monkeypatch):
 
     monkeypatch.setattr(rp, "write_page", boom)
     with pytest.raises(KeyboardInterrupt):
-        rn.run([videos[2]], out=root / "reports", force=True, progress=False, print_summary=False)
+        rn.run([videos[2]], out=root / "reports", force=True, progress=False, print_summary=False, uncertainty=None)
     assert _tree(root / "reports" / "a4") == before  # --force, but the old report survives a failure
     out = root / "fresh"
     with pytest.raises(KeyboardInterrupt):
-        rn.run([videos[2]], out=out, progress=False, print_summary=False)
+        rn.run([videos[2]], out=out, progress=False, print_summary=False, uncertainty=None)
     assert list(out.iterdir()) == []
 
 
@@ -122,7 +122,7 @@ def test_force_replaces_a_report(campaign, tmp_path):
     root, videos, _ = campaign
     shutil.copytree(root / "reports" / "a4", tmp_path / "a4")
     (tmp_path / "a4" / "stale.txt").write_text("old")
-    rn.run([videos[2]], out=tmp_path, force=True, progress=False, print_summary=False)
+    rn.run([videos[2]], out=tmp_path, force=True, progress=False, print_summary=False, uncertainty=None)
     assert not (tmp_path / "a4" / "stale.txt").exists() and (tmp_path / "a4" / "report.pdf").is_file()
 
 
@@ -131,7 +131,7 @@ def test_force_replaces_a_report(campaign, tmp_path):
 
 
 def _only_failure(videos, out, **kw) -> str:
-    outcome = rn.run(videos, out=out, progress=False, print_summary=False, **kw)
+    outcome = rn.run(videos, out=out, progress=False, print_summary=False, uncertainty=None, **kw)
     assert not outcome.results
     (failure,) = outcome.failures
     assert "\n" not in failure.reason
@@ -148,7 +148,7 @@ def test_one_bad_video_does_not_stop_a_campaign(tmp_path, patched):
     good = [fakes.write_test_inputs(tmp_path / "v", n, "attitude3") for n in ("c1", "c2", "c4")]
     bad = tmp_path / "v" / "bad.mp4"
     bad.write_bytes(b"not a video")
-    outcome = rn.run([good[0], good[1], bad, good[2]], out=tmp_path / "r", progress=False, print_summary=False)
+    outcome = rn.run([good[0], good[1], bad, good[2]], out=tmp_path / "r", progress=False, print_summary=False, uncertainty=None)
     assert [r.test.stem for r in outcome.results] == ["c1", "c2", "c4"]
     (failure,) = outcome.failures
     assert failure.video == bad and "bad" in failure.reason
@@ -173,7 +173,7 @@ def test_model_option_is_used_by_every_stage(tmp_path, monkeypatch):
     base_mass = load_manipulator().bodies[0].mass
     heavy.write_text(text.replace(f"mass_kg = {base_mass}", f"mass_kg = {base_mass * 2}", 1))
     video = fakes.write_test_inputs(tmp_path / "v", "m", "attitude3")
-    outcome = rn.run([video], out=tmp_path / "r", model=heavy, progress=False, print_summary=False)
+    outcome = rn.run([video], out=tmp_path / "r", model=heavy, progress=False, print_summary=False, uncertainty=None)
     assert outcome.ok
     assert seen["track_arm_base_mass"] == pytest.approx(2 * base_mass)
     prov = json.loads((tmp_path / "r" / "m" / "provenance.json").read_text())
