@@ -87,6 +87,9 @@ def fake_track_result(arm, q0, *, B: float | None = None, fps: float = 250.0, du
     m["ejection_time_s_unc"] = 0.002
     m["joint_change_at_separation_deg_unc"] = {str(j): 0.05 for j in arm.plane_joints}
     m["angular_velocity_deg_s_unc"] = 0.2
+    m["joint_change_at_stable_deg_unc"] = {str(j): 0.05 for j in arm.plane_joints}
+    m["stable_time_s_unc"] = 0.01
+    m["stable_velocity_mm_s_unc"] = 2.0
     m["attitude_from_frames_deg"] = [math.degrees(v) + 0.01 for v in q0]
     m["capture_rate_hz"] = fps
     m["frames"] = len(t)

@@ -187,7 +187,10 @@ def write_test_report(test: Test, tr, m: Modelled, folder: Path, *, argv=None, p
             "model file": test.model_path.name, "attitude": label,
             "joints_deg (model input)": ", ".join(f"{v:g}" for v in pred["joints_deg"]),
             "joint damping B (N m s/rad)": m.arm.friction.damping}
-    vv, vv_verdict = (None, None) if study is None else validate(study, meas)
+    # every characteristic the test measured (not only Table IV's rows): B, poorly seen at the
+    # separation instant, shows in the joint changes at the stable instant and the spin
+    vv, vv_verdict = (None, None) if study is None else validate(
+        study, meas, names=[q.name for q in study.numerical.quantities])
     table_iv = rp.table_iv(pred, meas, vv=vv)
     tables = {
         "metadata": rp.Table("metadata", "Test metadata", rp.metadata_table(meta)),

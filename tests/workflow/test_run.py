@@ -255,3 +255,44 @@ def test_pdf_has_every_table_and_figure(campaign):
     assert int(next(l for l in info.splitlines() if l.startswith("Pages:")).split()[1]) >= 3
     images = subprocess.run(["pdfimages", "-list", str(pdf)], capture_output=True, text=True, timeout=60).stdout
     assert len(images.strip().splitlines()) - 2 >= 5
+
+
+def _exact_but_B(tmp_path: Path, u_B: float) -> Path:
+    """model/uncertainty.toml with every parameter exact but the damping B (u_B N m s/rad)."""
+    import re
+
+    from pipeline.model.uncertainty import DEFAULT_UNCERTAINTY
+
+    text = re.sub(r"(?m)^u = [0-9.eE+-]+$", "u = 0.0", DEFAULT_UNCERTAINTY.read_text())
+    text = text.replace("[friction.damping_Nms_rad]\nu = 0.0", f"[friction.damping_Nms_rad]\nu = {u_B!r}")
+    path = tmp_path / "uncertainty.toml"
+    path.write_text(text)
+    return path
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("model_B, disagrees", [(4.8, True), (6.0, False)])
+def test_vv20_verdict_is_honest_about_a_wrong_damping(tmp_path, monkeypatch, model_B, disagrees):
+    """Footage of an arm with B = 6.0 (the simulated motion as the tracker would measure it);
+    the model file says ``model_B`` and the uncertainties do not cover a wrong B: the report's
+    V&V 20 table must say the simulation disagrees with the test, and with the true B agree."""
+    from pipeline.workflow.stages import UncertaintyOptions
+
+    monkeypatch.setattr(rn, "run_track", lambda test, progress: fakes.fake_track_result(
+        test.arm, test.attitude.q, B=6.0, duration=1.2))
+    model = tmp_path / "model.toml"
+    model.write_text(Path(load_manipulator().source).read_text()
+                     .replace("damping_Nms_rad = 5.4", f"damping_Nms_rad = {model_B}"))
+    video = fakes.write_test_inputs(tmp_path / "v", "b", "attitude3", model=model)
+    options = UncertaintyOptions(samples=20, workers=1, processes=False, file=_exact_but_B(tmp_path, 0.05))
+    outcome = rn.run([video], out=tmp_path / "r", progress=False, print_summary=False, uncertainty=options)
+    assert outcome.ok, outcome.failures
+    import pandas as pd
+
+    vv = pd.read_csv(tmp_path / "r" / "b" / "table_iv_vv20.csv")
+    sim = vv[vv.model == "simulation"]
+    assert bool(sim.disagrees.any()) == disagrees, sim
+    iv = pd.read_csv(tmp_path / "r" / "b" / "table_iv.csv")
+    assert (iv.basis == "ASME V&V 20").all()
+    html = (tmp_path / "r" / "b" / "report.html").read_text()
+    assert "simulation disagrees with the test" in html if disagrees else "simulation agrees with the test" in html
