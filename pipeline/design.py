@@ -34,7 +34,6 @@ from __future__ import annotations
 import math
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -460,8 +459,11 @@ def run_design(spec: DesignSpec, fl, *, workers: int | None = None, progress=Non
     jobs = [(str(spec.flight), sc.Q[i]) for i in picked]
     workers = workers or min(2, os.cpu_count() or 1)
     if workers > 1 and len(jobs) > 4:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            results = list(pool.map(_simulate_one, jobs, chunksize=max(1, len(jobs) // (4 * workers))))
+        # the project's one executor (Dask), as for the Monte Carlo samples and campaigns
+        from pipeline.executor import Executor, ExecutorConfig
+
+        with Executor(ExecutorConfig(workers=workers)) as ex:
+            results = ex.map(_simulate_one, jobs, chunk_size=max(1, len(jobs) // (4 * workers)))
     else:
         results = [_simulate_one(j) for j in jobs]
     t_sim = time.perf_counter() - t1
