@@ -11,7 +11,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "pipeline"
 #: stages; the workflow composes track, model and report; render and track are siblings that
 #: use the model and never each other; the model knows nothing of video, reports or the CLI.
 ALLOWED = {
-    "common": set(),
+    "common": {"errors"},
     "errors": set(),
     "model": {"common", "errors"},
     "rig": {"common", "errors"},
