@@ -107,13 +107,14 @@ def _one(test: Test, *, force, progress, damping, argv, tracked, uncertainty, ex
         m = run_model(test, tr.measured, damping)
         mbar.update()
         mbar.close()
+        t2 = time.perf_counter()
         study = inputs = None
         if uncertainty is not None:
             inputs = uncertainty_inputs(test, m, tr.measured, uncertainty)
             study = propagate(inputs, executor(), uncertainty)
-        t2 = time.perf_counter()
+        t3 = time.perf_counter()
         result = write_test_report(test, tr, m, folder, argv=argv, progress=progress, study=study, inputs=inputs)
-        seconds = {"track": t1 - t0, "model": t2 - t1, "report": time.perf_counter() - t2}
+        seconds = {"track": t1 - t0, "model": t2 - t1, "uncertainty": t3 - t2, "report": time.perf_counter() - t3}
         return replace(result, seconds=seconds)
 
 
@@ -257,8 +258,8 @@ def _rel(path: Path, start: Path) -> str:
 def summary(outcome: RunOutcome) -> str:
     """The terminal summary: one row per test reported, then failures and skips."""
     lines = [summary_rows(list(outcome.results))] if outcome.results else []
-    lines += [f"{r.test.stem}: track {r.seconds['track']:.1f} s, model {r.seconds['model']:.1f} s, report "
-              f"{r.seconds['report']:.1f} s" for r in outcome.results if r.seconds]
+    lines += [f"{r.test.stem}: " + ", ".join(f"{k} {v:.1f} s" for k, v in r.seconds.items())
+              for r in outcome.results if r.seconds]
     lines += [f"report: {f}" for f in outcome.folders]
     lines += [f"skipped (report exists): {p}" for p in outcome.skipped]
     lines += [f"FAILED {f.video}: {f.reason}" for f in outcome.failures]
