@@ -98,7 +98,7 @@ class TestResult:
     measured: dict
     table_iv: pd.DataFrame
     findings: tuple
-    seconds: dict = None  # wall time (s) per stage: track, model, report
+    seconds: dict = None  # wall time (s) per stage: track, model, uncertainty, report
 
 
 def quality_lines(findings) -> list[dict]:
