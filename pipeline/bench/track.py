@@ -1,10 +1,21 @@
 """Track-stage benchmark: accuracy against the render stage's truth, and speed against
-decoding alone, on the committed sample and on freshly rendered clips.
+decoding alone, on the committed sample and on 22 freshly rendered clips (cached in CACHE;
+delete it after renderer changes).
 
-``pipeline bench track`` prints one table row per clip: the separation instant (error in
-frames), the base ejection velocity (error in %), the joint changes at separation (worst
-error in deg), the angular velocity (error against the truth at the clip's end, see below)
-and the time of tracking / decoding alone (same file, same run; the minimum of ``repeats``).
+The clips cover every writer of :mod:`pipeline.render.writer` (mp4v, H.264 and mpeg4 at
+keyframe intervals 12 and 250, lossless FFV1, PNG and TIFF sequences, cine, mraw), recorder
+faults of every kind (lost captures, replaced and inserted repeats, with and without a
+frame_times file), the five attitudes, and degraded clips (noise x2, shake, a marker hidden
+50 ms) with faults.
+
+``pipeline bench track`` prints one row per clip: the separation instant (error in frames,
+the tracker's uncertainty in brackets), the base ejection velocity (error in %), the joint
+changes at separation (error in deg), the angular velocity (error against the truth at the
+clip's end, see below), the timing decision (method, lost captures, repeats, its extra
+uncertainty), whether its capture index per shown frame is the truth's ("schedule"), the time
+of tracking / decoding alone (same file; the minimum of ``repeats`` runs on the sample) and
+|error| / uncertainty; then per value the fraction of clips with |error| < 2u and the worst
+errors, clean and degraded.
 
 Angular velocity. The truth file's value is the simulation's L / I at its *final* state (the
 stable instant, or its t_max when the joints are still sliding then). A clip that ends while

@@ -556,9 +556,9 @@ def decide(n_frames: int, fps: float, s: np.ndarray, change: np.ndarray | None, 
                                  timing.method, timing.evidence + f"; {int((rep | held).sum())} stale picture(s) left out",
                                  (), 0.0, held)
         if source_times is not None and source_times.rate and abs(source_times.rate / fps - 1) > 1e-3:
-            findings.append(Finding("rate_mismatch", f"{source}: the file records {source_times.rate:g} frames/s, "
+            findings.append(Finding("rate_mismatch", f"the file records {source_times.rate:g} frames/s, "
                                     f"the capture rate used is {fps:g} Hz", "warning", None, source_times.rate, "1/s"))
-    findings += _findings(timing, source)
+    findings += _findings(timing)
     return timing, tuple(findings)
 
 
@@ -566,29 +566,29 @@ def _span(frames: list[int]) -> tuple[int, int] | None:
     return (min(frames), max(frames)) if frames else None
 
 
-def _findings(timing: FrameTiming, source) -> list[Finding]:
-    out = [Finding("frame_times", f"{source}: frame times {timing.method}: {timing.evidence}", "info")]
+def _findings(timing: FrameTiming) -> list[Finding]:
+    out = [Finding("frame_times", f"frame times {timing.method}: {timing.evidence}", "info")]
     steps = [int(i) + 1 for i in np.flatnonzero(np.diff(timing.capture) > 1)]
     if timing.lost:
-        out.append(Finding("lost_captures", f"{source}: the recorder lost {timing.lost} capture(s) before frame(s) "
+        out.append(Finding("lost_captures", f"the recorder lost {timing.lost} capture(s) before frame(s) "
                            f"{steps[:8]} (later times shifted)", "warning", _span(steps), float(timing.lost), "captures"))
     rep = np.flatnonzero(timing.repeated).tolist()
     if rep:
         inserted = [e.frame for e in timing.events if e.decision == "inserted"]
-        out.append(Finding("repeated_frames", f"{source}: the recorder repeated {len(rep)} frame(s) (left out) at {rep[:8]}"
+        out.append(Finding("repeated_frames", f"the recorder repeated {len(rep)} frame(s) (left out) at {rep[:8]}"
                            + (f" ({len(inserted)} inserted as extra frames: later times moved back)" if inserted else ""),
                            "warning", _span(rep), float(len(rep)), "frames"))
     if timing.held is not None and timing.held.any():
         held = np.flatnonzero(timing.held).tolist()
-        out.append(Finding("held_pictures", f"{source}: {len(held)} picture(s) the codec held unchanged in slow motion "
+        out.append(Finding("held_pictures", f"{len(held)} picture(s) the codec held unchanged in slow motion "
                            "(left out; not recorder repeats)", "info", _span(held), float(len(held)), "frames"))
     spikes = np.flatnonzero(timing.outlier).tolist()
     if spikes:
-        out.append(Finding("position_outliers", f"{source}: one-frame base position spikes at {spikes[:8]} "
+        out.append(Finding("position_outliers", f"one-frame base position spikes at {spikes[:8]} "
                            "(codec artefacts; not lost captures)", "info", _span(spikes), float(len(spikes)), "frames"))
     undecided = [e.frame for e in timing.events if not e.decided]
     if undecided:
-        out.append(Finding("timing_ambiguous", f"{source}: the motion cannot decide the time base at frame(s) "
+        out.append(Finding("timing_ambiguous", f"the motion cannot decide the time base at frame(s) "
                            f"{undecided[:8]}; frames taken as they come, timing uncertainty widened by "
                            f"{timing.u_t_extra_s * 1e3:.2f} ms", "degraded", _span(undecided), timing.u_t_extra_s, "s"))
     return out
