@@ -70,7 +70,8 @@ class TrackResult:
     - ``measured``: the characteristics in the ``measured.json`` schema (edge units);
     - ``findings``: what the stage noticed (also in ``measured["findings"]``);
     - ``n_frames``: frames decoded; ``measurement``: the SI Measurement (None when reopened
-      from a record); ``frames``: grey frames kept while tracking, decoded index -> (H, W)
+      from a record); ``frames``: the grey frames the record's pictures show (first, push start,
+      separation, stable, last), decoded index -> (H, W)
       uint8 (empty when reopened).
     """
 
@@ -255,4 +256,22 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
     signals_df = record.signals_frame(t, m)
     measured = record.measured_json(m, clip.fps, n, findings)
     measured["timing"] = {**timing.to_json(), "u_t_r_timing_s": u_timing}
-    return TrackResult(tracks_df, signals_df, measured, tuple(findings), n, m, kept.kept, mapping, tracks, pp)
+    frames = _pictures(kept.kept, t[capture], measured)
+    return TrackResult(tracks_df, signals_df, measured, tuple(findings), n, m, frames, mapping, tracks, pp)
+
+
+def _pictures(kept: dict, t: np.ndarray, measured: dict) -> dict:
+    """Of the frames kept while tracking, those the record's pictures show: the first and the
+    last, and the nearest to the push start, the separation and the stable instant (times
+    ``t`` (F,) s per decoded frame, on the tables' clock)."""
+    if not kept:
+        return {}
+    have = np.array(sorted(kept))
+    wanted = {int(have[0]), int(have[-1])}
+    for key in ("push_start_s", "ejection_time_s", "stable_time_s"):
+        te = measured.get(key)
+        if key == "push_start_s" and te is not None and abs(te) >= 0.01:
+            te = 0.0  # the tables were put on the push clock
+        if te is not None and np.isfinite(te):
+            wanted.add(int(have[int(np.nanargmin(np.abs(t[np.minimum(have, len(t) - 1)] - te)))]))
+    return {i: kept[i] for i in sorted(wanted)}

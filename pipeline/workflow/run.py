@@ -10,6 +10,7 @@ report folder is replaced only with ``force`` (or left as it is with ``skip_exis
 
 from __future__ import annotations
 
+import sys
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -19,7 +20,8 @@ from pipeline.errors import InputError, PipelineError
 from pipeline.workflow.atomic import atomic_folder, check_writable
 from pipeline.workflow.job import Test, make_test, stem_of
 from pipeline.workflow.document import TestResult, summary_rows, write_campaign, write_test_report
-from pipeline.workflow.stages import UncertaintyOptions, propagate, run_model, run_track, uncertainty_inputs
+from pipeline.workflow.stages import (Modelled, UncertaintyOptions, propagate, run_model, run_track,
+                                      uncertainty_inputs)
 
 __all__ = ["Failure", "RunOutcome", "prepare", "run", "summary", "track_record"]
 
@@ -93,20 +95,55 @@ def _warm_report() -> None:
     warm_up()
 
 
-def _one(test: Test, *, force, progress, damping, argv, tracked, uncertainty, executor) -> TestResult:
-    import threading
+@dataclass(frozen=True)
+class _Staged:
+    """A test's track and model results made on a worker (a campaign's first phase)."""
 
+    tracked: object
+    modelled: Modelled
+    seconds: dict
+
+
+def _track_and_model(test: Test, *, progress, damping, tracked) -> _Staged:
+    """The track stage (or a result already made) and the model stage of one test."""
     from tqdm import tqdm
+
+    t0 = time.perf_counter()
+    tr = tracked[str(test.video)] if tracked and str(test.video) in tracked else run_track(test, progress)
+    t1 = time.perf_counter()
+    mbar = tqdm(total=1, desc=f"{test.stem}: model", disable=not progress, leave=False)
+    m = run_model(test, tr.measured, damping)
+    mbar.update()
+    mbar.close()
+    return _Staged(tr, m, {"track": t1 - t0, "model": time.perf_counter() - t1})
+
+
+def _stage_task(item) -> _Staged | Failure:
+    """One test of a campaign on a Dask worker: its track and model results, or its failure."""
+    test, damping, tracked = item
+    try:
+        return _track_and_model(test, progress=False, damping=damping, tracked=tracked)
+    except PipelineError as exc:
+        return Failure(test.video, str(exc))
+
+
+def _stage_campaign(tests, executor, damping, tracked, progress: bool) -> list:
+    """The first phase of a campaign, one test per task on the executor (in test order)."""
+    if progress:
+        print(f"tracking and modelling {len(tests)} tests on {executor.n_workers} workers", file=sys.stderr)
+    items = [(t, damping, {str(t.video): tracked[str(t.video)]} if tracked and str(t.video) in tracked else None)
+             for t in tests]
+    return executor.map(_stage_task, items)
+
+
+def _one(test: Test, *, force, progress, damping, argv, tracked, uncertainty, executor, staged=None) -> TestResult:
+    import threading
 
     threading.Thread(target=_warm_report, name="pipeline-warm-report", daemon=True).start()
     with atomic_folder(test.target, force) as folder:
-        t0 = time.perf_counter()
-        tr = tracked[str(test.video)] if tracked and str(test.video) in tracked else run_track(test, progress)
-        t1 = time.perf_counter()
-        mbar = tqdm(total=1, desc=f"{test.stem}: model", disable=not progress, leave=False)
-        m = run_model(test, tr.measured, damping)
-        mbar.update()
-        mbar.close()
+        if staged is None:
+            staged = _track_and_model(test, progress=progress, damping=damping, tracked=tracked)
+        tr, m = staged.tracked, staged.modelled
         t2 = time.perf_counter()
         study = inputs = None
         if uncertainty is not None:
@@ -114,7 +151,10 @@ def _one(test: Test, *, force, progress, damping, argv, tracked, uncertainty, ex
             study = propagate(inputs, executor(), uncertainty)
         t3 = time.perf_counter()
         result = write_test_report(test, tr, m, folder, argv=argv, progress=progress, study=study, inputs=inputs)
-        seconds = {"track": t1 - t0, "model": t2 - t1, "uncertainty": t3 - t2, "report": time.perf_counter() - t3}
+        seconds = dict(staged.seconds)
+        if uncertainty is not None:
+            seconds["uncertainty"] = t3 - t2
+        seconds["report"] = time.perf_counter() - t3
         return replace(result, seconds=seconds)
 
 
@@ -159,10 +199,17 @@ def run(videos, *, out=None, force=False, fps=None, progress=True, model=None, d
     if uncertainty is not None and uncertainty.scheduler is not None and tests:
         executor()  # a scheduler that cannot be reached: one line before any work, nothing written
     try:
-        for test in tqdm(tests, desc="tests", disable=not progress or len(tests) < 2):
+        # a campaign's tests are tracked and modelled one per task on the run's executor (the
+        # one the Monte Carlo samples run on); their studies and reports follow in order
+        staged = (_stage_campaign(tests, executor(), damping, tracked, progress) if uncertainty is not None and len(tests) > 1
+                  else [None] * len(tests))
+        for test, st in tqdm(list(zip(tests, staged)), desc="tests", disable=not progress or len(tests) < 2):
+            if isinstance(st, Failure):
+                failures.append(st)
+                continue
             try:
                 results.append(_one(test, force=force, progress=progress, damping=damping, argv=argv,
-                                    tracked=tracked, uncertainty=uncertainty, executor=executor))
+                                    tracked=tracked, uncertainty=uncertainty, executor=executor, staged=st))
                 folders.append(test.target)
             except PipelineError as exc:
                 failures.append(Failure(test.video, str(exc)))

@@ -296,3 +296,30 @@ def test_vv20_verdict_is_honest_about_a_wrong_damping(tmp_path, monkeypatch, mod
     assert (iv.basis == "ASME V&V 20").all()
     html = (tmp_path / "r" / "b" / "report.html").read_text()
     assert "simulation disagrees with the test" in html if disagrees else "simulation agrees with the test" in html
+
+
+@pytest.mark.slow
+def test_campaign_tests_run_one_per_task_on_the_executor(tmp_path, monkeypatch):
+    """With the input uncertainty propagated, a campaign's tests are tracked and modelled one
+    per task on the run's executor (threads here, so the fake track stage is seen), a bad test
+    still stands alone, and every good one gets its V&V 20 table."""
+    from pipeline.workflow.stages import UncertaintyOptions
+
+    seen = []
+
+    def fake(test, progress):
+        import threading
+
+        seen.append(threading.current_thread().name)
+        return fakes.fake_track_result(test.arm, test.attitude.q, duration=1.2)
+
+    monkeypatch.setattr(rn, "run_track", fake)
+    videos = [fakes.write_test_inputs(tmp_path / "v", n, "attitude3") for n in ("c1", "c2")]
+    bad = tmp_path / "v" / "bad.mp4"
+    bad.write_bytes(b"not a video")
+    options = UncertaintyOptions(samples=10, workers=2, processes=False, file=_exact_but_B(tmp_path, 0.05))
+    outcome = rn.run([videos[0], bad, videos[1]], out=tmp_path / "r", progress=False, print_summary=False,
+                     uncertainty=options)
+    assert [r.test.stem for r in outcome.results] == ["c1", "c2"] and len(outcome.failures) == 1
+    assert len(seen) == 2 and all(name != "MainThread" for name in seen)  # on the executor's workers
+    assert all((tmp_path / "r" / n / "table_iv_vv20.csv").is_file() for n in ("c1", "c2"))
