@@ -169,7 +169,24 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--occlude", action="append", default=[], metavar="ID:T0:T1",
                    help="hide marker ID between T0 and T1 (s from the push); repeatable")
     r.add_argument("--shake", type=float, default=0.0, metavar="PX", help="camera vibration amplitude (px)")
-    r.add_argument("--drop-frames", type=int, default=0, metavar="N", help="frames the recorder drops or repeats")
+    r.add_argument("--drop-frames", type=int, default=0, metavar="N",
+                   help="frames the recorder drops or repeats (a random mix of --lost and --replaced)")
+    r.add_argument("--writer", default="mp4v", choices=["mp4v", "h264", "mpeg4", "ffv1", "png", "tiff", "cine", "mraw"],
+                   help="how the footage is written (video codecs, numbered frames, high-speed formats); default mp4v")
+    r.add_argument("--keyframe-interval", type=int, default=None, metavar="N", help="frames between keyframes")
+    r.add_argument("--quality", type=float, default=None, metavar="Q",
+                   help="h264 crf (0-51) or mpeg4 qscale (1-31); default the encoder's")
+    r.add_argument("--frame-times", action="store_true", help="also write NAME.frame_times.csv, named in the sidecar")
+    r.add_argument("--lost", type=int, default=0, metavar="N", help="captures the recorder loses after the push")
+    r.add_argument("--replaced", type=int, default=0, metavar="N",
+                   help="repeated pictures in place of a capture after the push")
+    r.add_argument("--inserted", type=int, default=0, metavar="N",
+                   help="repeated pictures inserted as extra frames after the push")
+    r.add_argument("--flicker", default="", metavar="HZ[,HZ]", help="mains-light flicker, e.g. 100 or 100,120")
+    r.add_argument("--vignetting", action="store_true", help="corner light loss")
+    r.add_argument("--defocus", action="store_true", help="slight defocus blur")
+    r.add_argument("--glint", type=int, default=None, metavar="ID", help="a specular glint crossing marker ID")
+    r.add_argument("--references", default=None, metavar="ID[,ID...]", help="draw only these reference markers")
     r.add_argument("--out", type=Path, required=True, metavar="PATH.mp4")
     r.set_defaults(func=_cmd_render)
 
@@ -364,11 +381,29 @@ def _cmd_render(args) -> int:
                            layout_path=args.layout or rig.DEFAULT_LAYOUT,
                            camera_path=args.camera or rig.DEFAULT_CAMERA, images=args.images,
                            noise=args.noise, occlusions=args.occlude, shake_px=args.shake,
-                           drop_frames=args.drop_frames)
+                           drop_frames=args.drop_frames, writer=args.writer, keyframe_interval=args.keyframe_interval,
+                           quality=args.quality, frame_times=args.frame_times, lost=args.lost, replaced=args.replaced,
+                           inserted=args.inserted, realism=_realism(args))
     print(table(["output", "path"], [["footage", result.video], ["sidecar", result.sidecar],
                                      ["truth per frame", result.truth_csv], ["truth values", result.truth_json]],
                 title=f"rendered {result.frames} frames in {result.seconds:.1f} s ({result.fps:.1f} frames/s)"))
     return 0
+
+
+def _realism(args):
+    """The render stage's Realism from the command line (one line naming the option if bad)."""
+    from pipeline.errors import InputError
+    from pipeline.render.clip import Realism
+
+    def ids(text, option, kind=int):
+        try:
+            return tuple(kind(v) for v in text.split(",") if v.strip())
+        except ValueError:
+            raise InputError(option, "", f"expected comma-separated numbers, got {text!r}") from None
+
+    return Realism(references=None if args.references is None else ids(args.references, "--references"),
+                   flicker_hz=ids(args.flicker, "--flicker", float), vignetting=args.vignetting,
+                   defocus=args.defocus, glint=args.glint)
 
 
 def _cmd_camera_calibrate(args) -> int:
