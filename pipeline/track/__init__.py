@@ -213,6 +213,12 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
                                         source_times=getattr(source, "timestamps", lambda: None)(),
                                         frame_times=clip.frame_times, source=Path(name).name)
     findings += timing_findings
+    missing = getattr(source, "missing", lambda: [])()
+    if missing:
+        shown = ", ".join(missing[:5]) + (f" and {len(missing) - 5} more" if len(missing) > 5 else "")
+        findings.append(Finding("missing_frames", f"the frame folder lacks {shown} ({len(missing)} file(s)): "
+                                "each is a lost capture, its time left empty", "warning", value=float(len(missing)),
+                                unit="files"))
     capture, repeated = timing.capture, timing.left_out
     # analyse on the capture grid: lost captures and repeated frames are gaps
     K = int(capture[-1]) + 1

@@ -205,6 +205,19 @@ class FolderFrames:
     def claimed(self) -> tuple[float | None, int | None]:
         return None, len(self.files())
 
+    def missing(self) -> list[str]:
+        """The file names a numbered sequence lacks between its first and last number (each a
+        lost capture), in the sequence's own naming; [] for other folders."""
+        files = self.files()
+        numbers = self._numbers(files)
+        if numbers is None:
+            return []
+        m = _NUMBERED.match(files[0].stem)
+        width = len(m.group(2))
+        have = set(numbers)
+        return [f"{m.group(1)}{k:0{width}d}{files[0].suffix}" for k in range(min(have), max(have) + 1)
+                if k not in have]
+
     def timestamps(self) -> SourceTimes | None:
         files = self.files()
         numbers = self._numbers(files)

@@ -240,3 +240,14 @@ def test_sidecar_paths_lead_only_to_bounded_regular_files(tmp_path, target):
     with pytest.raises(InputError, match="expected a|larger than") as e:
         rig.load_sidecar(sc)
     assert "\n" not in str(e.value)
+
+
+def test_a_frame_folder_with_a_missing_number_names_the_missing_frame(tmp_path):
+    from pipeline.track.frames import open_frames
+
+    folder = _frames_folder(tmp_path / "seq", [(8, 8)] * 6)
+    (folder / "frame_00003.png").unlink()
+    src = open_frames(folder)
+    assert src.missing() == ["frame_00003.png"]
+    assert list(src.timestamps().capture) == [0, 1, 2, 4, 5]  # the gap is a lost capture
+    assert open_frames(_frames_folder(tmp_path / "plain", [(8, 8)] * 3)).missing() == []
