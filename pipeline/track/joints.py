@@ -15,7 +15,6 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import optimize
 
 from pipeline.model import dynamics
 from pipeline.model.dynamics import ArmModel
@@ -121,6 +120,8 @@ def attitude_from_poses(am: ArmModel, poses: np.ndarray, sigma_pos: float = 1e-3
                                    wrap(bp[:, 2] - poses[:, 2]) / sigma_angle])
 
         p0 = np.concatenate([[poses[0, 0], poses[0, 1], poses[0, 2]], q[[k - 1 for k in plane]]])
+        from scipy import optimize  # here: scipy.optimize costs the track command's start-up 0.2-0.6 s
+
         r = optimize.least_squares(resid, p0, method="lm")
         rms = float(np.sqrt(np.mean(r.fun**2)))
         qq = q.copy()

@@ -19,7 +19,6 @@ from pathlib import Path
 from pipeline.errors import InputError, PipelineError
 from pipeline.workflow.atomic import atomic_folder, check_writable
 from pipeline.workflow.job import Test, make_test, stem_of
-from pipeline.workflow.document import TestResult, summary_rows, write_campaign, write_test_report
 from pipeline.workflow.stages import (Modelled, UncertaintyOptions, propagate, run_model, run_track,
                                       uncertainty_inputs)
 
@@ -77,7 +76,7 @@ class RunOutcome:
     tests that failed (with their reasons) and the existing reports skipped."""
 
     folders: tuple[Path, ...]
-    results: tuple[TestResult, ...]
+    results: tuple  # of pipeline.workflow.document.TestResult
     failures: tuple[Failure, ...]
     skipped: tuple[Path, ...]
 
@@ -136,8 +135,11 @@ def _stage_campaign(tests, executor, damping, tracked, progress: bool) -> list:
     return executor.map(_stage_task, items)
 
 
-def _one(test: Test, *, force, progress, damping, argv, tracked, uncertainty, executor, staged=None) -> TestResult:
+def _one(test: Test, *, force, progress, damping, argv, tracked, uncertainty, executor, staged=None):
+    """One test's report (a TestResult), from its staged track and model results if given."""
     import threading
+
+    from pipeline.workflow.document import write_test_report
 
     threading.Thread(target=_warm_report, name="pipeline-warm-report", daemon=True).start()
     with atomic_folder(test.target, force) as folder:
@@ -222,6 +224,8 @@ def run(videos, *, out=None, force=False, fps=None, progress=True, model=None, d
         while target.exists() and campaign_name is None:
             n += 1
             target = out_root / f"{name}-{n}"
+        from pipeline.workflow.document import write_campaign
+
         with atomic_folder(target, force) as folder:
             write_campaign(results, folder, {r.test.stem: _rel(r.folder / "report.html", target) for r in results},
                            failures)
@@ -304,6 +308,8 @@ def _rel(path: Path, start: Path) -> str:
 
 def summary(outcome: RunOutcome) -> str:
     """The terminal summary: one row per test reported, then failures and skips."""
+    from pipeline.workflow.document import summary_rows
+
     lines = [summary_rows(list(outcome.results))] if outcome.results else []
     lines += [f"{r.test.stem}: " + ", ".join(f"{k} {v:.1f} s" for k, v in r.seconds.items())
               for r in outcome.results if r.seconds]
