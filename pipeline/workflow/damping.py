@@ -227,19 +227,29 @@ def refine(f, Bs: np.ndarray, J: np.ndarray) -> tuple[float, float, bool]:
     return float(Bs[k]), best, k in (0, len(Bs) - 1)
 
 
+def _grid_point(item) -> tuple[float, float]:
+    """(J_v, J_q) at one grid value of B: one task of the calibration grid."""
+    arm, tests, window, B = item
+    obj = Objectives(arm, tests, window)
+    return obj.velocity(B), obj.joints(B)
+
+
 def calibrate_core(arm, tests: list[CalTest], *, B0=4.8, dB=0.2, steps=20, window=None,
-                   progress=True) -> tuple[dict, pd.DataFrame, list[str]]:
-    """Both estimates on the grid and refined: ({"B", "B_paper_objective", "B_grid_joints",
-    "B_grid_paper"}, curves, notes)."""
+                   progress=True, executor=None) -> tuple[dict, pd.DataFrame, list[str]]:
+    """Both estimates on the grid and refined: ({"B", "B_unc", "B_paper_objective",
+    "B_grid_joints", "B_grid_paper", "rms_joints_rad"}, curves, notes). ``executor`` (anything
+    with an ordered ``map``, e.g. the run's Dask executor) evaluates the grid, one B per task;
+    without it the grid runs here."""
     from tqdm import tqdm
 
     Bs = grid(B0, dB, steps)
     obj = Objectives(arm, tests, window)
-    Jv, Jq = [], []
-    for B in tqdm(Bs, desc="calibrate: grid", disable=not progress, leave=False):
-        Jv.append(obj.velocity(B))
-        Jq.append(obj.joints(B))
-    Jv, Jq = np.array(Jv), np.array(Jq)
+    if executor is not None:
+        J = executor.map(_grid_point, [(arm, tests, window, float(B)) for B in Bs])
+    else:
+        J = [(obj.velocity(B), obj.joints(B)) for B in tqdm(Bs, desc="calibrate: grid", disable=not progress,
+                                                            leave=False)]
+    Jv, Jq = np.array([j[0] for j in J]), np.array([j[1] for j in J])
     gq, bq, edge_q = refine(obj.joints, Bs, Jq)
     gv, bv, edge_v = refine(obj.velocity, Bs, Jv)
     notes = []
@@ -264,6 +274,16 @@ def calibrate_core(arm, tests: list[CalTest], *, B0=4.8, dB=0.2, steps=20, windo
 
 # --------------------------------------------------------------------------------------------
 # files
+
+
+def _calibrate_on(arm, cal, *, uncertainty, **kw):
+    """calibrate_core on the Dask executor the run's options describe (a local cluster by
+    default), closed when done."""
+    from pipeline.executor import Executor, ExecutorConfig
+
+    config = uncertainty.executor_config() if uncertainty is not None else ExecutorConfig()
+    with Executor(config) as ex:
+        return calibrate_core(arm, cal, executor=ex, **kw)
 
 
 def write_calibrated_model(source: Path, B: float, dest: Path) -> Path:
@@ -331,7 +351,8 @@ def calibrate(videos, *, B0: float = 4.8, dB: float = 0.2, steps: int = 20, out=
             raise InputError(test.video, "", "calibrate needs the test's attitude: "
                              + SIDECAR_HELP.format(toml=sidecar_path(test.video).name))
         cal.append(cal_test(test.stem, test.label, test.attitude.q, tr.measured, tr.signals, arm.plane_joints))
-    est, curves, notes = calibrate_core(arm, cal, B0=B0, dB=dB, steps=steps, window=window, progress=progress)
+    est, curves, notes = _calibrate_on(arm, cal, B0=B0, dB=dB, steps=steps, window=window, progress=progress,
+                                       uncertainty=uncertainty)
     name = time.strftime("calibration-%Y%m%d-%H%M%S")
     target = out_root / name
     reports: list[str] = []

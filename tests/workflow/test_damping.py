@@ -62,6 +62,7 @@ def test_core_recovers_true_damping_from_joint_series(model_48, tmp_path):
     assert jq[0] / jq.min() > 3
 
 
+@pytest.mark.slow
 def test_joint_series_no_damping_can_explain_is_rejected(model_48, tmp_path):
     """The case the fit must reject: joint motion 1.6 times what the arm does at any damping
     (e.g. a wrong attitude or friction). The fit still returns its best B, but says the model
@@ -125,3 +126,15 @@ def test_calibrate_command_end_to_end(model_48, tmp_path, monkeypatch):
     assert prov["model_parameters"]["friction"]["damping_Nms_rad"] == pytest.approx(res.B, abs=1e-4)
     assert (folder / "reports" / "campaign" / "campaign.html").is_file()
     assert sorted(Path(r).name for r in res.reports) == ["attitude3", "attitude4", "campaign"]
+
+
+@pytest.mark.slow
+def test_grid_on_the_executor_equals_the_grid_here(model_48, tmp_path):
+    from pipeline.executor import Executor, ExecutorConfig
+
+    arm = load_manipulator(model_48)
+    tests = _tests(arm, ["attitude4"], tmp=tmp_path)
+    here = cal.calibrate_core(arm, tests, B0=5.6, dB=0.4, steps=3, progress=False)
+    with Executor(ExecutorConfig(workers=2, processes=False)) as ex:
+        there = cal.calibrate_core(arm, tests, B0=5.6, dB=0.4, steps=3, progress=False, executor=ex)
+    assert here[0] == there[0] and here[1].equals(there[1])
