@@ -56,7 +56,7 @@ __all__ = [
     "DEFAULT_UNCERTAINTY", "DISTRIBUTIONS", "MODELS", "Parameter", "Inputs", "Numerics", "MCSettings",
     "MonteCarloResult", "NumericalStudy", "Sensitivity", "SobolResult", "UncertaintyStudy",
     "load_uncertainties", "joints_unc_from_measured", "quantities", "flatten", "standard_ppf",
-    "unit_samples", "evaluate", "jcgm_tolerance", "jcgm_spread", "jcgm_stable", "monte_carlo",
+    "unit_samples", "sample_values", "evaluate", "jcgm_tolerance", "jcgm_spread", "jcgm_stable", "monte_carlo",
     "numerical_uncertainty", "sensitivity_coefficients", "sobol_indices", "sensitivity_figure",
     "propagate", "Quantity", "MapExecutor", "input_table", "prediction_table", "study_text", "study_json",
 ]
@@ -408,6 +408,12 @@ def _values(inputs: Inputs, unit: np.ndarray) -> np.ndarray:
         p = inputs.parameters[i]
         values[:, i] = p.nominal + p.u * standard_ppf(p.distribution, unit[:, col])
     return values
+
+
+def sample_values(inputs: Inputs, n: int, seed: int = 0, batch: int = 0, method: str = "lhs") -> np.ndarray:
+    """(n, n_parameters) parameter values (SI) of batch ``batch`` of a seeded Latin hypercube
+    (or Sobol) design over the active parameters; inactive ones at their nominal values."""
+    return _values(inputs, unit_samples(len(inputs.active), n, seed, batch, method))
 
 
 # --------------------------------------------------------------------------------------------

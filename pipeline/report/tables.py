@@ -250,10 +250,11 @@ def _num(v) -> float:
 
 
 
-def orbit_table(space: dict) -> pd.DataFrame:
+def orbit_table(space: dict, u: dict | None = None) -> pd.DataFrame:
     """The report's "prediction for orbit": the space-state theory and simulation (the
     ``pipeline model --state space --json`` contract) as rows quantity, unit, theory,
-    simulation; vectors one row per world axis."""
+    simulation; vectors one row per world axis. ``u``: {model: {JSON key: standard
+    uncertainty}} adds u_theory and u_simulation where known."""
     th, si = space["theory"], space["simulation"]
     rows = [("ejection time t_r", "s", th["ejection_time_s"], si["ejection_time_s"]),
             ("ejection velocity", "mm/s", th["ejection_velocity_mm_s"], si["ejection_velocity_mm_s"])]
@@ -266,4 +267,10 @@ def orbit_table(space: dict) -> pd.DataFrame:
     for j in th["joint_change_at_separation_deg"]:
         rows.append((f"joint {j} change at t_r", "deg", th["joint_change_at_separation_deg"][j],
                      si["joint_change_at_separation_deg"][j]))
-    return pd.DataFrame(rows, columns=["quantity", "unit", "theory", "simulation"])
+    out = pd.DataFrame(rows, columns=["quantity", "unit", "theory", "simulation"])
+    if u is not None:
+        key = {"ejection time t_r": "ejection_time_s", "ejection velocity": "ejection_velocity_mm_s",
+               "final spin magnitude": "spin_magnitude_deg_s", "stable instant": "stable_time_s"}
+        for model in ("theory", "simulation"):
+            out[f"u_{model}"] = [u.get(model, {}).get(key.get(q), math.nan) for q in out["quantity"]]
+    return out

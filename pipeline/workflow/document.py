@@ -166,10 +166,11 @@ def top_groups(sensitivity: pd.DataFrame, n: int = 3, shown=None) -> pd.DataFram
 
 
 def write_test_report(test: Test, tr, m: Modelled, folder: Path, *, argv=None, progress=True,
-                      notes: tuple[str, ...] = (), study=None, inputs=None) -> TestResult:
+                      notes: tuple[str, ...] = (), study=None, inputs=None, orbit_u=None) -> TestResult:
     """Everything of one test's report into ``folder`` (tables, figures, HTML, PDF, JSON,
     the track record). ``study``/``inputs``: the input-uncertainty study of the prediction
-    (:func:`pipeline.workflow.stages.propagate`) and its inputs, for Table IV in V&V 20 form."""
+    (:func:`pipeline.workflow.stages.propagate`) and its inputs, for Table IV in V&V 20 form;
+    ``orbit_u`` the orbit prediction's input uncertainty (:func:`~pipeline.workflow.stages.orbit_uncertainty`)."""
     import json
 
     from tqdm import tqdm
@@ -218,8 +219,11 @@ def write_test_report(test: Test, tr, m: Modelled, folder: Path, *, argv=None, p
     orbit, orbit_note = predict_orbit(test, m)
     if orbit is not None:
         tables["orbit"] = rp.Table("orbit", "Prediction for orbit: the flight arm (air-float supports removed) at the "
-                                   "tested attitude, with this report's joint damping B", rp.orbit_table(orbit), {},
-                                   orbit_note)
+                                   "tested attitude, with this report's joint damping B", rp.orbit_table(orbit, orbit_u),
+                                   {}, orbit_note + ("" if orbit_u is None else
+                                                     f" u_theory, u_simulation: the test's input uncertainty "
+                                                     f"propagated by Monte Carlo ({orbit_u['samples']} samples, "
+                                                     f"{orbit_u['failed']} failed; the u are good to about 10 %)."))
     else:
         note_list_orbit = orbit_note
     piv = rp.paper_iv_rows(label)

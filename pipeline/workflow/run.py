@@ -19,8 +19,8 @@ from pathlib import Path
 from pipeline.errors import InputError, PipelineError
 from pipeline.workflow.atomic import atomic_folder, check_writable
 from pipeline.workflow.job import Test, make_test, stem_of
-from pipeline.workflow.stages import (Modelled, UncertaintyOptions, propagate, run_model, run_track,
-                                      uncertainty_inputs)
+from pipeline.workflow.stages import (Modelled, UncertaintyOptions, orbit_uncertainty, propagate, run_model,
+                                      run_track, uncertainty_inputs)
 
 __all__ = ["Failure", "RunOutcome", "prepare", "run", "summary", "track_record"]
 
@@ -147,12 +147,14 @@ def _one(test: Test, *, force, progress, damping, argv, tracked, uncertainty, ex
             staged = _track_and_model(test, progress=progress, damping=damping, tracked=tracked)
         tr, m = staged.tracked, staged.modelled
         t2 = time.perf_counter()
-        study = inputs = None
+        study = inputs = orbit_u = None
         if uncertainty is not None:
             inputs = uncertainty_inputs(test, m, tr.measured, uncertainty)
             study = propagate(inputs, executor(), uncertainty)
+            orbit_u = orbit_uncertainty(inputs, executor(), seed=uncertainty.seed)
         t3 = time.perf_counter()
-        result = write_test_report(test, tr, m, folder, argv=argv, progress=progress, study=study, inputs=inputs)
+        result = write_test_report(test, tr, m, folder, argv=argv, progress=progress, study=study, inputs=inputs,
+                                   orbit_u=orbit_u)
         seconds = dict(staged.seconds)
         if uncertainty is not None:
             seconds["uncertainty"] = t3 - t2

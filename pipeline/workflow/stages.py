@@ -13,8 +13,8 @@ from pipeline.errors import InputError, PipelineError
 from pipeline.model.data import Attitude
 from pipeline.workflow.job import SIDECAR_HELP, Test, clip_of
 
-__all__ = ["Modelled", "UncertaintyOptions", "predict_orbit", "propagate", "run_model", "run_track",
-           "uncertainty_inputs"]
+__all__ = ["ORBIT_QUANTITIES", "ORBIT_SAMPLES", "Modelled", "UncertaintyOptions", "orbit_uncertainty", "predict_orbit",
+           "propagate", "run_model", "run_track", "uncertainty_inputs"]
 
 
 def run_track(test: Test, progress: bool):
@@ -118,3 +118,43 @@ def propagate(inputs, executor, options: UncertaintyOptions):
     from pipeline.model import uncertainty as unc
 
     return unc.propagate(inputs, executor, settings=options.settings(), sensitivity=True)
+
+
+#: Monte Carlo samples of the orbit prediction's input uncertainty (its standard uncertainty
+#: is then itself good to about 1/sqrt(2 n) = 9 %)
+ORBIT_SAMPLES = 64
+#: the orbit quantities given with their uncertainty: (JSON key, unit)
+ORBIT_QUANTITIES = (("ejection_time_s", "s"), ("ejection_velocity_mm_s", "mm/s"),
+                    ("spin_magnitude_deg_s", "deg/s"), ("stable_time_s", "s"))
+
+
+def _orbit_sample(item) -> dict:
+    """One Monte Carlo sample of the orbit prediction: {model: {key: value}} (NaN where the
+    perturbed arm cannot be built or simulated)."""
+    inputs, values = item
+    from pipeline.model import space
+    from pipeline.model.flight import DEFAULT_FLIGHT, load_flight
+
+    try:
+        arm, q0 = inputs.apply(values)
+        pred = space.predict_orbit(Attitude(None, tuple(q0)), load_flight(DEFAULT_FLIGHT, arm=arm)).to_json()
+    except PipelineError:
+        return {m: {k: math.nan for k, _ in ORBIT_QUANTITIES} for m in ("theory", "simulation")}
+    return {m: {k: (math.nan if pred[m][k] is None else float(pred[m][k])) for k, _ in ORBIT_QUANTITIES}
+            for m in ("theory", "simulation")}
+
+
+def orbit_uncertainty(inputs, executor, *, samples: int = ORBIT_SAMPLES, seed: int = 0) -> dict:
+    """Standard uncertainty of the orbit prediction from the test's input uncertainty (the
+    same parameters and distributions as the air-table prediction, the supports fixed):
+    {model: {key: u}} in the JSON units, and "samples" / "failed" counts."""
+    import numpy as np
+
+    from pipeline.model import uncertainty as unc
+
+    values = unc.sample_values(inputs, samples, seed, batch=1000)
+    out = executor.map(_orbit_sample, [(inputs, v) for v in values])
+    result = {"samples": samples, "failed": sum(1 for o in out if not np.isfinite(o["simulation"]["ejection_time_s"]))}
+    for m in ("theory", "simulation"):
+        result[m] = {k: float(np.nanstd([o[m][k] for o in out], ddof=1)) for k, _ in ORBIT_QUANTITIES}
+    return result

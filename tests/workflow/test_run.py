@@ -296,6 +296,9 @@ def test_vv20_verdict_is_honest_about_a_wrong_damping(tmp_path, monkeypatch, mod
     assert (iv.basis == "ASME V&V 20").all()
     html = (tmp_path / "r" / "b" / "report.html").read_text()
     assert "simulation disagrees with the test" in html if disagrees else "simulation agrees with the test" in html
+    # the prediction for orbit carries the same input uncertainty (here B's alone)
+    orbit = pd.read_csv(tmp_path / "r" / "b" / "orbit.csv").set_index("quantity")
+    assert orbit.loc["ejection velocity", "u_simulation"] > 0 and orbit.loc["stable instant", "u_simulation"] > 0
 
 
 @pytest.mark.slow
