@@ -117,12 +117,18 @@ class Executor:
             if scheme not in SCHEMES:
                 raise PipelineError(f"--scheduler {cfg.scheduler}: unknown address scheme {scheme!r} "
                                     f"(expected {', '.join(SCHEMES)}, e.g. tcp://host:8786)")
+            reason = None
             try:
                 self._client = Client(cfg.scheduler, timeout=f"{cfg.connect_timeout}s", set_as_default=False)
             except Exception as exc:  # noqa: BLE001 - OSError, TimeoutError, ValueError, bad scheme...
                 reason = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-                raise PipelineError(f"--scheduler {cfg.scheduler}: cannot reach the Dask scheduler "
-                                    f"({reason})") from None
+            if reason is not None:
+                # finalise the half-built Client now: left to the garbage collector, its __del__
+                # can run inside a later cluster's start and deadlock on distributed's loop lock
+                import gc
+
+                gc.collect()
+                raise PipelineError(f"--scheduler {cfg.scheduler}: cannot reach the Dask scheduler ({reason})")
             return
         n = cfg.workers if cfg.workers is not None else default_workers()
         # no dashboard, and the scheduler's HTTP endpoint on a free port (a busy 8787 would
