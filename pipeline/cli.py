@@ -23,7 +23,11 @@ class _Terminated(BaseException):
     """SIGTERM (kill, timeout, CI), unwound like Ctrl-C so temporary folders are removed."""
 
 
+_TERMINATING = []
+
+
 def _on_sigterm(signum, frame):
+    _TERMINATING.append(signum)
     raise _Terminated()
 
 
@@ -69,9 +73,19 @@ def main(argv: list[str] | None = None) -> int:
         sys.stderr.close()
         return EXIT_OK
     except OSError as exc:  # the operating system refused: name the path and the cause
+        if _TERMINATING:
+            print(f"pipeline {args.command}: terminated; nothing half-written was left", file=sys.stderr)
+            return EXIT_TERMINATED
         where = exc.filename or "a file"
         print(f"pipeline {args.command}: error: {where}: {exc.strerror or exc}", file=sys.stderr)
         return EXIT_INPUT
+    except Exception:
+        # a termination that landed inside a library (Dask starting its cluster, say) can
+        # surface as that library's own error: it is still the termination the user asked for
+        if _TERMINATING:
+            print(f"pipeline {args.command}: terminated; nothing half-written was left", file=sys.stderr)
+            return EXIT_TERMINATED
+        raise
     finally:
         signal.signal(signal.SIGTERM, previous)
 

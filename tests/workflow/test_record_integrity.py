@@ -200,12 +200,14 @@ def test_corrupt_video_messages_are_our_own_lines(tmp_path):
 
 
 @pytest.mark.slow
-def test_sigterm_is_handled_like_ctrl_c(tmp_path):
-    proc = subprocess.Popen([sys.executable, "-m", "pipeline.cli", "run", str(SAMPLE), "--out", str(tmp_path)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+@pytest.mark.parametrize("after_s", [0.0, 3.0])  # in tracking; in the uncertainty study (Dask starting/working)
+def test_sigterm_is_handled_like_ctrl_c(tmp_path, after_s):
+    proc = subprocess.Popen([sys.executable, "-m", "pipeline.cli", "run", str(SAMPLE), "--out", str(tmp_path),
+                             "--samples", "200"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 60
     while not list(tmp_path.glob(".attitude1.tmp-*")) and time.time() < deadline:
         time.sleep(0.02)  # until the run has started writing its report folder
+    time.sleep(after_s)
     proc.send_signal(signal.SIGTERM)
     out, err = proc.communicate(timeout=60)
     assert proc.returncode == 143, err[-500:]
