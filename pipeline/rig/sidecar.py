@@ -12,6 +12,8 @@ is (:func:`sidecar_path`). The documented rules:
 - the attitude: ``attitude`` (a name in ``model/attitudes.toml``) and/or ``joints_deg``
   (q1..qn, deg); with both, ``joints_deg`` is the set-up attitude and the name labels it;
 - ``frame_times``: a CSV of the camera's per-frame capture index and/or time (optional);
+- ``uncertainty``: this test's parameter-uncertainty file (optional; default
+  ``model/uncertainty.toml``), e.g. a lab's own measured spring rates;
 - ``video``: the clip's file name (optional; default: the clip the sidecar sits beside);
 - ``[truth]``, ``[render]``: how a rendered clip was made (for the record).
 
@@ -55,6 +57,7 @@ class Sidecar:
     - ``attitude``: attitude name or None; ``joints``: q0 (rad) or None (then the name's);
     - ``true_damping`` (N m s/rad): the damping a rendered clip was simulated with, or None;
     - ``render``: the render settings as written; ``frame_times``: per-frame times CSV or None;
+    - ``uncertainty``: the test's parameter-uncertainty file or None (the model's default);
     - ``source``: the sidecar's own path.
     """
 
@@ -71,6 +74,7 @@ class Sidecar:
     render: dict | None = None
     source: str = ""
     frame_times: Path | None = None
+    uncertainty: Path | None = None
 
 
 def sidecar_path(video: str | Path) -> Path:
@@ -115,6 +119,8 @@ def write_sidecar(sidecar: Sidecar, path: str | Path) -> None:
               f"model = {_toml_value(rel(sidecar.model))}"]
     if sidecar.frame_times is not None:
         lines.append(f"frame_times = {_toml_value(rel(sidecar.frame_times))}")
+    if sidecar.uncertainty is not None:
+        lines.append(f"uncertainty = {_toml_value(rel(sidecar.uncertainty))}")
     if sidecar.attitude is not None:
         lines.append(f"attitude = {_toml_value(sidecar.attitude)}")
     if sidecar.joints is not None:
@@ -158,7 +164,8 @@ def load_sidecar(path: str | Path, video: str | Path | None = None) -> Sidecar:
     path = Path(path)
     top = TomlTable(path, "", read_toml(path))
     top.check_keys({"capture_fps"}, {"units", "video", "frames", "start_time_s", "layout", "camera", "model",
-                                     "attitude", "joints_deg", "frame_times", "truth", "render", "note"})
+                                     "attitude", "joints_deg", "frame_times", "uncertainty", "truth", "render",
+                                     "note"})
     folder = path.resolve().parent
     clip = _video(top, folder, video)
     frames = top.integer("frames", minimum=1) if "frames" in top.data else None
@@ -180,7 +187,8 @@ def load_sidecar(path: str | Path, video: str | Path | None = None) -> Sidecar:
     render = dict(top.sub("render").data) if "render" in top.data else None
     rig = {k: (_file(top, k, folder, MAX_RIG_FILE) if k in top.data else v.resolve()) for k, v in _DEFAULTS.items()}
     frame_times = _file(top, "frame_times", folder, MAX_FRAME_TIMES) if "frame_times" in top.data else None
+    uncertainty = _file(top, "uncertainty", folder, MAX_RIG_FILE) if "uncertainty" in top.data else None
     return Sidecar(clip, top.number("capture_fps", positive=True), frames,
                    top.number("start_time_s") if "start_time_s" in top.data else None,
                    rig["layout"], rig["camera"], rig["model"], attitude, joints, damping, render, str(path),
-                   frame_times)
+                   frame_times, uncertainty)

@@ -70,6 +70,8 @@ class Test:
                 out["attitudes"] = DEFAULT_ATTITUDES
             if self.sidecar.frame_times is not None:
                 out["frame_times"] = self.sidecar.frame_times
+            if self.sidecar.uncertainty is not None:
+                out["uncertainty"] = self.sidecar.uncertainty
         return out
 
 

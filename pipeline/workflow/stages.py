@@ -107,7 +107,9 @@ def uncertainty_inputs(test: Test, m: Modelled, measured: dict, options: Uncerta
     angles' from the tracker's measured attitude (read before any cluster starts)."""
     from pipeline.model import uncertainty as unc
 
-    path = options.file if options.file is not None else unc.DEFAULT_UNCERTAINTY
+    # the command line's file, else the test's own (its sidecar's), else the model's default
+    sidecar_file = test.sidecar.uncertainty if test.sidecar is not None else None
+    path = options.file or sidecar_file or unc.DEFAULT_UNCERTAINTY
     return unc.load_uncertainties(m.arm, m.prediction.attitude.q, path,
                                   joints_unc=unc.joints_unc_from_measured(measured),
                                   overrides={name: (value, u) for name, value, u in options.overrides} or None)

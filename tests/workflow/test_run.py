@@ -326,3 +326,26 @@ def test_campaign_tests_run_one_per_task_on_the_executor(tmp_path, monkeypatch):
     assert [r.test.stem for r in outcome.results] == ["c1", "c2"] and len(outcome.failures) == 1
     assert len(seen) == 2 and all(name != "MainThread" for name in seen)  # on the executor's workers
     assert all((tmp_path / "r" / n / "table_iv_vv20.csv").is_file() for n in ("c1", "c2"))
+
+
+def test_a_sidecar_may_name_its_own_uncertainty_file(tmp_path):
+    """A lab's own parameter uncertainties for one test: the sidecar's ``uncertainty`` file is
+    used (the command line's wins over it, the model's default is the fallback)."""
+    from pipeline.workflow.job import make_test
+    from pipeline.workflow.stages import UncertaintyOptions, run_model, uncertainty_inputs
+
+    own = _exact_but_B(tmp_path, 0.123)
+    video = fakes.write_test_inputs(tmp_path / "v", "u", "attitude3")
+    sc = video.with_suffix(".toml")
+    sc.write_text(sc.read_text() + f'uncertainty = "{own}"\n')
+    test = make_test(video, out=tmp_path / "r")
+    assert test.sidecar.uncertainty == own.resolve() and test.files["uncertainty"] == own.resolve()
+    m = run_model(test, {}, None)
+
+    def u_of_B(options):
+        inputs = uncertainty_inputs(test, m, {}, options)
+        return next(p.u for p in inputs.parameters if p.name == "friction.damping")
+
+    assert u_of_B(UncertaintyOptions()) == pytest.approx(0.123)
+    (tmp_path / "cli").mkdir()
+    assert u_of_B(UncertaintyOptions(file=_exact_but_B(tmp_path / "cli", 0.2))) == pytest.approx(0.2)
