@@ -13,7 +13,6 @@ from pathlib import Path
 
 from pipeline.errors import PipelineError
 
-
 #: Exit codes (README): 0 done; 1 done, but a test failed or a check found problems; 2 bad
 #: input or a caller's mistake (one line on stderr); 130 interrupted (Ctrl-C); 143 terminated.
 EXIT_OK, EXIT_FAILED, EXIT_INPUT, EXIT_INTERRUPTED, EXIT_TERMINATED = 0, 1, 2, 130, 143
@@ -361,7 +360,6 @@ def _cmd_track(args) -> int:
 
 def _cmd_run(args) -> int:
     from pipeline.workflow import run
-
     from pipeline.workflow.stages import UncertaintyOptions
 
     options = None if args.no_uncertainty else UncertaintyOptions(
@@ -373,7 +371,6 @@ def _cmd_run(args) -> int:
 
 def _cmd_calibrate(args) -> int:
     from pipeline.workflow import damping as calibrate
-
     from pipeline.workflow.stages import UncertaintyOptions
 
     options = None if args.samples is None else UncertaintyOptions(samples=args.samples)
@@ -386,8 +383,8 @@ def _cmd_calibrate(args) -> int:
 
 def _cmd_render(args) -> int:
     from pipeline import render, rig
-    from pipeline.model.data import load_manipulator
     from pipeline.common.console import table
+    from pipeline.model.data import load_manipulator
 
     attitude = resolve_attitude(load_manipulator(args.model), args.attitude, args.joints)
     result = render.render(attitude, args.model, args.out, fps=args.fps, duration=args.duration,

@@ -12,8 +12,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from pipeline.errors import InputError
 from pipeline.common import MM, PROJECT_ROOT, TomlTable, read_toml
+from pipeline.errors import InputError
 from pipeline.rig.layout import aruco_dictionary
 
 __all__ = ["Board", "DEFAULT_BOARD", "load_board"]

@@ -33,15 +33,15 @@ import numpy as np
 import pandas as pd
 
 from pipeline import report as rp
+from pipeline.errors import InputError, PipelineError
+from pipeline.model import dynamics
+from pipeline.model import simulate as sim
+from pipeline.model.data import load_manipulator
 from pipeline.rig import sidecar_path
 from pipeline.workflow import run as rn
 from pipeline.workflow.atomic import atomic_folder
 from pipeline.workflow.job import SIDECAR_HELP, Test
 from pipeline.workflow.provenance import sha256
-from pipeline.errors import InputError, PipelineError
-from pipeline.model import dynamics
-from pipeline.model import simulate as sim
-from pipeline.model.data import load_manipulator
 
 __all__ = ["ADEQUACY", "CalTest", "CalibrationResult", "DAMPING_KEY", "Objectives", "cal_test", "calibrate",
            "calibrate_core", "grid", "joint_coordinates", "refine", "summary", "write_calibrated_model"]

@@ -13,10 +13,10 @@ import pandas as pd
 
 from pipeline import report as rp
 from pipeline.errors import PipelineError
-from pipeline.workflow.job import Test
-from pipeline.workflow.provenance import provenance
 from pipeline.model import uncertainty as unc
 from pipeline.validation import validate
+from pipeline.workflow.job import Test
+from pipeline.workflow.provenance import provenance
 from pipeline.workflow.stages import Modelled, predict_orbit
 
 __all__ = ["TestResult", "annotated_frame", "contact_sheet", "model_series", "quality_lines", "summary_rows",

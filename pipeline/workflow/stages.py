@@ -8,7 +8,6 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-
 from pipeline.errors import InputError, PipelineError
 from pipeline.model.data import Attitude
 from pipeline.workflow.job import SIDECAR_HELP, Test, clip_of

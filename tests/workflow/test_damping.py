@@ -10,14 +10,14 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import fakes
 import pytest
 
-import fakes
-from pipeline.workflow import damping as cal
-from pipeline.workflow import run as rn
 from pipeline.errors import InputError
 from pipeline.model import predict as prediction
 from pipeline.model.data import DEFAULT_ATTITUDES, load_attitudes, load_manipulator
+from pipeline.workflow import damping as cal
+from pipeline.workflow import run as rn
 
 TRUE_B = 6.0
 

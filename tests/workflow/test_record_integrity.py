@@ -12,10 +12,10 @@ import time
 from pathlib import Path
 
 import cv2
+import fakes
 import numpy as np
 import pytest
 
-import fakes
 from pipeline import rig
 from pipeline.common import Finding
 from pipeline.errors import InputError, PipelineError
