@@ -20,7 +20,7 @@ from pipeline.workflow.provenance import provenance
 from pipeline.workflow.stages import Modelled, predict_orbit
 
 __all__ = ["TestResult", "annotated_frame", "contact_sheet", "model_series", "quality_lines", "summary_rows",
-           "tracking_quality", "verdict", "write_campaign", "write_test_report"]
+           "tracking_quality", "verdict", "vv_quantities", "write_campaign", "write_test_report"]
 
 
 def model_series(m: Modelled, times: np.ndarray) -> pd.DataFrame:
@@ -125,6 +125,18 @@ def verdict(table_iv: pd.DataFrame, findings) -> str:
     return text
 
 
+def vv_quantities(study, measured: dict) -> list[str]:
+    """The characteristics the V&V comparison takes: those defined alike for the test and the
+    model. The separation ones and the flight's centre-of-mass speed always; the stable-instant
+    ones and the spin (angular momentum over the locked inertia *at the stable configuration*)
+    only where the clip reached the stable instant: before it, the test's spin is taken at the
+    clip's last configuration, a different quantity. B, poorly seen at separation, shows in the
+    stable-instant ones."""
+    stable_seen = measured.get("stable_time_s") is not None
+    late = ("stable_time", "_change_at_stable", "angular_velocity")
+    return [q.name for q in study.numerical.quantities if stable_seen or not any(k in q.name for k in late)]
+
+
 #: the predictions whose sensitivity the report draws
 SENSITIVITY_SHOWN = ("ejection_time", "ejection_velocity", "joint2_change_at_separation", "joint4_change_at_separation")
 
@@ -188,10 +200,7 @@ def write_test_report(test: Test, tr, m: Modelled, folder: Path, *, argv=None, p
             "model file": test.model_path.name, "attitude": label,
             "joints_deg (model input)": ", ".join(f"{v:g}" for v in pred["joints_deg"]),
             "joint damping B (N m s/rad)": m.arm.friction.damping}
-    # every characteristic the test measured (not only Table IV's rows): B, poorly seen at the
-    # separation instant, shows in the joint changes at the stable instant and the spin
-    vv, vv_verdict = (None, None) if study is None else validate(
-        study, meas, names=[q.name for q in study.numerical.quantities])
+    vv, vv_verdict = (None, None) if study is None else validate(study, meas, names=vv_quantities(study, meas))
     table_iv = rp.table_iv(pred, meas, vv=vv)
     tables = {
         "metadata": rp.Table("metadata", "Test metadata", rp.metadata_table(meta)),

@@ -253,3 +253,16 @@ def test_a_frame_folder_with_a_missing_number_names_the_missing_frame(tmp_path):
     assert src.missing() == ["frame_00003.png"]
     assert list(src.timestamps().capture) == [0, 1, 2, 4, 5]  # the gap is a lost capture
     assert open_frames(_frames_folder(tmp_path / "plain", [(8, 8)] * 3)).missing() == []
+
+
+def test_vv_compares_only_what_the_test_and_the_model_define_alike():
+    """A clip that ends before the stable instant measures the spin at its last configuration,
+    not at the stable one: the stable-instant quantities and the spin are left out of V&V."""
+    from types import SimpleNamespace
+
+    names = ["ejection_time", "ejection_velocity", "joint2_change_at_separation", "stable_time",
+             "joint2_change_at_stable", "stable_velocity", "angular_velocity"]
+    study = SimpleNamespace(numerical=SimpleNamespace(quantities=[SimpleNamespace(name=n) for n in names]))
+    short = document.vv_quantities(study, {"stable_time_s": None})
+    assert short == ["ejection_time", "ejection_velocity", "joint2_change_at_separation", "stable_velocity"]
+    assert document.vv_quantities(study, {"stable_time_s": 2.3}) == names
