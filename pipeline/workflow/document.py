@@ -114,7 +114,7 @@ def verdict(table_iv: pd.DataFrame, findings) -> str:
     within = all(bool(x) for x in table_iv["within_uncertainty"])
     degraded = [f for f in findings if f.severity == "degraded"]
     warned = [f for f in findings if f.severity == "warning"]
-    text = "within uncertainty (k=2)" if within else "NOT within uncertainty (k=2)"
+    text = "theory against test: " + ("within uncertainty (k=2)" if within else "NOT within uncertainty (k=2)")
     if "basis" in table_iv and not (table_iv["basis"] == "ASME V&V 20").all():
         text += " [stand-in u_theory = |theory - simulation|: the input uncertainty was not propagated]"
     if degraded:

@@ -64,9 +64,9 @@ def test_track_refuses_an_existing_record_and_writes_atomically(tmp_path, patche
 def test_findings_reach_measured_json_the_report_box_and_the_verdict():
     t4 = __import__("pandas").DataFrame({"within_uncertainty": [True, True, True]})
     lost = Finding("lost_captures", "the recorder lost 3 capture(s)", "degraded", (100, 130), 3.0, "captures")
-    assert document.verdict(t4, ()) == "within uncertainty (k=2)"
+    assert document.verdict(t4, ()) == "theory against test: within uncertainty (k=2)"
     v = document.verdict(t4, (lost,))
-    assert v.startswith("within uncertainty (k=2), but data were lost") and "lost_captures" in v
+    assert v.startswith("theory against test: within uncertainty (k=2), but data were lost") and "lost_captures" in v
     assert document.quality_lines((lost,)) == [{"severity": "degraded", "code": "lost_captures",
                                           "message": "the recorder lost 3 capture(s)", "frames": "100..130"}]
     from pipeline import report as rp
