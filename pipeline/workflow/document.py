@@ -155,8 +155,9 @@ def _uncertainty_tables(vv: pd.DataFrame, study, inputs) -> dict:
                                      "uncertainty."),
            "prediction_uncertainty": rp.Table("prediction_uncertainty", "Predictions with their input uncertainty",
                                               unc.prediction_table(study)),
-           "inputs": rp.Table("inputs", "Parameter uncertainties propagated (assumptions stated; "
-                              "model/uncertainty.toml)", unc.input_table(inputs))}
+           "inputs": rp.Table("inputs", "Parameter uncertainties propagated, by group, with the assumptions "
+                              "behind them (every parameter: inputs_full.csv)", inputs_summary(inputs)),
+           "inputs_full": rp.Table("inputs_full", "Every parameter propagated", _shareable(unc.input_table(inputs)))}
     if study.sensitivity is not None:
         full = study.sensitivity.table()
         out["sensitivity_full"] = rp.Table("sensitivity_full", "Sensitivity of every prediction to every parameter",
@@ -165,6 +166,29 @@ def _uncertainty_tables(vv: pd.DataFrame, study, inputs) -> dict:
                                       "the largest share of its input variance (every parameter: sensitivity_full.csv)",
                                       top_groups(full), {"share": 3})
     return out
+
+
+def _shareable(table: pd.DataFrame) -> pd.DataFrame:
+    """The inputs table with its ``source`` as file name and key (no path of this machine)."""
+    out = table.copy()
+    out["source"] = [Path(str(v).split(": ", 1)[0]).name + (": " + str(v).split(": ", 1)[1] if ": " in str(v) else "")
+                     for v in out["source"]]
+    return out
+
+
+def inputs_summary(inputs) -> pd.DataFrame:
+    """The propagated parameters by group (edge units): group, parameters, unit, u (the range
+    over the group's parameters), distribution, assumption."""
+    t = _shareable(unc.input_table(inputs))
+    t = t[t["u"] > 0]
+    rows = []
+    for group, g in t.groupby("group", sort=False):
+        lo, hi = float(g["u"].min()), float(g["u"].max())
+        rows.append({"group": group, "parameters": len(g), "unit": ", ".join(dict.fromkeys(g["unit"])),
+                     "u": f"{lo:.3g}" if lo == hi else f"{lo:.3g}-{hi:.3g}",
+                     "distribution": ", ".join(dict.fromkeys(g["distribution"])),
+                     "assumption": " / ".join(dict.fromkeys(g["assumption"]))})
+    return pd.DataFrame(rows)
 
 
 def top_groups(sensitivity: pd.DataFrame, n: int = 3, shown=None) -> pd.DataFrame:

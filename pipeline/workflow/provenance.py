@@ -50,13 +50,14 @@ def software_versions() -> dict:
     return out
 
 
-def model_parameters(arm, attitude) -> dict:
-    """Every model parameter used, SI (names carry the units)."""
+def model_parameters(arm, attitude, base: Path | None = None) -> dict:
+    """Every model parameter used, SI (names carry the units); the arm file's path relative to
+    ``base`` (the sidecar's folder; the working directory where there is none)."""
     def arr(a):
         return np.asarray(a).tolist()
 
     return {
-        "name": arm.name, "source": _shared(Path(arm.source)), "products_of_inertia": arm.products_of_inertia,
+        "name": arm.name, "source": _shared(Path(arm.source), base), "products_of_inertia": arm.products_of_inertia,
         "joints": [{"name": j.name, "alpha_prev_rad": j.alpha_prev, "a_prev_m": j.a_prev, "d_m": j.d,
                     "offset_rad": j.offset, "lower_rad": j.lower, "upper_rad": j.upper} for j in arm.joints],
         "bodies": [{"name": b.name, "mass_kg": b.mass, "centroid_m": arr(b.centroid), "inertia_kg_m2": arr(b.inertia)}
@@ -89,6 +90,6 @@ def provenance(files: dict[str, Path], base: Path | None, arm, attitude, argv, e
         "paths_relative_to": "the sidecar's folder" if base is not None else "the working directory",
         "inputs": {k: {"path": _shared(p, base), "sha256": sha256(p)} for k, p in files.items() if p is not None},
         "software": software_versions(),
-        "model_parameters": model_parameters(arm, attitude),
+        "model_parameters": model_parameters(arm, attitude, base),
         **(extra or {}),
     }
