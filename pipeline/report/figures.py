@@ -163,11 +163,16 @@ def save_figure(fig, folder: Path, name: str) -> dict:
 
 def save_image(image: np.ndarray, folder: Path, name: str) -> dict:
     """Write an RGB picture (H, W, 3) uint8 as ``name``.png at its own resolution (no figure
-    around it: a frame is not redrawn by matplotlib); same return as :func:`save_figure`."""
+    around it: a frame is not redrawn by matplotlib); same return as :func:`save_figure`, but
+    the page shows it as a JPEG (quality 92): a photograph-like frame costs the PDF writer a
+    fraction of the time as JPEG, and the lossless PNG stays beside the page."""
     import cv2
 
-    ok, png = cv2.imencode(".png", cv2.cvtColor(image, cv2.COLOR_RGB2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 3])
-    return _saved(png.tobytes(), folder, name)
+    bgr = cv2.cvtColor(image, cv2.COLOR_RGB2BGR)
+    ok, png = cv2.imencode(".png", bgr, [cv2.IMWRITE_PNG_COMPRESSION, 3])
+    (folder / f"{name}.png").write_bytes(png.tobytes())
+    ok, jpg = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, 92])
+    return {"name": name, "png": f"{name}.png", "data_uri": "data:image/jpeg;base64," + base64.b64encode(jpg).decode()}
 
 
 def _saved(png: bytes, folder: Path, name: str) -> dict:

@@ -63,7 +63,9 @@ def test_each_test_gets_a_complete_report_folder(campaign):
     prov = json.loads((a3 / "provenance.json").read_text())
     assert prov["inputs"]["video"] == {"path": "a3_trial1.mp4", "sha256": sha256(videos[0])}
     assert prov["inputs"]["model"]["sha256"] == sha256(load_manipulator().source)
-    assert str(root) not in (a3 / "provenance.json").read_text()  # a report folder can be shared
+    for f in a3.iterdir():  # a report folder can be shared: no path of this machine in it
+        if f.suffix in (".json", ".csv", ".html"):
+            assert str(root) not in f.read_text() and "/tmp/" not in f.read_text(), f.name
     assert prov["model_parameters"]["friction"]["damping_Nms_rad"] == 5.4
     assert len(prov["model_parameters"]["bodies"]) == 8 and prov["software"]["numpy"]
     theory_json = json.loads((a3 / "theory.json").read_text())
@@ -232,7 +234,7 @@ def test_report_renders_in_headless_chromium(campaign, tmp_path):
     dom = r.stdout
     for table in ("metadata", "attitude", "effective_masses", "table_iii", "table_iv"):
         assert f'id="table-{table}"' in dom, table
-    assert dom.count('src="data:image/png;base64,') == 5
+    assert dom.count('src="data:image/png;base64,') == 4 and dom.count('src="data:image/jpeg;base64,') == 1
     console = [l for l in r.stderr.splitlines() if "CONSOLE" in l or "Uncaught" in l]
     assert console == []
     shot = tmp_path / "shot.png"
