@@ -51,18 +51,16 @@ def check_writable(target: Path, force: bool, what: str = "report folder") -> No
     if target.exists() and not force:
         raise InputError(target, "", f"{what} exists; pass --force to replace it (or --skip-existing, or "
                          "--out DIR for a new one)")
-    parent = target.parent
-    for p in [parent, *parent.parents]:
-        if p.exists():
-            if not p.is_dir():
-                raise InputError(p, "", "is a file, not a folder: cannot write the output under it")
-            break
+    # probe the nearest folder that exists (nothing is created where the target would go: a run
+    # refused later, e.g. by an unreachable scheduler, leaves no empty folder behind)
+    existing = next((p for p in [target.parent, *target.parent.parents] if p.exists()), Path("/"))
+    if not existing.is_dir():
+        raise InputError(existing, "", "is a file, not a folder: cannot write the output under it")
     try:
-        parent.mkdir(parents=True, exist_ok=True)
-        probe = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=parent))
+        probe = Path(tempfile.mkdtemp(prefix=f".{target.name}.probe-", dir=existing))
         probe.rmdir()
     except OSError as exc:
-        raise InputError(parent, "", f"cannot write here ({exc.strerror or exc})") from None
+        raise InputError(existing, "", f"cannot write here ({exc.strerror or exc})") from None
 
 
 @contextmanager

@@ -192,10 +192,12 @@ def run(videos, *, out=None, force=False, fps=None, progress=True, model=None, d
     report says so)."""
     from tqdm import tqdm
 
+    if uncertainty is not None:  # a bad --workers, --scheduler or --samples fails before any work
+        uncertainty.executor_config()
+        uncertainty.settings()
     tests, failures, skipped = prepare(videos, out=out, force=force, fps=fps, model=model,
                                        skip_existing=skip_existing)
     if uncertainty is not None:
-        uncertainty.executor_config()  # a bad --workers/--scheduler fails before any work
         _check_uncertainty_file(uncertainty, tests)
     out_root = Path(out) if out is not None else DEFAULT_OUT
     results, folders = [], []

@@ -266,3 +266,24 @@ def test_vv_compares_only_what_the_test_and_the_model_define_alike():
     short = document.vv_quantities(study, {"stable_time_s": None})
     assert short == ["ejection_time", "ejection_velocity", "joint2_change_at_separation", "stable_velocity"]
     assert document.vv_quantities(study, {"stable_time_s": 2.3}) == names
+
+
+@pytest.mark.slow
+def test_an_unreachable_scheduler_is_one_line_and_writes_nothing(tmp_path, patched):
+    from pipeline.workflow.stages import UncertaintyOptions
+
+    video = fakes.write_test_inputs(tmp_path / "v", "t", "attitude3")
+    with pytest.raises(PipelineError, match=r"--scheduler tcp://127.0.0.1:9: cannot reach the Dask scheduler") as e:
+        rn.run([video], out=tmp_path / "r" / "deeper", progress=False, print_summary=False,
+               uncertainty=UncertaintyOptions(scheduler="tcp://127.0.0.1:9"))
+    assert "\n" not in str(e.value) and not (tmp_path / "r").exists()
+
+
+def test_bad_monte_carlo_options_fail_before_any_work(tmp_path, patched):
+    from pipeline.workflow.stages import UncertaintyOptions
+
+    video = fakes.write_test_inputs(tmp_path / "v", "t", "attitude3")
+    for options, message in ((UncertaintyOptions(samples=1), "--samples"), (UncertaintyOptions(workers=0), "--workers")):
+        with pytest.raises(PipelineError, match=message):
+            rn.run([video], out=tmp_path / "r", progress=False, print_summary=False, uncertainty=options)
+    assert not (tmp_path / "r").exists()
