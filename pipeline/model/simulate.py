@@ -38,7 +38,7 @@ from pipeline.model import dynamics
 from pipeline.model.dynamics import IX, IYAW, IZ, N_BASE, ArmModel
 from pipeline.model.results import Characteristics
 
-__all__ = ["MAX_MODES", "Mode", "Rigid", "Samples", "Segment", "Simulation", "simulate"]
+__all__ = ["integrate_to_event", "MAX_MODES", "Mode", "Rigid", "Samples", "Segment", "Simulation", "simulate"]
 
 RAIL, FLIGHT = "rail", "flight"
 RTOL, ATOL = 1e-10, 1e-12
@@ -288,6 +288,24 @@ class _RHS:
 # the simulation
 
 
+def integrate_to_event(rhs, events, t: float, t_max: float, y: np.ndarray, *, rtol: float, atol: float,
+                       who: str) -> tuple[float, np.ndarray, object, list[int] | None]:
+    """Integrate ``rhs`` (DOP853, dense output) from (t, y) until the first of ``events``
+    fires or ``t_max``: (end time s, end state, the dense solution, the indices of the events
+    that fired at the end time, or None at t_max). One mode of an event-driven simulation;
+    the plane-state and the space-state simulations share it. ``who`` names the caller in
+    the error a failed integration raises."""
+    sol = solve_ivp(rhs, (t, t_max), y, method="DOP853", rtol=rtol, atol=atol, dense_output=True, events=events)
+    if sol.status < 0:
+        raise PipelineError(f"{who}: integration failed at t = {t:.6f} s: {sol.message}")
+    if sol.status == 0:
+        return float(sol.t[-1]), sol.y[:, -1].copy(), sol.sol, None
+    hit = [k for k, te in enumerate(sol.t_events) if len(te)]
+    t_e = min(float(sol.t_events[k][0]) for k in hit)
+    hit = [k for k in hit if float(sol.t_events[k][0]) <= t_e]
+    return t_e, sol.y_events[hit[0]][0].copy(), sol.sol, hit
+
+
 def simulate(am: ArmModel, q0, *, t_max: float = 10.0) -> Simulation:
     """Simulate the push and the free flight from the attitude ``q0`` (rad, n joints) with the
     arm's friction, until every joint has stuck after separation or ``t_max`` (s)."""
@@ -323,20 +341,11 @@ def simulate(am: ArmModel, q0, *, t_max: float = 10.0) -> Simulation:
             break
         rhs = _RHS(am, data, mode)
         funcs, tags = rhs.events()
-        sol = solve_ivp(rhs, (t, t_max), y, method="DOP853", rtol=RTOL, atol=ATOL,
-                        dense_output=True, events=funcs)
-        if sol.status < 0:
-            raise PipelineError(f"simulate: integration failed at t = {t:.6f} s: {sol.message}")
-        if sol.status == 0:
-            segments.append(Segment(t, float(sol.t[-1]), mode, sol.sol))
-            t, y = float(sol.t[-1]), sol.y[:, -1].copy()
-            break
-        hit = [k for k, te in enumerate(sol.t_events) if len(te)]
-        t_e = min(float(sol.t_events[k][0]) for k in hit)
-        hit = [k for k in hit if float(sol.t_events[k][0]) <= t_e]
-        y = sol.y_events[hit[0]][0].copy()
-        segments.append(Segment(t, t_e, mode, sol.sol))
+        t_e, y, dense, hit = integrate_to_event(rhs, funcs, t, t_max, y, rtol=RTOL, atol=ATOL, who="simulate")
+        segments.append(Segment(t, t_e, mode, dense))
         t = t_e
+        if hit is None:
+            break
         mode, y = _next_mode(am, data, mode, [tags[k] for k in hit], t, y, events)
         if mode.phase == FLIGHT and t_r is None:
             t_r, y_r = t, y.copy()

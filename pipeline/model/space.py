@@ -41,12 +41,12 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 import pinocchio as pin
-from scipy.integrate import solve_ivp
 
 from pipeline.errors import PipelineError
 from pipeline.model import dynamics as dy
 from pipeline.model import theory
 from pipeline.model.data import Attitude, Manipulator, check_joints
+from pipeline.model.simulate import integrate_to_event
 
 __all__ = ["ALL_FREE", "FREE", "TABLE", "SpaceCharacteristics", "SpaceModel", "SpacePrediction",
            "SpaceSimulation", "SpaceTheory", "bench", "build_space", "predict_orbit",
@@ -465,20 +465,11 @@ def simulate_space(sm: SpaceModel, q0, *, free: Iterable[int] | None = None,
             break
         rhs = _RHS(dyn, mode)
         funcs, tags = rhs.events()
-        sol = solve_ivp(rhs, (t, t_max), y, method="DOP853", rtol=rtol, atol=atol,
-                        dense_output=True, events=funcs)
-        if sol.status < 0:
-            raise PipelineError(f"simulate_space: integration failed at t = {t:.6f} s: {sol.message}")
-        if sol.status == 0:
-            segments.append(Segment(t, float(sol.t[-1]), mode, sol.sol))
-            t, y = float(sol.t[-1]), sol.y[:, -1].copy()
-            break
-        hit = [k for k, te in enumerate(sol.t_events) if len(te)]
-        t_e = min(float(sol.t_events[k][0]) for k in hit)
-        hit = [k for k in hit if float(sol.t_events[k][0]) <= t_e]
-        y = sol.y_events[hit[0]][0].copy()
-        segments.append(Segment(t, t_e, mode, sol.sol))
+        t_e, y, dense, hit = integrate_to_event(rhs, funcs, t, t_max, y, rtol=rtol, atol=atol, who="simulate_space")
+        segments.append(Segment(t, t_e, mode, dense))
         t = t_e
+        if hit is None:
+            break
         mode, y = _next_mode(dyn, mode, [tags[k] for k in hit], t, y, events)
         if mode.phase == FLIGHT and t_r is None:
             t_r, y_r = t, y.copy()
