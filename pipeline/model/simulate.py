@@ -306,9 +306,10 @@ def integrate_to_event(rhs, events, t: float, t_max: float, y: np.ndarray, *, rt
     return t_e, sol.y_events[hit[0]][0].copy(), sol.sol, hit
 
 
-def simulate(am: ArmModel, q0, *, t_max: float = 10.0) -> Simulation:
+def simulate(am: ArmModel, q0, *, t_max: float = 10.0, rtol: float = RTOL, atol: float = ATOL) -> Simulation:
     """Simulate the push and the free flight from the attitude ``q0`` (rad, n joints) with the
-    arm's friction, until every joint has stuck after separation or ``t_max`` (s)."""
+    arm's friction, until every joint has stuck after separation or ``t_max`` (s); ``rtol``,
+    ``atol`` the integrator's tolerances (a solver-tolerance study varies them)."""
     arm = am.arm
     q0 = np.asarray(q0, float)
     if q0.shape != (arm.n_joints,):
@@ -341,7 +342,7 @@ def simulate(am: ArmModel, q0, *, t_max: float = 10.0) -> Simulation:
             break
         rhs = _RHS(am, data, mode)
         funcs, tags = rhs.events()
-        t_e, y, dense, hit = integrate_to_event(rhs, funcs, t, t_max, y, rtol=RTOL, atol=ATOL, who="simulate")
+        t_e, y, dense, hit = integrate_to_event(rhs, funcs, t, t_max, y, rtol=rtol, atol=atol, who="simulate")
         segments.append(Segment(t, t_e, mode, dense))
         t = t_e
         if hit is None:

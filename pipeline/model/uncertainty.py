@@ -34,9 +34,7 @@ edge units named by its ``unit`` column.
 
 from __future__ import annotations
 
-import inspect
 import math
-from contextlib import contextmanager
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Iterable, Mapping, Protocol, Sequence
@@ -433,31 +431,10 @@ class Numerics:
     atol: float | None = None
 
 
-@contextmanager
-def _tolerances(rtol: float | None, atol: float | None):
-    """Run the simulation with integrator tolerances ``rtol``/``atol``.
-
-    ``simulate.simulate`` takes no tolerance arguments (yet); it reads the module constants
-    RTOL/ATOL when called, so they are set for the duration of the block and restored. Only
-    used for the tolerance study, run serially in one process."""
-    old = sim.RTOL, sim.ATOL
-    try:
-        sim.RTOL = old[0] if rtol is None else rtol
-        sim.ATOL = old[1] if atol is None else atol
-        yield
-    finally:
-        sim.RTOL, sim.ATOL = old
-
-
 def _simulate(am, q0, numerics: Numerics):
-    if numerics.rtol is None and numerics.atol is None:
-        return sim.simulate(am, q0, t_max=numerics.t_max)
-    params = inspect.signature(sim.simulate).parameters
-    if "rtol" in params and "atol" in params:
-        return sim.simulate(am, q0, t_max=numerics.t_max, rtol=numerics.rtol or sim.RTOL,
-                            atol=numerics.atol or sim.ATOL)
-    with _tolerances(numerics.rtol, numerics.atol):
-        return sim.simulate(am, q0, t_max=numerics.t_max)
+    return sim.simulate(am, q0, t_max=numerics.t_max,
+                        rtol=numerics.rtol if numerics.rtol is not None else sim.RTOL,
+                        atol=numerics.atol if numerics.atol is not None else sim.ATOL)
 
 
 def evaluate(arm: Manipulator, q0: Sequence[float], models: Sequence[str] = MODELS,
