@@ -257,8 +257,6 @@ def write_test_report(test: Test, tr, m: Modelled, folder: Path, *, argv=None, p
                                                      f" u_theory, u_simulation: the test's input uncertainty "
                                                      f"propagated by Monte Carlo ({orbit_u['samples']} samples, "
                                                      f"{orbit_u['failed']} failed; the u are good to about 10 %)."))
-    else:
-        note_list_orbit = orbit_note
     piv = rp.paper_iv_rows(label)
     if piv is not None:
         tables["paper_table_iv"] = rp.Table("paper_table_iv", f"The paper's Table IV for {label} (reference only)", piv)
@@ -283,9 +281,7 @@ def write_test_report(test: Test, tr, m: Modelled, folder: Path, *, argv=None, p
     figures.append((rp.save_figure(rp.fig_tracking_quality(quality), folder, "fig_tracking_quality"),
                     "Tracking quality: markers seen per body and fit residual"))
     bar.update()
-    note_list = list(notes)
-    if orbit is None:
-        note_list.append(note_list_orbit)
+    note_list = list(notes) + ([orbit_note] if orbit is None else [])
     image, caption = annotated_frame(test, tr, meas.get("ejection_time_s"))
     if image is not None:
         figures.append((rp.save_image(image, folder, "fig_frame"), "Annotated frame " + caption))
