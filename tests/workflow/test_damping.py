@@ -48,7 +48,7 @@ def test_core_recovers_true_damping_from_joint_series(model_48, tmp_path):
     est, curves, notes = cal.calibrate_core(arm, tests, B0=4.8, dB=0.4, steps=6, progress=False)
     assert abs(est["B"] / TRUE_B - 1) < 0.05, est
     # the stated uncertainty of B covers its error, and is not absurdly wide
-    assert abs(est["B"] - TRUE_B) < 2 * est["B_unc"] < 0.5 * TRUE_B, est
+    assert abs(est["B"] - TRUE_B) < 2 * est["B_unc"] < 0.1, est  # covers the error, and is informative
     assert list(curves["B_Nms_rad"]) == pytest.approx([4.8, 5.2, 5.6, 6.0, 6.4, 6.8, 7.2])
     assert est["B_grid_joints"] == pytest.approx(6.0)
     assert notes == []
