@@ -229,8 +229,9 @@ def _sample(img: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class Stack:
     """Templates of M markers stacked for :func:`fit_batch`, with the fixed blocks of the
-    normal equations: T (M, P), x, y (M, P), Jt (M, 10, P) = [sd, T, 1] transposed, S_ss
-    (M, 8, 8), S_sT and S_s1 (M, 8)."""
+    normal equations: T (M, P), x, y (M, P), Jt (M, 10, P) = [sd, T, w] transposed, S_ss
+    (M, 8, 8), S_sT and S_s1 (M, 8); w (M, P): 1 for a pattern's samples, 0 for the padding
+    that brings patterns of different lengths to P (it weighs nothing in the fit)."""
 
     T: np.ndarray
     x: np.ndarray
@@ -240,28 +241,36 @@ class Stack:
     S_sT: np.ndarray
     S_s1: np.ndarray
     X: np.ndarray  # (M, 3, P): homogeneous sample points [x, y, 1]
+    w: np.ndarray  # (M, P): sample weights, 1 or 0 (padding)
 
     def take(self, rows) -> "Stack":
-        return Stack(*(a[rows] for a in (self.T, self.x, self.y, self.Jt, self.S_ss, self.S_sT, self.S_s1, self.X)))
+        return Stack(*(a[rows] for a in (self.T, self.x, self.y, self.Jt, self.S_ss, self.S_sT, self.S_s1, self.X,
+                                         self.w)))
 
 
 def stack(patterns: list[Pattern]) -> Stack:
-    """Stack patterns for :func:`fit_batch`."""
-    # patterns keep different numbers of samples: pad each to the longest by repeating its
-    # first samples (a slight reweighting, no bias)
+    """Stack patterns for :func:`fit_batch`.
+
+    Patterns keep different numbers of samples; each is padded to the longest with samples of
+    weight zero (at its first sample's place, with no pattern value or gradient). Padding by
+    repeating a pattern's first samples instead counted the top rows of its quiet border twice,
+    where a blur brings in the marker's unknown surround: 0.7 px of defocus then moved marker
+    centres by up to 0.02 px (tests/track/test_detect_blur.py)."""
     P = max(len(p.values) for p in patterns)
-    take = [np.resize(np.arange(len(p.values)), P) for p in patterns]
-    T = np.stack([p.values[k] for p, k in zip(patterns, take)])
-    sd = np.stack([p.sd[k] for p, k in zip(patterns, take)])
-    T -= T.mean(axis=1, keepdims=True)  # zero mean, unit norm over the samples kept
+    w = np.stack([np.arange(P) < len(p.values) for p in patterns]).astype(np.float32)
+    take = [np.where(np.arange(P) < len(p.values), np.arange(P), 0) for p in patterns]
+    T = np.stack([p.values[k] for p, k in zip(patterns, take)]) * w
+    sd = np.stack([p.sd[k] for p, k in zip(patterns, take)]) * w[..., None]
+    n = w.sum(axis=1, keepdims=True)
+    T -= w * (T.sum(axis=1, keepdims=True) / n)  # zero mean, unit norm over each pattern's samples
     norm = np.linalg.norm(T, axis=1, keepdims=True)
     T, sd = (T / norm).astype(np.float32), (sd / norm[..., None]).astype(np.float32)
     xy = np.stack([p.xy[k] for p, k in zip(patterns, take)]).astype(np.float32)
-    Jt = np.ascontiguousarray(np.concatenate([sd, T[..., None], np.ones_like(T)[..., None]], axis=2).transpose(0, 2, 1))
+    Jt = np.ascontiguousarray(np.concatenate([sd, T[..., None], w[..., None]], axis=2).transpose(0, 2, 1))
     S_ss = np.einsum("mpi,mpj->mij", sd, sd)
     X = np.ascontiguousarray(np.concatenate([xy, np.ones_like(xy[..., :1])], axis=2).transpose(0, 2, 1))
     return Stack(T, np.ascontiguousarray(xy[..., 0]), np.ascontiguousarray(xy[..., 1]), Jt, S_ss,
-                 np.einsum("mpi,mp->mi", sd, T), sd.sum(axis=1), X)
+                 np.einsum("mpi,mp->mi", sd, T), sd.sum(axis=1), X, w)
 
 
 #: The normalised square's corners, homogeneous (3, 4)
@@ -280,14 +289,15 @@ def fit_batch(img: np.ndarray, corners: np.ndarray, st: Stack, iterations: int =
     if M == 0:
         return corners, np.zeros(0)
     H = _homographies(corners)
-    T = st.T
+    T, wt = st.T, st.w
+    n = wt.sum(axis=1)
     I = _sample(img, *_warp(H, st.X))
-    o = I.mean(axis=1)
+    o = np.einsum("mp,mp->m", I, wt) / n
     g = (I @ T.T).diagonal().copy() if M == 1 else np.einsum("mp,mp->m", I, T)  # T has zero mean
     A = np.zeros((M, 10, 10))
     A[:, 8, 8] = np.sum(T * T, axis=1)
     A[:, 8, 9] = A[:, 9, 8] = T.sum(axis=1)
-    A[:, 9, 9] = P
+    A[:, 9, 9] = n
     D = np.zeros((M, 3, 3))
     for it in range(iterations):
         if it:
@@ -312,7 +322,7 @@ def fit_batch(img: np.ndarray, corners: np.ndarray, st: Stack, iterations: int =
         o = o + step[:, 9]
     # the correlation at the last sampled position, a few thousandths of a pixel from the final
     # one: as good a test of the pattern being there, without sampling the image once more
-    Ic = I - I.mean(axis=1, keepdims=True)
+    Ic = (I - (np.einsum("mp,mp->m", I, wt) / n)[:, None]) * wt
     rho = np.einsum("mp,mp->m", Ic, T) / np.maximum(np.sqrt(np.einsum("mp,mp->m", Ic, Ic)), 1e-12)
     w = np.matmul(H, _SQH)  # (M, 3, 4)
     return (w[:, :2] / w[:, 2:]).transpose(0, 2, 1), rho

@@ -79,9 +79,6 @@ CASES = [(mid, (60.0 + fx, 60.0 + fy), ang) for mid, fx, fy, ang in
           (40, 0.9, 0.4, 0.05), (41, 0.45, 0.05, 2.6))]
 
 
-@pytest.mark.xfail(strict=True, reason="known bias: detect.stack pads patterns by repeating their first samples; "
-                   "the fix (tools/proposals/detect-zero-weight-padding.patch) waits for an honest pixel-locking "
-                   "allowance in measure.py (with it alone the stated u(t_r) shrinks below the errors)")
 @pytest.mark.parametrize("sigma", [0.7, 1.0])
 def test_defocus_moves_no_centre(sigma):
     """A Gaussian defocus of ``sigma`` px moves no fitted marker centre by 0.006 px or more
