@@ -253,10 +253,12 @@ class _PlaneMap:
         # the camera model holds with one reference marker (8 equations, 3 unknowns)
         self.min_references = min_references or (1 if kind == "camera model" else 2)
         self.key = (ids, layout, camera, kind, self.min_references)
+        self._ref_cam: dict[tuple[int, ...], np.ndarray] = {}
 
     def _refs(self, C: np.ndarray) -> tuple[list[int], int]:
         seen = np.all(np.isfinite(C[self.ref_cols]), axis=(1, 2))
-        return [k for k in range(len(self.ref_cols)) if seen[k]], int(seen.sum())
+        use = np.flatnonzero(seen).tolist()
+        return use, len(use)
 
     def frame(self, C: np.ndarray, detail: bool = False) -> _FrameMap:
         """Corners (M, 4, 2) px of one frame -> its :class:`_FrameMap`."""
@@ -266,22 +268,35 @@ class _PlaneMap:
             return _FrameMap(out, math.nan, n_refs, np.full(9, np.nan))
         pts = C[self.body_cols].reshape(-1, 2)
         ok = np.all(np.isfinite(pts), axis=1)
-        ref_px = np.concatenate([C[self.ref_cols[k]] for k in use])
+        ref_px = C[[self.ref_cols[k] for k in use]].reshape(-1, 2)
         if self.kind == "camera model":
             return self._camera_frame(ref_px, use, pts, ok, out, n_refs, detail)
         return self._homography_frame(ref_px, use, pts, ok, out, n_refs, detail)
 
+    def _ref_camera_points(self, use: list[int]) -> np.ndarray:
+        """The corners (4 K, 3) m of the references ``use`` in the unshaken camera's frame
+        (the same few sets recur frame after frame: kept)."""
+        key = tuple(use)
+        P0 = self._ref_cam.get(key)
+        if P0 is None:
+            world = np.concatenate([self.ref_world[self.ref_ids[k]] for k in use])
+            P0 = self._ref_cam[key] = world @ self.pose.R.T + self.pose.t
+        return P0
+
     def _camera_frame(self, ref_px, use, pts, ok, out, n_refs, detail) -> _FrameMap:
-        world = np.concatenate([self.ref_world[self.ref_ids[k]] for k in use])
-        omega, rms_px, cov = pl.fit_shake(self.pose, world, pl.normalised(ref_px, self.camera))
-        pose = pl.shaken(self.pose, omega)
+        # one undistortion for the references and the body markers (point by point alike)
+        norm = pl.normalised(np.concatenate([ref_px, pts[ok]]), self.camera)
+        S, omega, rms, normal = pl.fit_shake_points(self._ref_camera_points(use), norm[:len(ref_px)])
+        rms_px = rms * self.pose.f
+        pose = pl.CameraPose(S @ self.pose.R, S @ self.pose.t, self.pose.f)
         mapped = np.full((len(pts), 2), np.nan)
         unc = None
         if ok.any():
-            norm = pl.normalised(pts[ok], self.camera)
+            norm = norm[len(ref_px):]
             mapped[ok] = pl.table_points(pose, norm, self.body_heights[ok])
             if detail:
                 J = pl.table_points_jacobian(pose, norm, self.body_heights[ok])
+                cov = rms**2 * np.linalg.pinv(normal)  # of omega, rad^2
                 unc = np.sqrt(np.einsum("nik,kl,nil->n", J, cov, J))
         params = np.concatenate([omega, np.zeros(6)])
         return _FrameMap(mapped.reshape(out.shape), rms_px * self.m_per_px, n_refs, params, unc, rms_px)

@@ -27,8 +27,8 @@ import numpy as np
 
 from pipeline.rig import Camera
 
-__all__ = ["CameraPose", "apply", "fit_homography", "fit_shake", "homography_jacobian", "normalised",
-           "rot", "shaken", "table_points", "table_points_jacobian", "undistort"]
+__all__ = ["CameraPose", "NO_SHAKE_BELOW", "apply", "fit_homography", "fit_shake", "fit_shake_points",
+           "homography_jacobian", "normalised", "rot", "shaken", "table_points", "table_points_jacobian", "undistort"]
 
 
 def rot(phi: float) -> np.ndarray:
@@ -122,40 +122,102 @@ def shaken(pose: CameraPose, omega: np.ndarray) -> CameraPose:
     return CameraPose(S @ pose.R, S @ pose.t, pose.f)
 
 
+#: Shakes smaller than this (rad) are fitted as no shake. The fit once composed its iterates
+#: through cv2.Rodrigues, whose matrix -> vector conversion returns zero for any turn whose sine
+#: is below 1e-5: a smaller shake came back as zero, with its residual and covariance at zero.
+#: Kept so that the track results stay as they were: on a clip without shake (the sample) the
+#: fitted shake is the reference corners' noise, 2-4e-6 rad, and zero is nearer the truth there;
+#: 0.0 fits every shake (the sample's ejection velocity then moves by -0.016 %).
+NO_SHAKE_BELOW = 1e-5
+
+#: Gauss-Newton stops after a step this small (rad): the next would be ~1e-16 rad.
+_SHAKE_STEP_TOL = 1e-10
+
+
+def _exp(omega: np.ndarray) -> np.ndarray:
+    """The rotation matrix (3, 3) of rotation vector ``omega`` (3,) rad (Rodrigues' formula,
+    in the form exact for small turns; 3 x 3 work is cheaper in Python floats than in numpy)."""
+    wx, wy, wz = float(omega[0]), float(omega[1]), float(omega[2])
+    th2 = wx * wx + wy * wy + wz * wz
+    if th2 == 0.0:
+        return np.eye(3)
+    th = math.sqrt(th2)
+    a = math.sin(th) / th
+    b = 2.0 * math.sin(0.5 * th) ** 2 / th2  # (1 - cos th) / th^2 without cancellation
+    return np.array([[1 - b * (wy * wy + wz * wz), b * wx * wy - a * wz, b * wx * wz + a * wy],
+                     [b * wx * wy + a * wz, 1 - b * (wx * wx + wz * wz), b * wy * wz - a * wx],
+                     [b * wx * wz - a * wy, b * wy * wz + a * wx, 1 - b * (wx * wx + wy * wy)]])
+
+
+def _log(S: np.ndarray) -> np.ndarray:
+    """The rotation vector (3,) rad of a rotation matrix ``S`` (3, 3) turning by less than pi/2,
+    exact for small turns (unlike cv2.Rodrigues, see :data:`NO_SHAKE_BELOW`)."""
+    a = 0.5 * np.array([S[2, 1] - S[1, 2], S[0, 2] - S[2, 0], S[1, 0] - S[0, 1]])  # sin(turn) * axis
+    s = math.sqrt(float(a @ a))
+    if s == 0.0:
+        return a
+    return a * (math.atan2(s, 0.5 * (S[0, 0] + S[1, 1] + S[2, 2] - 1.0)) / s)
+
+
+def _projection(P: np.ndarray, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Residuals (2N,) of the pinhole projections of camera-frame points ``P`` (N, 3) m against
+    normalised image points ``obs`` (N, 2) (all x first, then all y), and their derivative
+    (2N, 3) with respect to a small rotation ``delta`` of the points, P -> Exp(delta) P."""
+    uv = P[:, :2] / P[:, 2:3]
+    a, b = uv[:, 0], uv[:, 1]
+    ab = a * b
+    # d(x/z, y/z)/dP @ dP/d(delta), with dP/d(delta) = -[P]x (P -> P + delta x P)
+    J = np.empty((2, len(P), 3))
+    J[0, :, 0] = -ab
+    J[0, :, 1] = 1.0 + a * a
+    J[0, :, 2] = -b
+    J[1, :, 0] = -1.0 - b * b
+    J[1, :, 1] = ab
+    J[1, :, 2] = a
+    return (uv - obs).T.ravel(), J.reshape(-1, 3)
+
+
+def fit_shake_points(P0: np.ndarray, obs: np.ndarray, iterations: int = 4
+                     ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+    """The shake rotation that best maps camera-frame points ``P0`` (N, 3) m (of the unshaken
+    camera, N >= 3) to their normalised image points ``obs`` (N, 2): its matrix S (3, 3),
+    X_cam = S P0, its rotation vector ``omega`` (3,) rad, the rms residual (normalised units,
+    at the last point the Gauss-Newton evaluated) and the normal matrix J^T J (3, 3) there
+    (the covariance of ``omega`` is rms^2 pinv(J^T J), rad^2)."""
+    S = np.eye(3)
+    r, J = _projection(P0, obs)
+    for k in range(iterations):
+        if k:
+            r, J = _projection(P0 @ S.T, obs)
+        JtJ = J.T @ J
+        try:
+            step = -np.linalg.solve(JtJ, J.T @ r)
+        except np.linalg.LinAlgError:  # degenerate references: the least-norm step
+            step = -np.linalg.lstsq(J, r, rcond=None)[0]
+        if k == 0 and math.sqrt(float(step @ step)) < NO_SHAKE_BELOW:
+            break  # no shake (see NO_SHAKE_BELOW); residual and normal matrix at zero
+        S = _exp(step) @ S
+        if np.max(np.abs(step)) < _SHAKE_STEP_TOL:
+            break
+    return S, _log(S), math.sqrt(float(r @ r) / max(len(r) - 3, 1)), JtJ
+
+
 def fit_shake(pose: CameraPose, world: np.ndarray, obs: np.ndarray, iterations: int = 4
               ) -> tuple[np.ndarray, float, np.ndarray]:
     """The shake rotation ``omega`` (3,) rad that best maps world points (N, 3) m to their
     normalised image points ``obs`` (N, 2), the rms residual (px) and the covariance of
     ``omega`` (3, 3) rad^2 from that residual (Gauss-Newton; the rotation is small)."""
-    omega = np.zeros(3)
-    P0 = world @ pose.R.T + pose.t
-    J = np.zeros((2 * len(world), 3))
-    r = np.zeros(2 * len(world))
-    for _ in range(iterations):
-        P = P0 @ _rodrigues(omega).T
-        x, y, z = P[:, 0], P[:, 1], P[:, 2]
-        r = np.column_stack([x / z - obs[:, 0], y / z - obs[:, 1]]).ravel()
-        # d(proj)/dP @ dP/d(delta) with P -> Exp(delta) P ~ P + delta x P, dP/d(delta) = -[P]x
-        du = np.column_stack([-x * y / z**2, 1 + x**2 / z**2, -y / z])
-        dv = np.column_stack([-(1 + y**2 / z**2), x * y / z**2, x / z])
-        J = np.stack([du, dv], axis=1).reshape(-1, 3)
-        step, *_ = np.linalg.lstsq(J, -r, rcond=None)
-        omega = cv2.Rodrigues(_rodrigues(step) @ _rodrigues(omega))[0].ravel()
-        if np.max(np.abs(step)) < 1e-12:
-            break
-    dof = max(len(r) - 3, 1)
-    s2 = float(r @ r) / dof
-    cov = s2 * np.linalg.pinv(J.T @ J)
-    return omega, float(math.sqrt(s2)) * pose.f, cov
+    _, omega, rms, JtJ = fit_shake_points(world @ pose.R.T + pose.t, obs, iterations)
+    return omega, rms * pose.f, rms**2 * np.linalg.pinv(JtJ)
 
 
 def table_points(pose: CameraPose, norm: np.ndarray, heights: np.ndarray) -> np.ndarray:
     """World (x, z) (N, 2) m where the viewing rays of normalised image points ``norm`` (N, 2)
     meet the horizontal planes at ``heights`` (N,) (world y, m)."""
     C = pose.centre
-    d = np.column_stack([norm, np.ones(len(norm))]) @ pose.R  # R^T [x, y, 1], world directions
+    d = norm @ pose.R[:2] + pose.R[2]  # R^T [x, y, 1], world directions (N, 3)
     s = (np.asarray(heights, float) - C[1]) / d[:, 1]
-    return np.column_stack([C[0] + s * d[:, 0], C[2] + s * d[:, 2]])
+    return C[::2] + s[:, None] * d[:, ::2]
 
 
 def table_points_jacobian(pose: CameraPose, norm: np.ndarray, heights: np.ndarray,
