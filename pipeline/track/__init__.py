@@ -237,12 +237,16 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
                                     f"({(b - a + 1) / clip.fps * 1e3:.0f} ms; left empty)", "degraded",
                                     (int(a), int(b)), (b - a + 1) / clip.fps, "s"))
     _check_reaches_stroke(t, poses[:, 0, 1], am, clip.q0, name)
+    rail_px = ms.rail_pixels(tracks.corners[:, base_cols].mean(axis=2), gp.poses[:, 0, 1], am.arm.esd.compression)
+    keyframe_z = _keyframe_values(source, n, capture, timing.repeated, gp.poses[:, 0, 1], K)
     try:
         # a sidecar start time puts the clock's zero at the push (a trigger): times count from
         # it; without one the push start is measured and times count from that
-        m = ms.analyse(t, poses, am, clip.q0, push_clock=clip.start_time is not None)
+        m = ms.analyse(t, poses, am, clip.q0, push_clock=clip.start_time is not None, rail_px=rail_px,
+                       keyframe_z=keyframe_z)
     except (ValueError, IndexError, np.linalg.LinAlgError) as exc:
         raise PipelineError(f"{name}: cannot measure the ejection: {exc}") from None
+    findings += _correction_findings(m, source)
     t0, t0_unc = m.extra["push_start"]
     if clip.start_time is not None and abs(t0) > PUSH_CLOCK_FRAMES / clip.fps + 4 * t0_unc:
         findings.append(Finding("push_clock", f"the push starts {t0 * 1e3:+.1f} ms on the sidecar's clock, which "
@@ -264,6 +268,51 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
     measured["timing"] = {**timing.to_json(), "u_t_r_timing_s": u_timing}
     frames = _pictures(kept.kept, t[capture], measured)
     return TrackResult(tracks_df, signals_df, measured, tuple(findings), n, m, frames, mapping, tracks, pp)
+
+
+def _correction_findings(m, source) -> list[Finding]:
+    """What the measurement corrected for, as info findings: the rest level's pixel-locking
+    error and a lossy video's offset of predicted frames (measured, or allowed for)."""
+    out = []
+    lock, head, off = (m.extra.get(k) for k in ("pixel_locking", "heading_locking", "codec_offset"))
+    if lock is not None and lock.axes:
+        out.append(Finding("pixel_locking", f"rest level corrected by {-lock.at_zero * 1e3:+.3f} mm "
+                           f"(+- {lock.at_zero_unc * 1e3:.3f}) and base heading at rest by "
+                           f"{math.degrees(head.at_zero) * 1e3:+.1f} mdeg for the tracker's pixel locking "
+                           f"(periodic error of amplitude {lock.amplitude * 1e3:.3f} mm, fitted over the push)",
+                           "info", value=float(-lock.at_zero), unit="m"))
+    if off is not None:
+        name = Path(getattr(source, "path", "")).name
+        if off.n:
+            text = (f"lossy video {name}: its predicted frames show the moving base {off.value * 1e3:+.3f} mm "
+                    f"(+- {off.unc * 1e3:.3f}) from its {off.n} keyframe(s) in motion; rest level put on their footing")
+        else:
+            text = (f"lossy video {name}: no keyframe while the base moves, so the codec's offset of predicted "
+                    f"frames is not measured; u(t_r) allows {off.unc * 1e3:.3f} mm for it (a keyframe every 12-50 "
+                    "frames, or lossless footage, measures or avoids it)")
+        out.append(Finding("codec_offset", text, "info", value=float(off.value), unit="m"))
+    return out
+
+
+def _keyframe_values(source, n: int, capture: np.ndarray, repeated: np.ndarray, y: np.ndarray,
+                     K: int) -> np.ndarray | None:
+    """The values ``y`` (n,) per decoded frame at the keyframes of a lossy inter-frame video
+    ``source``, on the capture grid (K,), NaN elsewhere (a keyframe's position stands apart
+    from its neighbours', which is what measures the codec's offset, so it is kept here even
+    where the frame-time decision left it out as a spike). None for any other source (every
+    frame stands on its own) or where the container's frame count disagrees."""
+    from pipeline.track import codec
+
+    path = getattr(source, "path", None)
+    if path is None or not Path(path).is_file():
+        return None
+    c = codec.coding(path)
+    if c is None or not c.lossy or c.keyframe is None or len(c.keyframe) != n:
+        return None
+    out = np.full(K, np.nan)
+    key = c.keyframe & ~repeated
+    out[capture[key]] = y[key]
+    return out
 
 
 def _pictures(kept: dict, t: np.ndarray, measured: dict) -> dict:

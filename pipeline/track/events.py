@@ -22,7 +22,7 @@ import numpy as np
 
 __all__ = ["LocalFit", "Start", "Crossing", "START_WINDOW", "MAX_LAG_FRACTION", "KNOT_ITERATIONS", "correlation_factor",
            "noise_level", "local_fit", "smooth", "savgol", "motion_start", "rest_level", "crossing", "rest_value",
-           "stick_time", "slope"]
+           "stick_time", "locking", "Locking", "slope"]
 
 
 @dataclass(frozen=True)
@@ -257,6 +257,72 @@ def rest_level(t: np.ndarray, y: np.ndarray, t_start: float, margin: float,
     # uncertainty counts the distinct ones
     distinct = max(len(np.unique(v)), 2)
     return float(np.mean(v)), float(np.std(v, ddof=1) / math.sqrt(distinct))
+
+
+@dataclass(frozen=True)
+class Locking:
+    """The periodic (pixel-locking) part of a signal's tracking error, fitted over a stretch
+    of motion: its value at image phase zero ``at_zero`` (signal units; the error of a frame
+    at the stretch's origin, relative to the error's mean over the stretch), the standard
+    uncertainty of that value ``at_zero_unc``, the amplitude of the first harmonic
+    ``amplitude``, and the phase axes used (px; an axis the stretch crosses by less than
+    :data:`LOCKING_MIN_CYCLES` pixels carries no periodic terms)."""
+
+    at_zero: float
+    at_zero_unc: float
+    amplitude: float
+    axes: tuple[int, ...]
+
+
+#: A phase axis must be swept over at least this many pixels to carry periodic terms.
+LOCKING_MIN_CYCLES = 3.0
+#: Harmonics of the one-pixel period fitted (the second takes the error's asymmetry).
+LOCKING_HARMONICS = 2
+#: Degree of the time polynomial that takes the motion itself over the stretch.
+LOCKING_DEGREE = 8
+
+
+def locking(t: np.ndarray, y: np.ndarray, phase: np.ndarray, sel: np.ndarray) -> Locking:
+    """Pixel-locking error of a signal ``y`` (F,) over the samples ``sel`` (F,) bool of a
+    stretch of smooth motion, from its image phase ``phase`` (F, 2) px (the image
+    displacement of the markers it is measured from, relative to the stretch's origin).
+
+    A sub-pixel estimator's error is a periodic function of where the pattern lies on the
+    pixel grid (period one pixel on each image axis). At rest every frame has the same phase,
+    so averaging the rest frames keeps that one value of the error; while the body moves the
+    phase sweeps through many periods and the error shows as a periodic function of it. Fitted
+    here as y = polynomial in t (the motion) + Fourier terms in each swept phase axis (the
+    error), the error at phase zero (cosine coefficients' sum) is that rest value, relative to
+    the error's mean over the stretch (which the local fits of the motion average to)."""
+    t, y, phase = np.asarray(t, float), np.asarray(y, float), np.asarray(phase, float)
+    sel = sel & np.isfinite(y) & np.all(np.isfinite(phase), axis=1)
+    axes = tuple(a for a in range(2) if sel.any() and np.ptp(phase[sel, a]) >= LOCKING_MIN_CYCLES)
+    if not axes:
+        return Locking(0.0, 0.0, 0.0, ())
+    ts = t[sel]
+    tau = (ts - ts.mean()) / max(np.ptp(ts), 1e-12)
+    cols = [tau**p for p in range(LOCKING_DEGREE + 1)]
+    cos_cols, first = [], []
+    for a in axes:
+        for h in range(1, LOCKING_HARMONICS + 1):
+            arg = 2 * math.pi * h * phase[sel, a]
+            cos_cols.append(len(cols))
+            if h == 1:
+                first.append(len(cols))
+            cols += [np.cos(arg), np.sin(arg)]
+    A = np.column_stack(cols)
+    if len(ts) < 2 * A.shape[1]:
+        return Locking(0.0, 0.0, 0.0, ())
+    scale = np.maximum(np.abs(A).max(axis=0), 1e-300)
+    coef, *_ = np.linalg.lstsq(A / scale, y[sel], rcond=None)
+    coef = coef / scale
+    res = y[sel] - A @ coef
+    s2 = float(res @ res) / (len(ts) - A.shape[1])
+    cov = s2 * correlation_factor(res, _frame_index(ts)) * np.linalg.pinv(A.T @ A)
+    g = np.zeros(A.shape[1])
+    g[cos_cols] = 1.0
+    amp = math.sqrt(sum(coef[i] ** 2 + coef[i + 1] ** 2 for i in first))
+    return Locking(float(g @ coef), float(math.sqrt(max(g @ cov @ g, 0.0))), amp, axes)
 
 
 @dataclass(frozen=True)

@@ -15,10 +15,11 @@ import numpy as np
 from pipeline.model.dynamics import ArmModel
 from pipeline.model.results import Characteristics
 from pipeline.track import events as ev
+from pipeline.track.codec import UNMEASURED_PX, inter_offset
 from pipeline.track import joints as jt
 from pipeline.track.poses import unwrap_headings
 
-__all__ = ["HALF_JOINTS", "HALF_REST", "HALF_SEPARATION", "HALF_SMOOTH", "HALF_STICK", "Measurement",
+__all__ = ["rail_pixels", "HALF_JOINTS", "HALF_REST", "HALF_SEPARATION", "HALF_SMOOTH", "HALF_STICK", "Measurement",
            "REST_MARGIN", "STABLE_CONFIRM", "analyse"]
 
 #: Half-widths of the local fits (s): at separation, at the start, for smoothing rates.
@@ -29,8 +30,32 @@ HALF_SMOOTH = 0.015
 HALF_STICK = 0.080
 #: Frames within this of the push start (s; plus 3 sigma of its estimate) are not at rest.
 REST_MARGIN = 0.003
+#: The pixel-locking fit starts where the base has moved this far (px) from rest.
+LOCKING_FROM_PX = 0.5
 #: Rest left after the last stick for the clip to count as having reached the stable state (s).
 STABLE_CONFIRM = 0.080
+
+
+def rail_pixels(centres: np.ndarray, z: np.ndarray, stroke: float) -> np.ndarray | None:
+    """Image motion of the base markers per metre of base travel along the rail (2,) px/m:
+    the median over markers of the least-squares slope of each marker's image centre
+    ``centres`` (F, M, 2) px against the base's rail coordinate ``z`` (F,) m, over the frames
+    before the base has moved by the spring ``stroke`` (m; on the rail the base only slides).
+    None where no marker was seen moving over at least a tenth of the stroke."""
+    z = np.asarray(z, float)
+    ok = np.isfinite(z)
+    if not ok.any():
+        return None
+    on_rail = ok & (z - np.nanmin(z[: max(int(np.flatnonzero(ok)[0]) + 1, 1)]) < stroke)
+    slopes = []
+    for m in range(centres.shape[1]):
+        sel = on_rail & np.all(np.isfinite(centres[:, m]), axis=1)
+        if sel.sum() < 10 or np.ptp(z[sel]) < 0.1 * stroke:
+            continue
+        A = np.column_stack([z[sel] - z[sel].mean(), np.ones(int(sel.sum()))])
+        coef, *_ = np.linalg.lstsq(A, centres[sel, m], rcond=None)
+        slopes.append(coef[0])
+    return np.median(np.array(slopes), axis=0) if slopes else None
 
 
 @dataclass(frozen=True)
@@ -57,11 +82,18 @@ class Measurement:
 
 
 def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | None,
-            push_clock: bool = False) -> Measurement:
+            push_clock: bool = False, rail_px: np.ndarray | None = None,
+            keyframe_z: np.ndarray | None = None) -> Measurement:
     """Measure a clip from its group poses (F, G, 3) at times ``t`` (F,) s; ``q0`` (n,) rad
     the attitude the sidecar states (None: measured from the frames at rest). ``push_clock``:
     the times are on the sidecar's clock, which starts at the push (t = 0), so the ejection
     time is the separation instant itself; otherwise it is counted from the measured start.
+    ``rail_px`` (2,) px/m: the base markers' image motion per metre of travel
+    (:func:`rail_pixels`); with it the rest values are freed of their pixel-locking error
+    (:func:`pipeline.track.events.locking`). ``keyframe_z`` (F,) m: the base's rail coordinate
+    at the keyframes of a lossy inter-frame video, NaN elsewhere (None: every frame stands on
+    its own); the rest level is then put on the predicted frames' footing
+    (:func:`pipeline.track.codec.inter_offset`).
 
     Separation (zero spring force) is when the base has travelled the spring stroke l from
     rest: the crossing of the tracked travel with the level l, by a local fit around it. The
@@ -78,18 +110,43 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     rest_z = ev.rest_level(t, base[:, 1], t0, max(REST_MARGIN, 3 * dt) + 3 * start.t0_unc_white)
     s0, s0_unc = rest_z if rest_z is not None else (start.s0, start.s0_unc)
     travel = base[:, 1] - s0
-    sep = ev.crossing(t, travel, stroke, max(HALF_SEPARATION, 12 * dt), s0_unc)
-    # at rest the tracking error is one draw of the pixel-locking error (the same in every rest
-    # frame, so averaging them does not reduce it); its size is what the error does as the body
-    # sweeps across pixels: the residual rms of the moving fit. The level carries it too.
-    s0_unc = math.hypot(s0_unc, sep.fit.sigma)
-    sep = ev.crossing(t, travel, stroke, max(HALF_SEPARATION, 12 * dt), s0_unc)
-    t_r = sep.t
-
+    half_sep = max(HALF_SEPARATION, 12 * dt)
+    sep = ev.crossing(t, travel, stroke, half_sep, s0_unc)
     headings = np.column_stack([unwrap_headings(poses[:, g, 2]) for g in range(poses.shape[1])])
+    # at rest the tracking error is one draw of the pixel-locking error (the same in every rest
+    # frame, so averaging them does not reduce it). While the base is pushed along the rail its
+    # markers sweep across pixels and the error shows as a periodic function of the travel:
+    # fitted there, it gives the rest frames' error, which is taken out of the rest level (and of
+    # the base heading at rest).
+    lock_z = lock_h = codec_offset = None
+    if rail_px is not None:
+        phase = travel[:, None] * np.asarray(rail_px, float)[None, :]
+        push = (t > t0) & (t < sep.t) & (np.hypot(*phase.T) > LOCKING_FROM_PX)
+        lock_z = ev.locking(t, base[:, 1], phase, push)
+        lock_h = ev.locking(t, headings[:, 0], phase, push)
+        s0 -= lock_z.at_zero
+        travel = base[:, 1] - s0
+        s0_unc = math.hypot(s0_unc, lock_z.at_zero_unc)
+        if keyframe_z is not None:
+            per_px = 1.0 / float(np.hypot(*rail_px))  # m of travel per px
+            moving = (t > t0) & (travel > LOCKING_FROM_PX * per_px)
+            codec_offset = inter_offset(t, base[:, 1], keyframe_z, moving, UNMEASURED_PX * per_px,
+                                        floor=lock_z.amplitude)
+            s0 += codec_offset.value
+            travel = base[:, 1] - s0
+            s0_unc = math.hypot(s0_unc, codec_offset.unc)
+    else:
+        # without the image scale, the error's size is what it does as the body sweeps across
+        # pixels: the residual rms of the moving fit
+        s0_unc = math.hypot(s0_unc, sep.fit.sigma)
+
     rel = np.diff(headings, axis=1)
     half_rest = max(HALF_REST, 20 * dt)
     rest = np.array([ev.rest_value(t, rel[:, k], t0, half_rest) for k in range(rel.shape[1])])
+    if lock_h is not None and len(rest):
+        # the first joint's rest value holds the base heading's rest error with a minus sign
+        rest[0, 0] += lock_h.at_zero
+        rest[0, 1] = math.hypot(rest[0, 1], lock_h.at_zero_unc)
     rest_pose = np.array([[ev.rest_value(t, poses[:, g, c], t0, half_rest)[0] for c in range(3)]
                           for g in range(poses.shape[1])])
     rest_pose[:, 2] = jt.wrap(rest_pose[:, 2])
@@ -100,6 +157,9 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     groups = jt.groups_at(am, q_att)
     measured_plane = jt.attitude_from_rest(groups, rest[:, 0], am)
     changes = jt.joint_changes(headings, groups, rest[:, 0])
+
+    sep = ev.crossing(t, travel, stroke, half_sep, s0_unc)
+    t_r = sep.t
 
     half = max(HALF_JOINTS, 12 * dt)
     i_sep = int(np.flatnonzero(np.isfinite(travel) & (travel >= stroke))[0])
@@ -187,7 +247,7 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     extra = dict(angular_velocity_momentum=(w_momentum, w_momentum_unc),
                  angular_velocity_slope=(w_slope, w_slope_unc), locked_inertia=inertia,
                  push_start=(t0, start.t0_unc), separation=(t_r, sep.t_unc), rest_travel=(s0, s0_unc),
-                 push_clock=push_clock,
+                 push_clock=push_clock, pixel_locking=lock_z, heading_locking=lock_h, codec_offset=codec_offset,
                  stick_times={k: v for k, v in sticks.items()}, attitude_from_frames=q_frames)
     return Measurement(ch, unc, t0, signals, groups.joints,
                        None if q0 is None else np.asarray(q0, float)[[k - 1 for k in groups.joints]],

@@ -1,0 +1,93 @@
+"""The measurement's own corrections, on synthetic signals with a known error: the
+pixel-locking error of the rest frames (events.locking), the offset of a lossy video's
+predicted frames against its keyframes (codec.inter_offset), and the base markers' image
+motion along the rail (measure.rail_pixels)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pipeline.track import codec
+from pipeline.track import events as ev
+from pipeline.track.measure import rail_pixels
+
+FPS = 1000.0
+PX = 6.85e-3  # m of travel per image pixel
+
+
+def _push(n=400, seed=0):
+    """Times (n,) s and a smooth spring-push travel (n,) m: 0.1 m in 0.3 s, from rest."""
+    t = np.arange(n) / FPS
+    travel = 0.05 * (1 - np.cos(math.pi * np.minimum(t / 0.3, 1.0)))
+    return t, travel
+
+
+@pytest.mark.parametrize("phase0", [0.0, 1.1, 2.5])
+def test_locking_recovers_the_rest_error(phase0):
+    """A periodic error of 0.03 mm amplitude in the image phase (one pixel period) plus white
+    noise: the error at phase zero comes back to 10 % of the amplitude, within 3 u."""
+    t, travel = _push()
+    rng = np.random.default_rng(1)
+    amp = 3e-5
+    phase = np.column_stack([0.01 * travel / PX, travel / PX])  # px; the rail is along image v
+    error = amp * np.cos(2 * math.pi * phase[:, 1] + phase0)
+    y = 0.2 + travel + error + rng.normal(0, 1e-5, len(t))
+    sel = (t > 0.005) & (t < 0.3) & (phase[:, 1] > 0.5)  # the push, up to the stroke
+    lock = ev.locking(t, y, phase, sel)
+    truth = amp * math.cos(phase0)
+    assert lock.axes == (1,)  # the u axis moved by a fraction of a pixel: no terms
+    assert abs(lock.at_zero - truth) < 0.1 * amp
+    assert abs(lock.at_zero - truth) < 3 * lock.at_zero_unc + 1e-6
+    assert lock.amplitude == pytest.approx(amp, rel=0.1)
+
+
+def test_locking_without_motion_corrects_nothing():
+    t = np.arange(200) / FPS
+    lock = ev.locking(t, np.zeros_like(t), np.zeros((200, 2)), np.ones(200, bool))
+    assert (lock.at_zero, lock.at_zero_unc, lock.axes) == (0.0, 0.0, ())
+
+
+def _coded(offset, every, seed=2):
+    """A push whose predicted frames sit ``offset`` m from the truth; keyframes every
+    ``every`` frames (None: only frame 0) carry the true position."""
+    t, travel = _push()
+    rng = np.random.default_rng(seed)
+    y = travel + rng.normal(0, 1.5e-5, len(t))
+    key = np.zeros(len(t), bool)
+    key[0] = True
+    if every:
+        key[::every] = True
+    y = np.where(key, y, y + offset * (travel > 1e-4))
+    return t, y, np.where(key, y, np.nan), travel > 0.5 * PX
+
+
+def test_inter_offset_from_keyframes():
+    """Keyframes every 12 frames measure a 0.1 mm offset to within 3 u, and u < 0.02 mm."""
+    t, y, kv, moving = _coded(-1e-4, 12)
+    off = codec.inter_offset(t, y, kv, moving, allowance=2e-4)
+    assert off.n > 20
+    assert abs(off.value - (-1e-4)) < 3 * off.unc
+    assert off.unc < 2e-5
+
+
+def test_inter_offset_unmeasured_is_allowed_for():
+    """No keyframe while moving: nothing corrected, the allowance stated."""
+    t, y, kv, moving = _coded(-1e-4, None)
+    off = codec.inter_offset(t, y, kv, moving, allowance=2e-4)
+    assert (off.value, off.unc, off.n) == (0.0, 2e-4, 0)
+
+
+def test_rail_pixels_is_the_markers_image_slope():
+    """Marker centres moving 146 px/m along v and -1.8 px/m along u with the rail coordinate
+    (and a spin after the stroke that must not enter): the slope comes back."""
+    t, travel = _push(600)
+    z = 0.3 + travel
+    slope = np.array([-1.8, 146.0])
+    centres = np.stack([np.array([400.0 + 30 * m, 300.0]) + (z - 0.3)[:, None] * slope for m in range(3)], axis=1)
+    after = travel >= 0.09
+    centres[after] += np.array([5.0, -3.0]) * (t[after, None, None] - 0.2)
+    got = rail_pixels(centres, z, 0.09)
+    assert got == pytest.approx(slope, rel=1e-3, abs=1e-3)
