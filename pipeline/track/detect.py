@@ -187,19 +187,23 @@ def pattern(dictionary: str, marker_id: int, samples_per_cell: int = 4, margin_c
     return Pattern(T, xy, sd)
 
 
+#: The fixed part of the 8 x 8 systems of :func:`_homographies` (rows: the four corners' u
+#: equations, then their v equations; columns: h00 h01 h02 h10 h11 h12 h20 h21)
+_SQUARE_SYSTEM = np.zeros((8, 8))
+_SQUARE_SYSTEM[0:4, 0], _SQUARE_SYSTEM[0:4, 1], _SQUARE_SYSTEM[0:4, 2] = _SQUARE[:, 0], _SQUARE[:, 1], 1.0
+_SQUARE_SYSTEM[4:8, 3], _SQUARE_SYSTEM[4:8, 4], _SQUARE_SYSTEM[4:8, 5] = _SQUARE[:, 0], _SQUARE[:, 1], 1.0
+
+
 def _homographies(corners: np.ndarray) -> np.ndarray:
     """Homographies (M, 3, 3) (H[2, 2] = 1) from the normalised square to image corners
     (M, 4, 2), all at once (the 8 x 8 linear systems of the four correspondences)."""
     M = len(corners)
-    u, v = corners[..., 0], corners[..., 1]
-    x, y = _SQUARE[:, 0], _SQUARE[:, 1]
-    A = np.zeros((M, 8, 8))
-    A[:, 0:4, 0], A[:, 0:4, 1], A[:, 0:4, 2] = x, y, 1.0
-    A[:, 0:4, 6], A[:, 0:4, 7] = -u * x, -u * y
-    A[:, 4:8, 3], A[:, 4:8, 4], A[:, 4:8, 5] = x, y, 1.0
-    A[:, 4:8, 6], A[:, 4:8, 7] = -v * x, -v * y
-    h = np.linalg.solve(A, np.concatenate([u, v], axis=1)[..., None])[..., 0]
-    return np.concatenate([h, np.ones((M, 1))], axis=1).reshape(M, 3, 3)
+    A = np.repeat(_SQUARE_SYSTEM[None], M, axis=0)
+    A[:, 0:4, 6:8] = -corners[..., 0:1] * _SQUARE  # -u x, -u y
+    A[:, 4:8, 6:8] = -corners[..., 1:2] * _SQUARE  # -v x, -v y
+    H = np.ones((M, 9))
+    H[:, :8] = np.linalg.solve(A, corners.transpose(0, 2, 1).reshape(M, 8, 1))[..., 0]  # rhs: u0..u3, v0..v3
+    return H.reshape(M, 3, 3)
 
 
 def _warp(H: np.ndarray, x: np.ndarray, y: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -277,6 +281,33 @@ def stack(patterns: list[Pattern]) -> Stack:
 _SQH = np.vstack([_SQUARE.T, np.ones(4)])
 
 
+#: :func:`_normal_inverse` of the stacks seen last, by identity: the tracking loop fits the
+#: same few stacks (Finder keeps them) frame after frame. Holding the stack keeps its id unique.
+_NORMAL_INVERSES: dict[int, tuple[Stack, np.ndarray]] = {}
+
+
+def _normal_inverse(st: Stack) -> np.ndarray:
+    """Inverses (M, 10, 10) of the normal matrices of :func:`fit_batch` at unit gain: the
+    blocks [[S_ss, S_sT, S_s1], [S_sT, T.T, sum T], [S_s1, sum T, n]] of the stack (the gain g
+    scales the first eight rows and columns, which :func:`fit_batch` takes out of the step)."""
+    hit = _NORMAL_INVERSES.get(id(st))
+    if hit is not None and hit[0] is st:
+        return hit[1]
+    M = len(st.T)
+    A = np.empty((M, 10, 10))
+    A[:, :8, :8] = st.S_ss
+    A[:, :8, 8] = A[:, 8, :8] = st.S_sT
+    A[:, :8, 9] = A[:, 9, :8] = st.S_s1
+    A[:, 8, 8] = np.einsum("mp,mp->m", st.T, st.T)
+    A[:, 8, 9] = A[:, 9, 8] = st.T.sum(axis=1)
+    A[:, 9, 9] = st.w.sum(axis=1)
+    inv = np.linalg.inv(A)
+    if len(_NORMAL_INVERSES) >= 16:
+        _NORMAL_INVERSES.clear()
+    _NORMAL_INVERSES[id(st)] = (st, inv)
+    return inv
+
+
 def fit_batch(img: np.ndarray, corners: np.ndarray, st: Stack, iterations: int = 2) -> tuple[np.ndarray, np.ndarray]:
     """Refine the corners (M, 4, 2) px of M markers at once by inverse-compositional
     Gauss-Newton: the homography of each marker's template (``st``, see :func:`stack`) onto
@@ -284,40 +315,36 @@ def fit_batch(img: np.ndarray, corners: np.ndarray, st: Stack, iterations: int =
     tenth of a pixel off, two iterations reach the noise floor (~0.003 px; bench_corners).
     Returns the corners (M, 4, 2) and each marker's correlation with its pattern (M,) at the last
     position sampled
-    (1 = perfect; low: occluded or lost)."""
+    (1 = perfect; low: occluded or lost).
+
+    Per-sample work (P samples per marker) is float32, the 10-parameter systems float64. The
+    normal matrix is the stack's at unit gain scaled by the gain g (rows and columns of the
+    eight warp parameters), so it is inverted once per call, not solved once per iteration."""
     M, P = st.T.shape
     if M == 0:
         return corners, np.zeros(0)
     H = _homographies(corners)
     T, wt = st.T, st.w
     n = wt.sum(axis=1)
+    A_inv = _normal_inverse(st)
     I = _sample(img, *_warp(H, st.X))
     o = np.einsum("mp,mp->m", I, wt) / n
-    g = (I @ T.T).diagonal().copy() if M == 1 else np.einsum("mp,mp->m", I, T)  # T has zero mean
-    A = np.zeros((M, 10, 10))
-    A[:, 8, 8] = np.sum(T * T, axis=1)
-    A[:, 8, 9] = A[:, 9, 8] = T.sum(axis=1)
-    A[:, 9, 9] = n
-    D = np.zeros((M, 3, 3))
+    g = np.einsum("mp,mp->m", I, T)  # T has zero mean
+    D = np.zeros((M, 9))  # the update's homography, row-major
+    D[:, 8] = 1.0
     for it in range(iterations):
         if it:
             I = _sample(img, *_warp(H, st.X))
-        r = T * g[:, None]
-        r += o[:, None]
+        r = T * g.astype(np.float32)[:, None]
+        r += o.astype(np.float32)[:, None]
         r -= I
-        A[:, :8, :8] = g[:, None, None] ** 2 * st.S_ss
-        A[:, :8, 8] = A[:, 8, :8] = g[:, None] * st.S_sT
-        A[:, :8, 9] = A[:, 9, :8] = g[:, None] * st.S_s1
-        b = np.matmul(st.Jt, r[..., None])[..., 0]
-        b[:, :8] *= g[:, None]
-        step = -np.linalg.solve(A, b[..., None])[..., 0]
-        D[:, 0, :] = step[:, 0:3]
-        D[:, 1, :] = step[:, 3:6]
-        D[:, 2, :2] = step[:, 6:8]
-        D[:, 0, 0] += 1.0
-        D[:, 1, 1] += 1.0
-        D[:, 2, 2] = 1.0
-        H = np.matmul(H, np.linalg.inv(D))
+        b = np.matmul(st.Jt, r[..., None])  # (M, 10, 1) float32: J^T r at unit gain
+        step = -np.matmul(A_inv, b)[..., 0]  # (M, 10), the warp part still divided by g
+        step[:, :8] /= g[:, None]
+        D[:, :8] = step[:, :8]
+        D[:, 0] += 1.0
+        D[:, 4] += 1.0
+        H = np.matmul(H, np.linalg.inv(D.reshape(M, 3, 3)))
         g = g + step[:, 8]
         o = o + step[:, 9]
     # the correlation at the last sampled position, a few thousandths of a pixel from the final
