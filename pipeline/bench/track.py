@@ -14,8 +14,9 @@ changes at separation (error in deg), the angular velocity (error against the tr
 clip's end, see below), the timing decision (method, lost captures, repeats, its extra
 uncertainty), whether its capture index per shown frame is the truth's ("schedule"), the time
 of tracking / decoding alone (same file; the minimum of ``repeats`` runs on the sample) and
-|error| / uncertainty; then per value the fraction of clips with |error| < 2u and the worst
-errors, clean and degraded.
+|error| / uncertainty; for the sample also the same ratio start-up included (fresh processes:
+``pipeline track`` against one that only decodes, :func:`measure_startup`); then per value the
+fraction of clips with |error| < 2u and the worst errors, clean and degraded.
 
 Angular velocity. The truth file's value is the simulation's L / I at its *final* state (the
 stable instant, or its t_max when the joints are still sliding then). A clip that ends while
@@ -197,6 +198,28 @@ def measure(sidecar: Path, repeats: int = 2) -> dict:
         findings=[f.code for f in result.findings])
 
 
+def measure_startup(video: Path = SAMPLE, repeats: int = 3) -> dict:
+    """Wall times (s; min of ``repeats``, alternated) of ``pipeline track VIDEO`` as a fresh
+    process (start-up, imports and writing the record included) and of a fresh process that
+    only decodes the same file (:func:`pipeline.track.frames.decode_only`), and their ratio:
+    issue 10's speed target, "measured in one run, start-up included"."""
+    import subprocess
+    import sys
+
+    script = Path(sys.executable).with_name("pipeline")
+    command = [str(script)] if script.exists() else [sys.executable, "-m", "pipeline.cli"]
+    decode = [sys.executable, "-c", f"from pipeline.track.frames import decode_only; decode_only({str(video)!r})"]
+    t_dec, t_trk = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        track = command + ["track", str(video), "--out", str(Path(tmp) / "record"), "--force"]
+        for _ in range(repeats):
+            for cmd, times in ((decode, t_dec), (track, t_trk)):
+                t0 = time.perf_counter()
+                subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                times.append(time.perf_counter() - t0)
+    return dict(decode_s=min(t_dec), track_s=min(t_trk), ratio=min(t_trk) / min(t_dec))
+
+
 def _timing_ok(sidecar: Path, result) -> str:
     """Whether the tracker's capture index per decoded frame is the truth file's."""
     import pandas as pd
@@ -228,6 +251,8 @@ def bench(cases: list[Case] | None = None, sample: Path | None = SAMPLE, repeats
     rows, out = [], {}
     for name, path, degraded in clips:
         r = measure(path, repeats if name.startswith("sample") else 1)
+        if name.startswith("sample"):
+            r["startup"] = measure_startup(_video_of(path), max(repeats, 3))
         r["degraded"] = degraded
         out[name] = r
         k = 1 if degraded else 0
@@ -279,7 +304,13 @@ def _summary(out: dict) -> None:
     sample = [r for n, r in out.items() if n.startswith("sample")]
     if sample:
         r = sample[0]
-        print(f"sample: track {r['track_s']:.2f} s / decode only {r['decode_s']:.2f} s = {r['ratio']:.2f}")
+        print(f"sample: track {r['track_s']:.2f} s / decode only {r['decode_s']:.2f} s = {r['ratio']:.2f} in one "
+              "process", end="")
+        st = r.get("startup")
+        if st:
+            print(f"; start-up included (fresh processes: pipeline track / decoding only) {st['track_s']:.2f} s / "
+                  f"{st['decode_s']:.2f} s = {st['ratio']:.2f}", end="")
+        print()
 
 
 def _z_cell(r: dict) -> str:
