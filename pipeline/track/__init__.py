@@ -285,7 +285,8 @@ def _correction_findings(m, source) -> list[Finding]:
         name = Path(getattr(source, "path", "")).name
         if off.n:
             text = (f"lossy video {name}: its predicted frames show the moving base {off.value * 1e3:+.3f} mm "
-                    f"(+- {off.unc * 1e3:.3f}) from its {off.n} keyframe(s) in motion; rest level put on their footing")
+                    f"(+- {off.unc * 1e3:.3f}, mean) from its {off.n} keyframe(s) in motion; the predicted frames "
+                    "are put on the keyframes' footing (following the offset's drift where keyframes are dense)")
         else:
             text = (f"lossy video {name}: no keyframe while the base moves, so the codec's offset of predicted "
                     f"frames is not measured; u(t_r) allows {off.unc * 1e3:.3f} mm for it (a keyframe every 12-50 "

@@ -16,12 +16,12 @@ nothing decoded; PyAV); ``inter_offset`` measures the offset from them.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Coding", "Offset", "UNMEASURED_PX", "coding", "inter_offset"]
+__all__ = ["CURVE_MIN_KEYFRAMES", "Coding", "Offset", "UNMEASURED_PX", "coding", "inter_offset", "offset_curve"]
 
 #: Standard uncertainty (px) allowed for the offset of a lossy inter-frame video whose
 #: keyframes do not measure it (none while the base moves): the largest offset seen on rendered
@@ -66,13 +66,19 @@ def coding(path: str | Path) -> Coding | None:
 @dataclass(frozen=True)
 class Offset:
     """The position offset of predicted frames against keyframes while moving: ``value``
-    (signal units; add it to a still-picture level to put it on the predicted frames' footing),
-    its standard uncertainty ``unc``, and the keyframes that measured it ``n`` (0: not
-    measured, ``unc`` is then the allowance)."""
+    (signal units; the mean over the keyframes: add it to a still-picture level to put it on
+    the predicted frames' footing), its standard uncertainty ``unc``, the keyframes that
+    measured it ``n`` (0: not measured, ``unc`` is then the allowance), and each keyframe's
+    own measurement: ``times`` (n,) s, ``values`` (n,), with the standard deviation of one
+    ``scatter``. An H.264 encoder's offset drifts over the clip by more than its scatter
+    (0.07-0.28 mm within 0.3 s on rendered footage); :func:`offset_curve` follows it."""
 
     value: float
     unc: float
     n: int
+    times: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    values: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    scatter: float = 0.0
 
 
 def inter_offset(t: np.ndarray, y: np.ndarray, key_values: np.ndarray, moving: np.ndarray,
@@ -90,12 +96,13 @@ def inter_offset(t: np.ndarray, y: np.ndarray, key_values: np.ndarray, moving: n
     key = np.isfinite(kv)
     predicted = ~key & np.isfinite(y)
     predicted[1:] &= ~key[:-1]  # the frame right after a keyframe is predicted from it alone
-    diffs, scatter = [], []
+    diffs, scatter, used = [], [], []
     index = np.arange(len(y))
     for k in np.flatnonzero(key & moving):
         near = predicted & (np.abs(index - k) <= NEIGHBOURS + 1)
         if near.sum() < 8:
             continue
+        used.append(k)
         tau = t[near] - t[k]
         A = np.column_stack([tau**p for p in range(4)])
         c, *_ = np.linalg.lstsq(A, y[near], rcond=None)
@@ -106,4 +113,39 @@ def inter_offset(t: np.ndarray, y: np.ndarray, key_values: np.ndarray, moving: n
         return Offset(0.0, allowance, 0)
     d = np.array(diffs)
     per = max(float(np.std(d, ddof=1)) if len(d) > 2 else 0.0, float(np.median(scatter)) * math.sqrt(2.0), floor)
-    return Offset(float(-d.mean()), per / math.sqrt(len(d)), len(d))
+    return Offset(float(-d.mean()), per / math.sqrt(len(d)), len(d), t[used], -d, per)
+
+
+#: Fewest keyframes within a bandwidth either side that let the offset follow a drift.
+CURVE_MIN_KEYFRAMES = 6
+
+
+def offset_curve(off: Offset, t: np.ndarray, bandwidth: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The offset at times ``t`` (F,) s: a local linear fit through the keyframes' own
+    measurements with Gaussian weights of ``bandwidth`` (s), where at least
+    :data:`CURVE_MIN_KEYFRAMES` keyframes lie within a bandwidth either side; elsewhere (and
+    for too few keyframes) the mean. Returns (offset (F,), its rate (F,) per s, and the
+    standard uncertainties of both (F,)) from the keyframes' scatter."""
+    t = np.asarray(t, float)
+    value = np.full(len(t), off.value)
+    rate = np.zeros(len(t))
+    u_value = np.full(len(t), off.unc)
+    u_rate = np.zeros(len(t))
+    if off.n < CURVE_MIN_KEYFRAMES:
+        return value, rate, u_value, u_rate
+    dt = t[:, None] - off.times[None, :]  # (F, n)
+    w = np.exp(-0.5 * (dt / bandwidth) ** 2)
+    enough = (np.abs(dt) <= bandwidth).sum(axis=1) >= CURVE_MIN_KEYFRAMES
+    s0, s1, s2 = w.sum(axis=1), (w * dt).sum(axis=1), (w * dt**2).sum(axis=1)
+    det = s0 * s2 - s1**2
+    ok = enough & (det > 1e-12 * np.maximum(s0 * s2, 1e-300))
+    # local linear estimator: value = sum l0 * values, rate = sum l1 * values (weights l per row)
+    l0 = w * (s2[:, None] - s1[:, None] * dt) / np.where(ok, det, 1.0)[:, None]
+    l1 = w * (s0[:, None] * dt - s1[:, None]) / np.where(ok, det, 1.0)[:, None]
+    # the rate of the offset against time is d(offset)/dt at t: the slope's sign is reversed
+    # because dt = t - t_k
+    value = np.where(ok, l0 @ off.values, value)
+    rate = np.where(ok, -(l1 @ off.values), rate)
+    u_value = np.where(ok, off.scatter * np.sqrt((l0**2).sum(axis=1)), u_value)
+    u_rate = np.where(ok, off.scatter * np.sqrt((l1**2).sum(axis=1)), u_rate)
+    return value, rate, u_value, u_rate

@@ -15,7 +15,7 @@ import numpy as np
 from pipeline.model.dynamics import ArmModel
 from pipeline.model.results import Characteristics
 from pipeline.track import events as ev
-from pipeline.track.codec import UNMEASURED_PX, inter_offset
+from pipeline.track.codec import UNMEASURED_PX, inter_offset, offset_curve
 from pipeline.track import joints as jt
 from pipeline.track.poses import unwrap_headings
 
@@ -30,6 +30,8 @@ HALF_SMOOTH = 0.015
 HALF_STICK = 0.080
 #: Frames within this of the push start (s; plus 3 sigma of its estimate) are not at rest.
 REST_MARGIN = 0.003
+#: Bandwidth (s) over which a lossy video's predicted-frame offset may drift (codec.offset_curve).
+CODEC_BANDWIDTH = 0.100
 #: The pixel-locking fit starts where the base has moved this far (px) from rest.
 LOCKING_FROM_PX = 0.5
 #: Rest left after the last stick for the clip to count as having reached the stable state (s).
@@ -119,6 +121,7 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     # fitted there, it gives the rest frames' error, which is taken out of the rest level (and of
     # the base heading at rest).
     lock_z = lock_h = codec_offset = None
+    codec_rate_unc = 0.0
     if rail_px is not None:
         phase = travel[:, None] * np.asarray(rail_px, float)[None, :]
         push = (t > t0) & (t < sep.t) & (np.hypot(*phase.T) > LOCKING_FROM_PX)
@@ -132,9 +135,18 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
             moving = (t > t0) & (travel > LOCKING_FROM_PX * per_px)
             codec_offset = inter_offset(t, base[:, 1], keyframe_z, moving, UNMEASURED_PX * per_px,
                                         floor=lock_z.amplitude)
-            s0 += codec_offset.value
-            travel = base[:, 1] - s0
-            s0_unc = math.hypot(s0_unc, codec_offset.unc)
+            # the predicted frames in motion are put on the keyframes' (and still pictures')
+            # footing, following the offset's drift where keyframes are dense enough
+            d, _, u_d, u_d_rate = offset_curve(codec_offset, t, CODEC_BANDWIDTH)
+            # (a keyframe the frame-time decision took for a spike was filled from its predicted
+            # neighbours: its own position is the one on the keyframes' footing)
+            key = moving & np.isfinite(keyframe_z)
+            z = np.where(moving, base[:, 1] - d, base[:, 1])
+            z[key] = keyframe_z[key]
+            travel = z - s0
+            i_sep = int(np.argmin(np.abs(t - sep.t)))
+            s0_unc = math.hypot(s0_unc, u_d[i_sep])
+            codec_rate_unc = float(u_d_rate[i_sep])
     else:
         # without the image scale, the error's size is what it does as the body sweeps across
         # pixels: the residual rms of the moving fit
@@ -235,7 +247,7 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     ch = Characteristics(ejection_time=t_r - origin, ejection_velocity=sep.rate,
                          joint_change_at_separation=change_sep, stable_time=None if stable_time is None else stable_time - origin,
                          joint_change_at_stable=change_stable, stable_velocity=stable_velocity, angular_velocity=w)
-    unc = dict(ejection_time=math.hypot(sep.t_unc, origin_unc), ejection_velocity=sep.rate_unc,
+    unc = dict(ejection_time=math.hypot(sep.t_unc, origin_unc), ejection_velocity=math.hypot(sep.rate_unc, codec_rate_unc),
                joint_change_at_separation=change_sep_unc,
                stable_time=None if stable_time is None else math.hypot(stable_unc, origin_unc),
                joint_change_at_stable=change_stable_unc, stable_velocity=stable_velocity_unc, angular_velocity=w_unc)

@@ -91,3 +91,22 @@ def test_rail_pixels_is_the_markers_image_slope():
     centres[after] += np.array([5.0, -3.0]) * (t[after, None, None] - 0.2)
     got = rail_pixels(centres, z, 0.09)
     assert got == pytest.approx(slope, rel=1e-3, abs=1e-3)
+
+
+def test_offset_curve_follows_a_drift():
+    """Keyframes every 12 frames measuring an offset that drifts linearly (0.1 -> 0.2 mm over
+    0.4 s): the curve follows it within 3 u in the middle, with its rate; with fewer keyframes
+    than a curve needs it stays at their mean."""
+    t = np.arange(400) / FPS
+    kt = t[12::12]
+    drift = -1e-4 - 2.5e-4 * kt
+    rng = np.random.default_rng(4)
+    off = codec.Offset(float(drift.mean()), 1e-6, len(kt), kt, drift + rng.normal(0, 1e-5, len(kt)), 1e-5)
+    value, rate, u_value, u_rate = codec.offset_curve(off, t, 0.1)
+    mid = slice(100, 300)
+    truth = -1e-4 - 2.5e-4 * t[mid]
+    assert np.all(np.abs(value[mid] - truth) < 3 * u_value[mid] + 1e-7)
+    assert np.all(np.abs(rate[mid] + 2.5e-4) < 3 * u_rate[mid] + 1e-6)
+    few = codec.Offset(-1e-4, 3e-5, 2, kt[:2], drift[:2], 1e-5)
+    value, rate, u_value, _ = codec.offset_curve(few, t, 0.1)
+    assert np.all(value == -1e-4) and np.all(rate == 0.0) and np.all(u_value == 3e-5)
