@@ -472,7 +472,8 @@ def _steps(s: np.ndarray) -> np.ndarray:
     return out
 
 
-def _still_frames(s: np.ndarray, change: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+def _still_frames(s: np.ndarray, change: np.ndarray | None,
+                  moving_only: bool = False) -> tuple[np.ndarray, np.ndarray]:
     """(repeats, held) (F,) bool. A *stale* picture changed far less than the pictures around
     it (under 0.6 of their median change, or under a quarter of the clip's median) while the
     base did not move (its step under 0.3 of its neighbours' or under half the steps'
@@ -481,7 +482,9 @@ def _still_frames(s: np.ndarray, change: np.ndarray | None) -> tuple[np.ndarray,
     shows it (the neighbours' step above 3 scatters) away from a keyframe (a codec holds the
     picture after one); else, where the base moves, it is
     *held* (a lossy codec holding a slowly changing picture: left out, no event; at rest a
-    held picture shows the right position and stays)."""
+    held picture shows the right position and stays). With ``moving_only`` a repeat too is
+    only one where the base moves (with recorded frame times a stale picture at rest, such as
+    a codec's copy of a still scene, shows the right position: nothing is lost)."""
     F = len(s)
     none = np.zeros(F, bool)
     if change is None or np.isfinite(change).sum() <= 10:
@@ -506,7 +509,8 @@ def _still_frames(s: np.ndarray, change: np.ndarray | None) -> tuple[np.ndarray,
         same = (change < 0.05 * around) & (around > 0.5 * level)
         shown = same | ((np.abs(ref) > 3 * scatter) & ~near_key)
         moving = np.abs(ref) > 2 * scatter / math.sqrt(2 * STEP_WINDOW)  # at rest a held picture is right
-    return stale & shown, stale & ~shown & moving
+    repeat = stale & shown & moving if moving_only else stale & shown
+    return repeat, stale & ~shown & moving
 
 
 def _keyframes(change: np.ndarray | None) -> np.ndarray:
@@ -549,7 +553,7 @@ def decide(n_frames: int, fps: float, s: np.ndarray, change: np.ndarray | None, 
         timing = infer(s, change, fps)
     findings = []
     if timing.method != "inferred":
-        rep, held = _still_frames(np.asarray(s, float), change)
+        rep, held = _still_frames(np.asarray(s, float), change, moving_only=True)
         rep &= ~timing.repeated
         if rep.any() or held.any():  # a picture shown again in a capture's slot: its time is known, its content stale
             timing = FrameTiming(timing.capture, timing.time, timing.repeated | rep, timing.outlier, timing.fps,

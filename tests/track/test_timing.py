@@ -199,3 +199,20 @@ def test_rendered_h264_clip_timing_with_and_without_frame_times(tmp_path):
     for m in results.values():
         err = abs(m["ejection_time_s"] - tr["ejection_time_s"]) * 1000.0
         assert err < 1.0 and err < 2 * m["ejection_time_s_unc"] * 1000.0 + 0.3
+
+
+def test_recorded_times_a_still_picture_at_rest_is_no_repeat(tmp_path):
+    """With frame times recorded, a codec's exact copies of the still scene at rest show the
+    right position: no repeated frame, no warning; the same stale picture while the base moves
+    is left out as a repeat."""
+    captures = np.arange(300)
+    s, change = clip(captures, noise=5e-6, seed=5)
+    change[5:25:2] = 0.0  # copies at rest (before the push at frame 30)
+    s[201] = s[200]  # the recorder showed frame 200's picture again in 201's slot
+    change[201] = 0.0
+    f = write_csv(tmp_path / "ft.csv", [(i, c, f"{c / FPS:.6f}") for i, c in enumerate(captures)])
+    timing, findings = tm.decide(300, FPS, s, change, frame_times=f, source="clip")
+    assert not timing.repeated[:30].any()
+    assert timing.repeated[201]
+    rep = [x for x in findings if x.code == "repeated_frames"]
+    assert rep and rep[0].value == 1.0
