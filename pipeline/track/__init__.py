@@ -288,9 +288,9 @@ def _correction_findings(m, source) -> list[Finding]:
                     f"(+- {off.unc * 1e3:.3f}, mean) from its {off.n} keyframe(s) in motion; the predicted frames "
                     "are put on the keyframes' footing (following the offset's drift where keyframes are dense)")
         else:
-            text = (f"lossy video {name}: no keyframe while the base moves, so the codec's offset of predicted "
-                    f"frames is not measured; u(t_r) allows {off.unc * 1e3:.3f} mm for it (a keyframe every 12-50 "
-                    "frames, or lossless footage, measures or avoids it)")
+            text = (f"lossy video {name}: no keyframe known while the base moves (or the coding unreadable), so "
+                    f"the codec's offset of predicted frames is not measured; u(t_r) allows {off.unc * 1e3:.3f} mm for "
+                    "it (a keyframe every 12-50 frames, or lossless footage, measures or avoids it)")
         out.append(Finding("codec_offset", text, "info", value=float(off.value), unit="m"))
     return out
 
@@ -300,17 +300,21 @@ def _keyframe_values(source, n: int, capture: np.ndarray, repeated: np.ndarray, 
     """The values ``y`` (n,) per decoded frame at the keyframes of a lossy inter-frame video
     ``source``, on the capture grid (K,), NaN elsewhere (a keyframe's position stands apart
     from its neighbours', which is what measures the codec's offset, so it is kept here even
-    where the frame-time decision left it out as a spike). None for any other source (every
-    frame stands on its own) or where the container's frame count disagrees."""
+    where the frame-time decision left it out as a spike). None for footage whose every frame
+    stands on its own (image sequences, camera files, lossless or intra-only video). A video
+    whose coding cannot be read (or whose packets do not match its decoded frames) is taken as
+    lossy with no keyframe known: all NaN, so that its offset is allowed for, not ignored."""
     from pipeline.track import codec
+    from pipeline.track.frames import AVFrames
 
-    path = getattr(source, "path", None)
-    if path is None or not Path(path).is_file():
+    if not isinstance(source, (VideoFrames, AVFrames)):
         return None
-    c = codec.coding(path)
-    if c is None or not c.lossy or c.keyframe is None or len(c.keyframe) != n:
+    c = codec.coding(source.path)
+    if c is not None and not c.lossy:
         return None
     out = np.full(K, np.nan)
+    if c is None or c.keyframe is None or len(c.keyframe) != n:
+        return out
     key = c.keyframe & ~repeated
     out[capture[key]] = y[key]
     return out

@@ -110,3 +110,16 @@ def test_offset_curve_follows_a_drift():
     few = codec.Offset(-1e-4, 3e-5, 2, kt[:2], drift[:2], 1e-5)
     value, rate, u_value, _ = codec.offset_curve(few, t, 0.1)
     assert np.all(value == -1e-4) and np.all(rate == 0.0) and np.all(u_value == 3e-5)
+
+
+def test_coding_of_the_sample_and_of_no_video(tmp_path):
+    """The container's own account: the committed sample is MPEG-4 part 2 (lossy, inter-frame)
+    with one flag per decoded frame; a file that is no video has none."""
+    from pipeline.common import PROJECT_ROOT
+
+    c = codec.coding(PROJECT_ROOT / "videos" / "attitude1.mp4")
+    assert c is not None and c.lossy and c.codec == "mpeg4"
+    assert c.keyframe is not None and c.keyframe[0] and c.keyframe.sum() >= 1
+    fake = tmp_path / "clip.mp4"
+    fake.write_text("not a video")
+    assert codec.coding(fake) is None
