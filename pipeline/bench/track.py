@@ -1,12 +1,13 @@
 """Track-stage benchmark: accuracy against the render stage's truth, and speed against
-decoding alone, on the committed sample and on 22 freshly rendered clips (cached in CACHE;
+decoding alone, on the committed sample and on 26 freshly rendered clips (cached in CACHE;
 delete it after renderer changes).
 
 The clips cover every writer of :mod:`pipeline.render.writer` (mp4v, H.264 and mpeg4 at
 keyframe intervals 12 and 250, lossless FFV1, PNG and TIFF sequences, cine, mraw), recorder
 faults of every kind (lost captures, replaced and inserted repeats, with and without a
 frame_times file), the five attitudes, and degraded clips (noise x2, shake, a marker hidden
-50 ms) with faults.
+50 ms) with faults, and a second camera (turned 25 deg about its axis, so that the rail
+runs diagonally across the pixel grid).
 
 ``pipeline bench track`` prints one row per clip: the separation instant (error in frames,
 the tracker's uncertainty in brackets), the base ejection velocity (error in %), the joint
@@ -70,7 +71,8 @@ class Case:
 
     def name(self) -> str:
         o = self.options
-        parts = [self.attitude, f"s{self.seed}", o.get("writer", "mp4v")]
+        parts = [self.attitude, f"s{self.seed}"] + ([f"cam{o['turned_deg']:g}"] if "turned_deg" in o else []) + \
+            [o.get("writer", "mp4v")]
         if "keyframe_interval" in o:
             parts.append(f"k{o['keyframe_interval']}")
         for k in ("lost", "replaced", "inserted", "drop_frames"):
@@ -84,9 +86,11 @@ class Case:
 
 
 def default_cases() -> list[Case]:
-    """22 clips: every writer (mp4v, h264 and mpeg4 at keyframe intervals 12 and 250, lossless
+    """26 clips: every writer (mp4v, h264 and mpeg4 at keyframe intervals 12 and 250, lossless
     ffv1, PNG and TIFF sequences, cine, mraw) clean; lost captures, replaced and inserted
-    repeats with and without time stamps; degraded clips with faults; attitudes 1-5."""
+    repeats with and without time stamps; degraded clips with faults; attitudes 1-5; and four
+    clips through another camera (turned 25 deg about its axis: the rail diagonal in the
+    image)."""
     c = Case
     return [c("attitude2", 12, dict(writer="mp4v", keyframe_interval=250)),
             c("attitude3", 13, dict(writer="h264", keyframe_interval=12)),
@@ -109,7 +113,13 @@ def default_cases() -> list[Case]:
             c("attitude1", 30, dict(writer="h264", keyframe_interval=12, drop_frames=2, **DEGRADED)),
             c("attitude3", 31, dict(writer="mp4v", keyframe_interval=250, **DEGRADED)),
             c("attitude4", 32, dict(writer="h264", keyframe_interval=12, lost=1, inserted=1, **DEGRADED)),
-            c("attitude5", 33, dict(writer="ffv1", replaced=1, **DEGRADED))]
+            c("attitude5", 33, dict(writer="ffv1", replaced=1, **DEGRADED)),
+            # another camera: the rig camera turned 25 deg about its axis (the rail runs
+            # diagonally across the pixel grid)
+            c("attitude1", 51, dict(turned_deg=25.0, writer="ffv1")),
+            c("attitude4", 52, dict(turned_deg=25.0, writer="h264", keyframe_interval=12)),
+            c("attitude5", 53, dict(turned_deg=25.0, writer="mp4v")),
+            c("attitude2", 54, dict(turned_deg=25.0, writer="mpeg4", keyframe_interval=12))]
 
 
 def render_case(case: Case, folder: Path = CACHE) -> Path:
@@ -119,8 +129,28 @@ def render_case(case: Case, folder: Path = CACHE) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     out = folder / f"{case.name()}.mp4"
     if not (out.with_suffix(".toml").exists() and out.with_suffix(".truth.json").exists()):
-        render.render(case.attitude, out_path=out, seed=case.seed, progress=False, **case.options)
+        options = dict(case.options)
+        if "turned_deg" in options:
+            options["camera_path"] = turned_camera(options.pop("turned_deg"), folder)
+        render.render(case.attitude, out_path=out, seed=case.seed, progress=False, **options)
     return out.with_suffix(".toml")
+
+
+def turned_camera(angle_deg: float, folder: Path) -> Path:
+    """A camera file in ``folder``: the rig camera (markers/camera.toml) turned by
+    ``angle_deg`` (deg) about its optical axis, centre, intrinsics and distortion kept."""
+    import cv2
+
+    from pipeline.rig import Camera, load_camera, write_camera
+
+    cam = load_camera()
+    a = math.radians(angle_deg)
+    turn = np.array([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    R = turn @ cv2.Rodrigues(cam.rvec)[0]
+    path = folder / f"camera-turned{angle_deg:g}.toml"
+    write_camera(Camera(cam.K, cam.dist, cam.size, cv2.Rodrigues(R)[0].ravel(), -R @ cam.centre, ""), path,
+                 note=f"rig camera turned {angle_deg:g} deg about its optical axis (bench track)")
+    return path
 
 
 def truth_at_end(video: Path) -> float:
