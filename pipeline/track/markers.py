@@ -84,6 +84,18 @@ def _background(frames: Iterable[np.ndarray], depth: int = 16):
     return consume()
 
 
+def _with_change(frames: Iterable[np.ndarray]):
+    """Pairs (frame, change) for ``frames`` (grey (H, W) uint8): the mean absolute grey
+    difference to the previous frame on a sparse grid (every 8th pixel of every 8th row; NaN
+    for the first). Run in the decoding thread (:func:`_background`), where the frame is
+    still in cache and the core has time to spare; the tracking loop has none."""
+    previous = None
+    for gray in frames:
+        sparse = np.ascontiguousarray(gray[::8, ::8])
+        yield gray, (math.nan if previous is None else cv2.norm(sparse, previous, cv2.NORM_L1) / sparse.size)
+        previous = sparse
+
+
 def _predict(last: np.ndarray | None, prev: np.ndarray | None) -> np.ndarray | None:
     """Corners (M, 4, 2) expected in the next frame from the last two frames' (M, 4, 2) (NaN:
     not found): constant velocity where a marker was found in both, else where it was last
@@ -114,25 +126,22 @@ def track_markers(frames: Iterable[np.ndarray], layout: Layout, *, refine: str =
     assert finder.order == ids
     none = np.full((len(ids), 4, 2), np.nan)
     mapper = None if camera is None else _PlaneMap(ids, layout, camera, choose_mapping(camera, mapping))
-    rows, unknown, change, previous, last, prev, plane = [], set(), [], None, None, None, []
+    rows, unknown, change, last, prev, plane = [], set(), [], None, None, []
     bar = tqdm(total=total, desc=desc, unit="frame", disable=not progress, leave=False)
     threads = cv2.getNumThreads()
     # one OpenCV thread here: the other core decodes (frames come from a background thread), and
     # OpenCV's parallel loops over the small template maps cost more CPU time than they save
     cv2.setNumThreads(1)
-    source = _background(frames)
+    source = _background(_with_change(frames))
     try:
         if refine == "template":
             finder.prepare()  # the templates, while the first frame is decoded
-        for gray in source:
+        for gray, changed in source:
             pred = _predict(last, prev)
             found, unk = finder.find_rows(gray, none if pred is None else pred)
             unknown |= unk
             rows.append(found)
-            # change to the previous frame: mean absolute difference on a sparse grid
-            sparse = np.ascontiguousarray(gray[::8, ::8])
-            change.append(math.nan if previous is None else cv2.norm(sparse, previous, cv2.NORM_L1) / sparse.size)
-            previous = sparse
+            change.append(changed)
             prev, last = last, found
             if mapper is not None:
                 plane.append(mapper.frame(found))
