@@ -12,7 +12,7 @@ of each decoded frame and/or its time; a plain video knows neither.
 from __future__ import annotations
 
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator, Protocol
 
@@ -73,6 +73,11 @@ class VideoFrames:
 
     path: Path
     threads: int | None = None
+    # what the container claims and whether its raw luma plane is the grey picture, once found
+    # out (each costs opening the file; the luma check decodes the first frame twice): kept by
+    # dataclasses.replace, so the copy the track stage iterates does not find out again
+    _claimed: tuple | None = field(default=None, repr=False, compare=False)
+    _luma: bool | None = field(default=None, repr=False, compare=False)
 
     def _open(self, threads: int | None = None):
         import cv2
@@ -91,10 +96,12 @@ class VideoFrames:
     def claimed(self) -> tuple[float | None, int | None]:
         import cv2
 
-        cap = self._open()
-        fps, n = cap.get(cv2.CAP_PROP_FPS), cap.get(cv2.CAP_PROP_FRAME_COUNT)
-        cap.release()
-        return (float(fps) if fps > 0 else None), (int(n) if n > 0 else None)
+        if self._claimed is None:
+            cap = self._open()
+            fps, n = cap.get(cv2.CAP_PROP_FPS), cap.get(cv2.CAP_PROP_FRAME_COUNT)
+            cap.release()
+            self._claimed = (float(fps) if fps > 0 else None), (int(n) if n > 0 else None)
+        return self._claimed
 
     def timestamps(self) -> SourceTimes | None:
         """None: a video's time stamps are its playback rate's, not the capture's."""
@@ -103,7 +110,9 @@ class VideoFrames:
     def __iter__(self) -> Iterator[np.ndarray]:
         import cv2
 
-        raw = self._luma_ok()
+        if self._luma is None:
+            self._luma = self._luma_ok()
+        raw = self._luma
         cap = self._open(self.threads)
         level = cv2.utils.logging.getLogLevel()
         if raw:
