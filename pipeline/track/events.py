@@ -20,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.common.lsq import least_squares, parabolic_minimum
+
 __all__ = ["LocalFit", "Start", "Crossing", "START_WINDOW", "MAX_LAG_FRACTION", "KNOT_ITERATIONS", "correlation_factor",
            "noise_level", "local_fit", "smooth", "savgol", "motion_start", "rest_level", "crossing", "rest_value",
            "stick_time", "locking", "Locking", "slope"]
@@ -230,9 +232,14 @@ def motion_start(t: np.ndarray, z: np.ndarray, stroke: float, window=START_WINDO
         tau = np.maximum(tt - p[0], 0.0)
         return p[1] + stroke * (1 - np.cos(p[2] * tau)) + p[3] * tau**4 - zz
 
-    from scipy import optimize
+    def jac(p):
+        tau = np.maximum(tt - p[0], 0.0)
+        moving = (tt > p[0]).astype(float)
+        sin = np.sin(p[2] * tau)
+        return np.column_stack([-(stroke * p[2] * sin + 4 * p[3] * tau**3) * moving, np.ones_like(tt),
+                                stroke * tau * sin, tau**4])
 
-    fit = optimize.least_squares(resid, [t0, rest, w0, 0.0], x_scale=[1e-3, 1e-4, 0.1, 1.0], method="lm")
+    fit = least_squares(resid, [t0, rest, w0, 0.0], jac=jac, x_scale=[1e-3, 1e-4, 0.1, 1.0])
     p = fit.x
     J = fit.jac
     sigma2 = float(np.sum(fit.fun**2) / max(len(tt) - 4, 1))
@@ -413,14 +420,11 @@ def stick_time(t: np.ndarray, y: np.ndarray, t_from: float, rate_floor: float,
         c, *_ = np.linalg.lstsq(A, y[sel], rcond=None)
         return float(np.sum((y[sel] - A @ c) ** 2)), int(sel.sum())
 
+    # the SSE is smooth between samples: a grid, then a finer one about its parabolic minimum
     grid = np.arange(guess - 0.5 * half, guess + 0.5 * half, dt / 4)
-    vals = np.array([sse(g)[0] for g in grid])
-    k = int(np.argmin(vals))
-    from scipy import optimize
-
-    r = optimize.minimize_scalar(lambda x: sse(x)[0], bounds=(grid[max(k - 1, 0)], grid[min(k + 1, len(grid) - 1)]),
-                                 method="bounded", options={"xatol": 1e-7})
-    ts = float(r.x)
+    ts = parabolic_minimum(grid, np.array([sse(g)[0] for g in grid]))
+    fine = ts + np.linspace(-dt / 4, dt / 4, 21)
+    ts = parabolic_minimum(fine, np.array([sse(g)[0] for g in fine]))
     s_min, n = sse(ts)
     sigma2 = s_min / max(n - 4, 1)
     # 1-sigma interval: where the SSE rises by sigma^2 (parabola through nearby points)

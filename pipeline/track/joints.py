@@ -16,6 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pipeline.common.lsq import least_squares
 from pipeline.model import dynamics
 from pipeline.model.dynamics import ArmModel
 
@@ -120,9 +121,7 @@ def attitude_from_poses(am: ArmModel, poses: np.ndarray, sigma_pos: float = 1e-3
                                    wrap(bp[:, 2] - poses[:, 2]) / sigma_angle])
 
         p0 = np.concatenate([[poses[0, 0], poses[0, 1], poses[0, 2]], q[[k - 1 for k in plane]]])
-        from scipy import optimize  # here: scipy.optimize costs the track command's start-up 0.2-0.6 s
-
-        r = optimize.least_squares(resid, p0, method="lm")
+        r = least_squares(resid, p0)
         rms = float(np.sqrt(np.mean(r.fun**2)))
         qq = q.copy()
         qq[[k - 1 for k in plane]] = wrap(r.x[3:])
