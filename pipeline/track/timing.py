@@ -268,13 +268,21 @@ def _robust_scale(x: np.ndarray) -> float:
     return float(1.4826 * np.median(np.abs(x - np.median(x)))) if len(x) else math.nan
 
 
+def _key_column(key: np.ndarray | None, j: np.ndarray) -> list[np.ndarray]:
+    """The keyframes' offset column for the frames ``j`` (none without keyframes among them):
+    a lossy codec's keyframe shows the picture afresh, its predicted frames a steady offset
+    from it (track/codec.py), so the keyframes share one offset."""
+    if key is None or not key[j].any() or key[j].all():
+        return []
+    return [key[j].astype(float)]
+
+
 def _step_test(x: np.ndarray, s: np.ndarray, use: np.ndarray, e: int, lo: int, hi: int,
-               segment: np.ndarray | None = None) -> tuple[float, float]:
+               key: np.ndarray | None = None) -> tuple[float, float]:
     """Persistent step of the samples after frame ``e`` in a polynomial (STEP_DEGREE) of the
     frame times ``x`` through frames lo..hi-1 (``use`` marks the usable ones; frame e itself
-    is left out), with an offset per keyframe ``segment`` (F,) if given, in frames of motion
-    at e: (step, standard uncertainty). NaN where the window cannot tell (a step at a
-    keyframe is one with its offset)."""
+    is left out), with one offset for the keyframes ``key`` (F,) among them, in frames of
+    motion at e: (step, standard uncertainty). NaN where the window cannot tell."""
     from pipeline.track.events import correlation_factor
 
     j = np.arange(lo, hi)
@@ -282,13 +290,7 @@ def _step_test(x: np.ndarray, s: np.ndarray, use: np.ndarray, e: int, lo: int, h
     if (j < e).sum() < 6 or (j > e).sum() < 4:
         return math.nan, math.nan
     tau = (x[j] - x[e]) / STEP_WINDOW
-    cols = [tau**p for p in range(STEP_DEGREE + 1)]
-    if segment is not None:
-        segs = np.unique(segment[j])
-        cols += [(segment[j] == g).astype(float) for g in segs[1:]]
-        if segment[e] != segment[min(e + 1, len(segment) - 1)] or (segment[j] == segment[e]).sum() < 2 \
-                or segment[e] != segment[max(e - 1, 0)]:
-            return math.nan, math.nan  # at a keyframe: the step is its offset
+    cols = [tau**p for p in range(STEP_DEGREE + 1)] + _key_column(key, j)
     A = np.column_stack(cols + [(j > e).astype(float)])
     coef, *_ = np.linalg.lstsq(A, s[j], rcond=None)
     res = s[j] - A @ coef
@@ -303,25 +305,22 @@ def _step_test(x: np.ndarray, s: np.ndarray, use: np.ndarray, e: int, lo: int, h
     return float(coef[-1] / v), float(math.sqrt(max(cov[-1, -1], 0.0)) / abs(v))
 
 
-def _sse(x: np.ndarray, s: np.ndarray, use: np.ndarray, lo: int, hi: int, segment=None) -> float:
+def _sse(x: np.ndarray, s: np.ndarray, use: np.ndarray, lo: int, hi: int, key: np.ndarray | None = None) -> float:
     """Residual sum of squares of a polynomial (STEP_DEGREE) in the frame times ``x`` through
-    the usable frames lo..hi-1 (with an offset per keyframe ``segment``)."""
+    the usable frames lo..hi-1 (with one offset for the keyframes ``key``)."""
     j = np.arange(lo, hi)
     j = j[use[lo:hi]]
     tau = (x[j] - x[(lo + hi) // 2]) / STEP_WINDOW
-    cols = [tau**p for p in range(STEP_DEGREE + 1)]
-    if segment is not None:
-        cols += [(segment[j] == g).astype(float) for g in np.unique(segment[j])[1:]]
-    A = np.column_stack(cols)
+    A = np.column_stack([tau**p for p in range(STEP_DEGREE + 1)] + _key_column(key, j))
     coef, *_ = np.linalg.lstsq(A, s[j], rcond=None)
     res = s[j] - A @ coef
     return float(res @ res)
 
 
 def _locate(shift: np.ndarray, s: np.ndarray, use: np.ndarray, stale: np.ndarray, e: int, h: int,
-            onset: int, segment=None) -> int:
+            onset: int, key: np.ndarray | None = None) -> int:
     """Where near ``e`` (within LOCATE_FRAMES; not on a ``stale`` frame) a step of ``h``
-    captures fits the frames best."""
+    captures fits the frames best (keyframes ``key`` with their own offset)."""
     F = len(s)
     lo, hi = max(onset, e - STEP_WINDOW), min(F, e + STEP_WINDOW + 1)
     a, b = max(0, e - LOCATE_FRAMES), min(F, e + LOCATE_FRAMES + 1)
@@ -334,7 +333,7 @@ def _locate(shift: np.ndarray, s: np.ndarray, use: np.ndarray, stale: np.ndarray
         trial = shift.copy()
         trial[e] -= h
         trial[c] += h
-        sse = _sse(np.arange(F) + np.cumsum(trial), s, near, lo, hi, segment)
+        sse = _sse(np.arange(F) + np.cumsum(trial), s, near, lo, hi, key)
         if sse < best:
             best, where = sse, c
     return where
@@ -387,9 +386,18 @@ def infer(s: np.ndarray, change: np.ndarray | None, fps: float) -> FrameTiming:
     # after the first sustained run of visible motion
     run = np.convolve(moving.astype(float), np.ones(10), "valid") >= 10
     onset = int(np.flatnonzero(run)[0]) if run.any() else F
+    # a lossy codec's keyframe shows the picture where an uncompressed frame would, its
+    # predicted frames a steady offset from it (track/codec.py): the step tests give the
+    # keyframes one offset (an offset per keyframe interval instead cost them most of their
+    # power with 12-frame intervals, and could not tell a step at a keyframe from its offset)
     segment = _keyframes(change)
-    shift, decisions = _decide_events(s, use, found, onset, segment)
-    found = _relocate(shift, decisions, found, s, use, repeat | held | spike, onset, segment)
+    key = None
+    if segment is not None:
+        key = np.zeros(F, bool)
+        key[1:] = np.diff(segment) > 0
+        use |= key & np.isfinite(s) & ~repeat & ~held  # a keyframe's spike is its offset, fitted
+    shift, decisions = _decide_events(s, use, found, onset, key)
+    found = _relocate(shift, decisions, found, s, use, repeat | held, onset, key)
     big = dev * np.sign(ref) > np.maximum(0.5 * np.abs(ref), 3 * scatter)
     events, outlier = _events(found, decisions, spike, big)
     capture = np.arange(F) + np.cumsum(shift)
@@ -405,7 +413,7 @@ def infer(s: np.ndarray, change: np.ndarray | None, fps: float) -> FrameTiming:
                        u_extra, held)
 
 
-def _decide_events(s, use, found, onset, segment) -> tuple[np.ndarray, dict]:
+def _decide_events(s, use, found, onset, key=None) -> tuple[np.ndarray, dict]:
     """The shift (F,) of the time base at each examined place and each place's decision
     {frame: (shift, step, step_unc, u_frames, p_wrong)}: two passes (the second sees every
     other place's decision)."""
@@ -420,7 +428,7 @@ def _decide_events(s, use, found, onset, segment) -> tuple[np.ndarray, dict]:
                 shift[e] -= decisions[e][0]
             x = np.arange(F) + np.cumsum(shift)
             lo = max(0, e - STEP_WINDOW) if e < onset else max(onset, e - STEP_WINDOW)
-            step, unc = _step_test(x, s, use, e, lo, min(F, e + STEP_WINDOW + 1), segment)
+            step, unc = _step_test(x, s, use, e, lo, min(F, e + STEP_WINDOW + 1), key)
             if kind == "gap":
                 applied, u, p_wrong = _judge(step, unc, gap_options, gap_prior)
             else:
@@ -430,12 +438,12 @@ def _decide_events(s, use, found, onset, segment) -> tuple[np.ndarray, dict]:
     return shift, decisions
 
 
-def _relocate(shift, decisions, found, s, use, stale, onset, segment) -> list[tuple[int, str]]:
+def _relocate(shift, decisions, found, s, use, stale, onset, key=None) -> list[tuple[int, str]]:
     """Move each confirmed gap (in place, ``shift`` and ``decisions``) to where the frames
-    around it fit it best; the examined places afterwards."""
+    around it fit it best (see :func:`_locate`); the examined places afterwards."""
     for e, kind in list(found):
         if kind == "gap" and e in decisions and decisions[e][0] > 0:
-            c = _locate(shift, s, use, stale, e, decisions[e][0], onset, segment)
+            c = _locate(shift, s, use, stale, e, decisions[e][0], onset, key)
             if c != e:
                 shift[e] -= decisions[e][0]
                 shift[c] += decisions[e][0]
@@ -515,8 +523,8 @@ def _still_frames(s: np.ndarray, change: np.ndarray | None,
 
 def _keyframes(change: np.ndarray | None) -> np.ndarray:
     """Segment number (F,) of each frame between the keyframes of a lossy video: a keyframe
-    changes the picture by more than 2.5 times the frames around it (a codec's picture, and
-    with it the tracked position, may shift at each keyframe until the next)."""
+    changes the picture by more than 2.5 times the frames around it (it shows the picture
+    afresh, where the predicted frames around it carry the codec's offset)."""
     if change is None:
         return None
     change = np.asarray(change, float)

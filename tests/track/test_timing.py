@@ -216,3 +216,19 @@ def test_recorded_times_a_still_picture_at_rest_is_no_repeat(tmp_path):
     assert timing.repeated[201]
     rep = [x for x in findings if x.code == "repeated_frames"]
     assert rep and rep[0].value == 1.0
+
+
+@pytest.mark.parametrize("at", [144, 264])
+def test_a_lost_capture_at_a_keyframe_is_found(at):
+    """A lossy video with a keyframe every 12 frames (the picture changes most there, and the
+    tracked position stands 0.1 mm off the predicted frames'), a capture lost just before a
+    keyframe: the motion across the keyframe confirms it (an offset per keyframe interval
+    could not tell the step from the interval's offset), and nothing is invented."""
+    captures = np.delete(np.arange(451), at)
+    s, change = clip(captures, noise=15e-6, seed=at)
+    key = np.arange(0, len(captures), 12)
+    s[key] += 1e-4
+    change[key[1:]] *= 4.0
+    timing = tm.infer(s, change, FPS)
+    assert np.array_equal(timing.capture, captures)
+    assert timing.lost == 1 and not timing.repeated.any()
