@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["CURVE_MIN_KEYFRAMES", "Coding", "Offset", "UNMEASURED_PX", "coding", "inter_offset", "offset_curve"]
+__all__ = ["CURVE_MIN_KEYFRAMES", "UNMEASURED_PX", "Coding", "Offset", "coding", "inter_offset", "offset_curve"]
 
 #: Standard uncertainty (px) allowed for the offset of a lossy inter-frame video whose
 #: keyframes do not measure it (none while the base moves): the largest offset seen on rendered

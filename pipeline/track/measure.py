@@ -15,12 +15,24 @@ import numpy as np
 from pipeline.model.dynamics import ArmModel
 from pipeline.model.results import Characteristics
 from pipeline.track import events as ev
-from pipeline.track.codec import UNMEASURED_PX, inter_offset, offset_curve
 from pipeline.track import joints as jt
+from pipeline.track.codec import UNMEASURED_PX, inter_offset, offset_curve
 from pipeline.track.poses import unwrap_headings
 
-__all__ = ["rail_pixels", "HALF_JOINTS", "HALF_REST", "HALF_SEPARATION", "HALF_SMOOTH", "HALF_STICK", "Measurement",
-           "REST_MARGIN", "STABLE_CONFIRM", "analyse"]
+__all__ = [
+    "HALF_JOINTS",
+    "HALF_REST",
+    "HALF_SEPARATION",
+    "HALF_SMOOTH",
+    "HALF_STICK",
+    "REST_MARGIN",
+    "STABLE_CONFIRM",
+    "Measurement",
+    "RestCorrections",
+    "analyse",
+    "rail_pixels",
+    "rest_corrections",
+]
 
 #: Half-widths of the local fits (s): at separation, at the start, for smoothing rates.
 HALF_SEPARATION = 0.100  # base travel (bench: model bias < 0.25 %, noise 0.1-0.3 %)
@@ -61,6 +73,67 @@ def rail_pixels(centres: np.ndarray, z: np.ndarray, stroke: float) -> np.ndarray
 
 
 @dataclass(frozen=True)
+class RestCorrections:
+    """The base's travel from rest after :func:`rest_corrections` (F,) m, its rest level's
+    standard uncertainty ``s0_unc`` (m), the pixel-locking fits of the rail coordinate
+    (``locking``) and of the base heading (``heading``), the lossy video's ``codec`` offset and
+    the standard uncertainty it adds to the velocity at separation ``codec_rate_unc`` (m/s);
+    None where not applied."""
+
+    travel: np.ndarray
+    s0_unc: float
+    locking: object = None
+    heading: object = None
+    codec: object = None
+    codec_rate_unc: float = 0.0
+
+
+def rest_corrections(t: np.ndarray, z: np.ndarray, heading: np.ndarray, s0: float, s0_unc: float, t0: float,
+                     sep, rail_px: np.ndarray | None, keyframe_z: np.ndarray | None) -> RestCorrections:
+    """The base's travel from its rest level ``s0`` (m; the mean of the rest frames of its rail
+    coordinate ``z`` (F,) m, push start ``t0`` s, first separation estimate ``sep``) freed of
+    what is the same in every rest frame, so that averaging them does not shrink it:
+
+    - pixel locking: at rest every frame has one draw of the tracker's periodic error; while
+      the base is pushed along the rail its markers sweep across pixels, and the error shows as
+      a periodic function of the travel (``rail_px`` (2,) px/m: the base markers' image motion
+      per metre, :func:`rail_pixels`). Fitted there (:func:`pipeline.track.events.locking`), it
+      is taken out of the rest level; the base ``heading`` (F,) rad is fitted alike, for its
+      rest value.
+    - a lossy video's predicted frames show the moving base off where its keyframes and still
+      pictures do (``keyframe_z`` (F,) m at the keyframes, NaN elsewhere; None: every frame
+      stands on its own): the predicted frames in motion are put on the keyframes' footing,
+      following the offset's drift where keyframes are dense (:mod:`pipeline.track.codec`).
+
+    Without ``rail_px`` nothing is corrected and the rest level is allowed the moving fit's
+    residual rms (what the error does as the body sweeps across pixels)."""
+    travel = z - s0
+    if rail_px is None:
+        return RestCorrections(travel, math.hypot(s0_unc, sep.fit.sigma))
+    phase = travel[:, None] * np.asarray(rail_px, float)[None, :]
+    push = (t > t0) & (t < sep.t) & (np.hypot(*phase.T) > LOCKING_FROM_PX)
+    lock_z = ev.locking(t, z, phase, push)
+    lock_h = ev.locking(t, heading, phase, push)
+    s0 -= lock_z.at_zero
+    travel = z - s0
+    s0_unc = math.hypot(s0_unc, lock_z.at_zero_unc)
+    if keyframe_z is None:
+        return RestCorrections(travel, s0_unc, lock_z, lock_h)
+    per_px = 1.0 / float(np.hypot(*rail_px))  # m of travel per px
+    moving = (t > t0) & (travel > LOCKING_FROM_PX * per_px)
+    offset = inter_offset(t, z, keyframe_z, moving, UNMEASURED_PX * per_px, floor=lock_z.amplitude)
+    d, _, u_d, u_d_rate = offset_curve(offset, t, CODEC_BANDWIDTH)
+    # (a keyframe the frame-time decision took for a spike was filled from its predicted
+    # neighbours: its own position is the one on the keyframes' footing)
+    key = moving & np.isfinite(keyframe_z)
+    on_keys = np.where(moving, z - d, z)
+    on_keys[key] = keyframe_z[key]
+    i_sep = int(np.argmin(np.abs(t - sep.t)))
+    return RestCorrections(on_keys - s0, math.hypot(s0_unc, u_d[i_sep]), lock_z, lock_h, offset,
+                           float(u_d_rate[i_sep]))
+
+
+@dataclass(frozen=True)
 class Measurement:
     """Everything measured from one clip (SI).
 
@@ -90,12 +163,7 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     the attitude the sidecar states (None: measured from the frames at rest). ``push_clock``:
     the times are on the sidecar's clock, which starts at the push (t = 0), so the ejection
     time is the separation instant itself; otherwise it is counted from the measured start.
-    ``rail_px`` (2,) px/m: the base markers' image motion per metre of travel
-    (:func:`rail_pixels`); with it the rest values are freed of their pixel-locking error
-    (:func:`pipeline.track.events.locking`). ``keyframe_z`` (F,) m: the base's rail coordinate
-    at the keyframes of a lossy inter-frame video, NaN elsewhere (None: every frame stands on
-    its own); the rest level is then put on the predicted frames' footing
-    (:func:`pipeline.track.codec.inter_offset`).
+    ``rail_px`` (2,) px/m and ``keyframe_z`` (F,) m: see :func:`rest_corrections`.
 
     Separation (zero spring force) is when the base has travelled the spring stroke l from
     rest: the crossing of the tracked travel with the level l, by a local fit around it. The
@@ -115,50 +183,16 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     half_sep = max(HALF_SEPARATION, 12 * dt)
     sep = ev.crossing(t, travel, stroke, half_sep, s0_unc)
     headings = np.column_stack([unwrap_headings(poses[:, g, 2]) for g in range(poses.shape[1])])
-    # at rest the tracking error is one draw of the pixel-locking error (the same in every rest
-    # frame, so averaging them does not reduce it). While the base is pushed along the rail its
-    # markers sweep across pixels and the error shows as a periodic function of the travel:
-    # fitted there, it gives the rest frames' error, which is taken out of the rest level (and of
-    # the base heading at rest).
-    lock_z = lock_h = codec_offset = None
-    codec_rate_unc = 0.0
-    if rail_px is not None:
-        phase = travel[:, None] * np.asarray(rail_px, float)[None, :]
-        push = (t > t0) & (t < sep.t) & (np.hypot(*phase.T) > LOCKING_FROM_PX)
-        lock_z = ev.locking(t, base[:, 1], phase, push)
-        lock_h = ev.locking(t, headings[:, 0], phase, push)
-        s0 -= lock_z.at_zero
-        travel = base[:, 1] - s0
-        s0_unc = math.hypot(s0_unc, lock_z.at_zero_unc)
-        if keyframe_z is not None:
-            per_px = 1.0 / float(np.hypot(*rail_px))  # m of travel per px
-            moving = (t > t0) & (travel > LOCKING_FROM_PX * per_px)
-            codec_offset = inter_offset(t, base[:, 1], keyframe_z, moving, UNMEASURED_PX * per_px,
-                                        floor=lock_z.amplitude)
-            # the predicted frames in motion are put on the keyframes' (and still pictures')
-            # footing, following the offset's drift where keyframes are dense enough
-            d, _, u_d, u_d_rate = offset_curve(codec_offset, t, CODEC_BANDWIDTH)
-            # (a keyframe the frame-time decision took for a spike was filled from its predicted
-            # neighbours: its own position is the one on the keyframes' footing)
-            key = moving & np.isfinite(keyframe_z)
-            z = np.where(moving, base[:, 1] - d, base[:, 1])
-            z[key] = keyframe_z[key]
-            travel = z - s0
-            i_sep = int(np.argmin(np.abs(t - sep.t)))
-            s0_unc = math.hypot(s0_unc, u_d[i_sep])
-            codec_rate_unc = float(u_d_rate[i_sep])
-    else:
-        # without the image scale, the error's size is what it does as the body sweeps across
-        # pixels: the residual rms of the moving fit
-        s0_unc = math.hypot(s0_unc, sep.fit.sigma)
+    rc = rest_corrections(t, base[:, 1], headings[:, 0], s0, s0_unc, t0, sep, rail_px, keyframe_z)
+    travel, s0_unc = rc.travel, rc.s0_unc
 
     rel = np.diff(headings, axis=1)
     half_rest = max(HALF_REST, 20 * dt)
     rest = np.array([ev.rest_value(t, rel[:, k], t0, half_rest) for k in range(rel.shape[1])])
-    if lock_h is not None and len(rest):
+    if rc.heading is not None and len(rest):
         # the first joint's rest value holds the base heading's rest error with a minus sign
-        rest[0, 0] += lock_h.at_zero
-        rest[0, 1] = math.hypot(rest[0, 1], lock_h.at_zero_unc)
+        rest[0, 0] += rc.heading.at_zero
+        rest[0, 1] = math.hypot(rest[0, 1], rc.heading.at_zero_unc)
     rest_pose = np.array([[ev.rest_value(t, poses[:, g, c], t0, half_rest)[0] for c in range(3)]
                           for g in range(poses.shape[1])])
     rest_pose[:, 2] = jt.wrap(rest_pose[:, 2])
@@ -247,7 +281,7 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     ch = Characteristics(ejection_time=t_r - origin, ejection_velocity=sep.rate,
                          joint_change_at_separation=change_sep, stable_time=None if stable_time is None else stable_time - origin,
                          joint_change_at_stable=change_stable, stable_velocity=stable_velocity, angular_velocity=w)
-    unc = dict(ejection_time=math.hypot(sep.t_unc, origin_unc), ejection_velocity=math.hypot(sep.rate_unc, codec_rate_unc),
+    unc = dict(ejection_time=math.hypot(sep.t_unc, origin_unc), ejection_velocity=math.hypot(sep.rate_unc, rc.codec_rate_unc),
                joint_change_at_separation=change_sep_unc,
                stable_time=None if stable_time is None else math.hypot(stable_unc, origin_unc),
                joint_change_at_stable=change_stable_unc, stable_velocity=stable_velocity_unc, angular_velocity=w_unc)
@@ -259,7 +293,7 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     extra = dict(angular_velocity_momentum=(w_momentum, w_momentum_unc),
                  angular_velocity_slope=(w_slope, w_slope_unc), locked_inertia=inertia,
                  push_start=(t0, start.t0_unc), separation=(t_r, sep.t_unc), rest_travel=(s0, s0_unc),
-                 push_clock=push_clock, pixel_locking=lock_z, heading_locking=lock_h, codec_offset=codec_offset,
+                 push_clock=push_clock, pixel_locking=rc.locking, heading_locking=rc.heading, codec_offset=rc.codec,
                  stick_times={k: v for k, v in sticks.items()}, attitude_from_frames=q_frames)
     return Measurement(ch, unc, t0, signals, groups.joints,
                        None if q0 is None else np.asarray(q0, float)[[k - 1 for k in groups.joints]],
