@@ -42,6 +42,8 @@ HALF_SMOOTH = 0.015
 HALF_STICK = 0.080
 #: Frames within this of the push start (s; plus 3 sigma of its estimate) are not at rest.
 REST_MARGIN = 0.003
+#: Each local fit's window is also tried this much wider: the value's change is in its u.
+WIDER = 1.5
 #: Bandwidth (s) over which a lossy video's predicted-frame offset may drift (codec.offset_curve).
 CODEC_BANDWIDTH = 0.100
 #: The pixel-locking fit starts where the base has moved this far (px) from rest.
@@ -206,6 +208,10 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
 
     sep = ev.crossing(t, travel, stroke, half_sep, s0_unc)
     t_r = sep.t
+    # what a local fit cannot see in its own residuals (a slow error it absorbs, its model's
+    # bias where joints stick near separation) shows as a change of the value with the window:
+    # each value read from a local fit carries the change when its window is widened by half
+    wide = ev.crossing(t, travel, stroke, WIDER * half_sep, s0_unc)
 
     half = max(HALF_JOINTS, 12 * dt)
     i_sep = int(np.flatnonzero(np.isfinite(travel) & (travel >= stroke))[0])
@@ -215,8 +221,9 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
         value, unc = f.at(t_r)
         rate, _ = f.at(t_r, 1)
         change_sep[k] = value
+        window = ev.local_fit(t, changes[:, i], t[i_sep], WIDER * half, 3, kink=True).at(t_r)[0] - value
         # the rest heading's pixel-locking error, as for the travel (see above)
-        change_sep_unc[k] = math.sqrt(unc**2 + rest[i, 1] ** 2 + f.sigma**2 + (rate * sep.t_unc) ** 2)
+        change_sep_unc[k] = math.sqrt(unc**2 + rest[i, 1] ** 2 + f.sigma**2 + (rate * sep.t_unc) ** 2 + window**2)
 
     # rates and stick instants
     hf = max(3, int(round(HALF_SMOOTH / dt)))
@@ -281,7 +288,8 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     ch = Characteristics(ejection_time=t_r - origin, ejection_velocity=sep.rate,
                          joint_change_at_separation=change_sep, stable_time=None if stable_time is None else stable_time - origin,
                          joint_change_at_stable=change_stable, stable_velocity=stable_velocity, angular_velocity=w)
-    unc = dict(ejection_time=math.hypot(sep.t_unc, origin_unc), ejection_velocity=math.hypot(sep.rate_unc, rc.codec_rate_unc),
+    unc = dict(ejection_time=math.sqrt(sep.t_unc**2 + origin_unc**2 + (wide.t - sep.t) ** 2),
+               ejection_velocity=math.sqrt(sep.rate_unc**2 + rc.codec_rate_unc**2 + (wide.rate - sep.rate) ** 2),
                joint_change_at_separation=change_sep_unc,
                stable_time=None if stable_time is None else math.hypot(stable_unc, origin_unc),
                joint_change_at_stable=change_stable_unc, stable_velocity=stable_velocity_unc, angular_velocity=w_unc)
