@@ -9,8 +9,8 @@ tests check them against scipy.optimize on the same problems.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
