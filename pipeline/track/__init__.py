@@ -278,7 +278,7 @@ def _correction_findings(m, source) -> list[Finding]:
     if lock is not None and lock.axes:
         out.append(Finding("pixel_locking", f"rest level corrected by {-lock.at_zero * 1e3:+.3f} mm "
                            f"(+- {lock.at_zero_unc * 1e3:.3f}) and base heading at rest by "
-                           f"{math.degrees(head.at_zero) * 1e3:+.1f} mdeg for the tracker's pixel locking "
+                           f"{-math.degrees(head.at_zero) * 1e3:+.1f} mdeg for the tracker's pixel locking "
                            f"(periodic error of amplitude {lock.amplitude * 1e3:.3f} mm, fitted over the push)",
                            "info", value=float(-lock.at_zero), unit="m"))
     if off is not None:
