@@ -66,8 +66,8 @@ def coding(path: str | Path) -> Coding | None:
 @dataclass(frozen=True)
 class Offset:
     """The position offset of predicted frames against keyframes while moving: ``value``
-    (signal units; the mean over the keyframes: add it to a still-picture level to put it on
-    the predicted frames' footing), its standard uncertainty ``unc``, the keyframes that
+    (signal units; the mean over the keyframes: the predicted frames less it stand on the
+    keyframes' and still pictures' footing), its standard uncertainty ``unc``, the keyframes that
     measured it ``n`` (0: not measured, ``unc`` is then the allowance), and each keyframe's
     own measurement: ``times`` (n,) s, ``values`` (n,), with the standard deviation of one
     ``scatter``. An H.264 encoder's offset drifts over the clip by more than its scatter
