@@ -38,7 +38,7 @@ from pipeline.model import dynamics
 from pipeline.model.dynamics import IX, IYAW, IZ, N_BASE, ArmModel
 from pipeline.model.results import Characteristics
 
-__all__ = ["integrate_to_event", "MAX_MODES", "Mode", "Rigid", "Samples", "Segment", "Simulation", "simulate"]
+__all__ = ["integrate_to_event", "mode_events", "MAX_MODES", "Mode", "Rigid", "Samples", "Segment", "Simulation", "simulate"]
 
 RAIL, FLIGHT = "rail", "flight"
 RTOL, ATOL = 1e-10, 1e-12
@@ -262,30 +262,38 @@ class _RHS:
 
     def events(self) -> tuple[list, list]:
         """(event functions, their descriptions as (kind, joint, extra))."""
-        am, mode, nv = self.am, self.mode, self.nv
-        funcs, tags = [], []
-
-        def make(fn, terminal_dir, tag):
-            fn.terminal = True
-            fn.direction = terminal_dir
-            funcs.append(fn)
-            tags.append(tag)
-
-        if mode.phase == RAIL:
-            l = am.arm.esd.compression
-            make(lambda t, y: y[IZ] - l, 1.0, ("separation", None, None))
-        for j, s in mode.signs:
-            i = nv + am.joint_index(j)
-            make(lambda t, y, i=i, s=s: s * y[i], -1.0, ("rest", j, None))
-        static = am.arm.friction.static
-        for j in sorted(mode.stuck):
-            make(lambda t, y, j=j: self.eval(t, y)[1][j] - static, 1.0, ("slip", j, -1))
-            make(lambda t, y, j=j: -self.eval(t, y)[1][j] - static, 1.0, ("slip", j, +1))
-        return funcs, tags
+        am = self.am
+        return mode_events(self, self.mode, IZ, am.arm.esd.compression, lambda j: self.nv + am.joint_index(j),
+                           am.arm.friction.static)
 
 
 # --------------------------------------------------------------------------------------------
 # the simulation
+
+
+def mode_events(rhs, mode, z_index: int, stroke: float, rate_index, static: float) -> tuple[list, list]:
+    """The terminal events of one friction ``mode`` for solve_ivp, and their descriptions as
+    (kind, joint, extra): on the rail, separation (state ``z_index`` reaches the spring
+    ``stroke``, m); a sliding joint coming to rest (its rate, state ``rate_index(j)``, crosses
+    zero against its sign); a stuck joint's friction torque (``rhs.eval(t, y)[1][j]``) reaching
+    the static limit ``static`` (N m) either way."""
+    funcs, tags = [], []
+
+    def make(fn, direction, tag):
+        fn.terminal = True
+        fn.direction = direction
+        funcs.append(fn)
+        tags.append(tag)
+
+    if mode.phase == RAIL:
+        make(lambda t, y: y[z_index] - stroke, 1.0, ("separation", None, None))
+    for j, s in mode.signs:
+        i = rate_index(j)
+        make(lambda t, y, i=i, s=s: s * y[i], -1.0, ("rest", j, None))
+    for j in sorted(mode.stuck):
+        make(lambda t, y, j=j: rhs.eval(t, y)[1][j] - static, 1.0, ("slip", j, -1))
+        make(lambda t, y, j=j: -rhs.eval(t, y)[1][j] - static, 1.0, ("slip", j, +1))
+    return funcs, tags
 
 
 def integrate_to_event(rhs, events, t: float, t_max: float, y: np.ndarray, *, rtol: float, atol: float,

@@ -46,7 +46,7 @@ from pipeline.errors import PipelineError
 from pipeline.model import dynamics as dy
 from pipeline.model import theory
 from pipeline.model.data import Attitude, Manipulator, check_joints
-from pipeline.model.simulate import integrate_to_event
+from pipeline.model.simulate import integrate_to_event, mode_events
 
 __all__ = ["ALL_FREE", "FREE", "TABLE", "SpaceCharacteristics", "SpaceModel", "SpacePrediction",
            "SpaceSimulation", "SpaceTheory", "bench", "build_space", "predict_orbit",
@@ -357,26 +357,9 @@ class _RHS:
         return np.concatenate([dq, a, [power]])
 
     def events(self):
-        dyn, mode = self.dyn, self.mode
-        nq = dyn.nq
-        funcs, tags = [], []
-
-        def make(fn, direction, tag):
-            fn.terminal = True
-            fn.direction = direction
-            funcs.append(fn)
-            tags.append(tag)
-
-        if mode.phase == RAIL:
-            l = dyn.esd.compression
-            make(lambda t, y: y[2] - l, 1.0, ("separation", None, None))
-        for j, s in mode.signs:
-            i = nq + dyn.sm.joint_index(j)
-            make(lambda t, y, i=i, s=s: s * y[i], -1.0, ("rest", j, None))
-        for j in sorted(mode.stuck):
-            make(lambda t, y, j=j: self.eval(t, y)[1][j] - dyn.static, 1.0, ("slip", j, -1))
-            make(lambda t, y, j=j: -self.eval(t, y)[1][j] - dyn.static, 1.0, ("slip", j, +1))
-        return funcs, tags
+        dyn = self.dyn
+        return mode_events(self, self.mode, 2, dyn.esd.compression, lambda j: dyn.nq + dyn.sm.joint_index(j),
+                           dyn.static)
 
 
 @dataclass(frozen=True)
