@@ -30,7 +30,7 @@ from pipeline.model.data import Manipulator
 __all__ = ["ArmModel", "Centroidal", "N_BASE", "RailResponse", "accelerations", "body_poses", "build",
            "centroidal", "chain_poses_batch", "configuration", "effective_mass", "effective_masses",
            "flight_dofs", "is_planar", "kinetic_energy", "mass_matrix", "named_effective_masses",
-           "planar_heading", "rail_dofs", "rail_inertia_batch", "rail_response_batch", "reference_axes",
+           "planar_heading", "rail_dofs", "rail_inertia_batch", "rail_response_batch", "reference_axes", "separation_jump",
            "stuck_at_start", "to_urdf"]
 
 N_BASE = 3  # x, z, yaw
@@ -370,6 +370,33 @@ def accelerations(M: np.ndarray, nle: np.ndarray, tau: np.ndarray, moving: list[
     a = np.linalg.solve(Mff, rhs)
     need = M[np.ix_(held, moving)] @ a + nle[held] - tau[held]
     return a, need
+
+
+def separation_jump(am: ArmModel, q: np.ndarray, v: np.ndarray, sliding: Iterable[int]) -> float:
+    """Jump of the base's acceleration along the rail (m/s^2) at the zero-force separation:
+    free planar flight minus the rail phase, both at coordinates ``q`` (nv,) and rates ``v``
+    (nv,) (base x and yaw rates zero: the rail held them until then), with the plane joints
+    ``sliding`` feeling Coulomb and viscous friction (Eq. 23, opposing their rates) and every
+    other joint held. The rail force is zero on both sides; what changes is that the rail no
+    longer holds base x and yaw, so the joints' reactions move the base along the rail
+    differently (-0.07 to -0.27 m/s^2 at the paper's attitudes)."""
+    q, v = np.asarray(q, float), np.array(v, float)
+    v[[IX, IYAW]] = 0.0
+    data = am.model.createData()
+    M = mass_matrix(am, q, data)
+    nle = pin.nonLinearEffects(am.model, data, q, v)
+    fr = am.arm.friction
+    sliding = sorted(sliding)
+    tau = np.zeros(am.nv)
+    for j in sliding:
+        i = am.joint_index(j)
+        tau[i] = -(fr.coulomb * math.copysign(1.0, v[i]) + fr.damping * v[i])
+    out = []
+    for moving in (rail_dofs(am, sliding), flight_dofs(am, sliding)):
+        held = [i for i in range(am.nv) if i not in moving]
+        a, _ = accelerations(M, nle, tau, moving, held)
+        out.append(float(a[moving.index(IZ)]))
+    return out[1] - out[0]
 
 
 def stuck_at_start(am: ArmModel, q_joints: Sequence[float], free: Iterable[int], force: float,

@@ -271,8 +271,9 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
 
 
 def _correction_findings(m, source) -> list[Finding]:
-    """What the measurement corrected for, as info findings: the rest level's pixel-locking
-    error and a lossy video's offset of predicted frames (measured, or allowed for)."""
+    """What the measurement corrected for or took from the model, as info findings: the rest
+    level's pixel-locking error, the acceleration jump at separation in the velocity fit, and a
+    lossy video's offset of predicted frames (measured, or allowed for)."""
     out = []
     lock, head, off = (m.extra.get(k) for k in ("pixel_locking", "heading_locking", "codec_offset"))
     if lock is not None and lock.axes:
@@ -281,6 +282,12 @@ def _correction_findings(m, source) -> list[Finding]:
                            f"{-math.degrees(head.at_zero) * 1e3:+.1f} mdeg for the tracker's pixel locking "
                            f"(periodic error of amplitude {lock.amplitude * 1e3:.3f} mm, fitted over the push)",
                            "info", value=float(-lock.at_zero), unit="m"))
+    jump, own = m.extra.get("separation_jump"), m.extra.get("separation_jump_samples")
+    if jump is not None:
+        out.append(Finding("separation_jump", f"ejection velocity fitted with the arm model's jump of the base "
+                           f"acceleration at separation, {jump[0]:+.3f} +- {jump[1]:.3f} m/s^2 (the rail letting "
+                           f"go of x and yaw); the travel alone gives {own[0]:+.3f} +- {own[1]:.3f} m/s^2",
+                           "info", value=float(jump[0]), unit="m/s^2"))
     if off is not None:
         name = Path(getattr(source, "path", "")).name
         if off.n:

@@ -109,9 +109,11 @@ def noise_level(y: np.ndarray) -> float:
 
 
 def local_fit(t: np.ndarray, y: np.ndarray, tc: float, half: float, degree: int = 3,
-              kink: bool = False) -> LocalFit:
+              kink: bool = False, jump: tuple[float, float] | None = None) -> LocalFit:
     """Least-squares polynomial (plus the kink term) to the finite samples within ``half`` of
-    ``tc``; raises ValueError if too few samples."""
+    ``tc``; raises ValueError if too few samples. ``jump`` (value, standard uncertainty), in
+    signal units per s^2: a prior on the kink's jump of the second derivative at ``tc``
+    (after minus before), combined with the samples' own estimate of it."""
     sel = (np.abs(t - tc) <= half) & np.isfinite(y)
     tau = t[sel] - tc
     cols = [tau**p for p in range(degree + 1)]
@@ -127,7 +129,22 @@ def local_fit(t: np.ndarray, y: np.ndarray, tc: float, half: float, degree: int 
     res = y[sel] - A @ coef
     sigma = float(np.sqrt(np.sum(res**2) / (len(tau) - k)))
     cov = sigma**2 * correlation_factor(res, _frame_index(t[sel])) * np.linalg.pinv(A.T @ A)
+    if kink and jump is not None:
+        coef, cov = _with_prior(coef, cov, degree + 1, -0.5 * jump[0], 0.5 * jump[1])
     return LocalFit(coef, cov, tc, sigma, degree, kink, len(tau))
+
+
+def _with_prior(coef: np.ndarray, cov: np.ndarray, i: int, value: float, unc: float) -> tuple[np.ndarray, np.ndarray]:
+    """Coefficients (k,) with covariance (k, k) combined with an independent Gaussian prior
+    ``value`` +- ``unc`` on coefficient ``i`` (information form: the posterior of a linear fit)."""
+    if not (math.isfinite(value) and unc > 0):
+        return coef, cov
+    info = np.linalg.pinv(cov)
+    rhs = info @ coef
+    info[i, i] += 1.0 / unc**2
+    rhs[i] += value / unc**2
+    post = np.linalg.pinv(info)
+    return post @ rhs, 0.5 * (post + post.T)
 
 
 def smooth(t: np.ndarray, y: np.ndarray, half_frames: int, deriv: int = 0, degree: int = 3) -> np.ndarray:
@@ -348,11 +365,12 @@ KNOT_ITERATIONS = 8
 
 
 def crossing(t: np.ndarray, y: np.ndarray, level: float, half: float, level_unc: float = 0.0,
-             kink: bool = True) -> Crossing:
+             kink: bool = True, jump: tuple[float, float] | None = None) -> Crossing:
     """First instant ``y`` reaches ``level`` (rising), refined by a local fit solved for the
     level; with ``kink`` the fit carries the kink term at the crossing instant itself (refitted
-    until it stays put: the force vanishes there, not at a sample). ``level_unc`` is the
-    uncertainty of the level itself (e.g. of the rest value it is measured from)."""
+    until it stays put: the force vanishes there, not at a sample), and ``jump`` is a prior on
+    its jump of the second derivative (:func:`local_fit`). ``level_unc`` is the uncertainty of
+    the level itself (e.g. of the rest value it is measured from)."""
     above = np.flatnonzero(np.isfinite(y) & (y >= level))
     if len(above) == 0:
         raise ValueError(f"the signal never reaches {level}")
@@ -361,7 +379,7 @@ def crossing(t: np.ndarray, y: np.ndarray, level: float, half: float, level_unc:
     # the kink belongs at the crossing itself (there the force vanishes), which lies between
     # samples: refit with the kink at each new estimate until it stays put
     for _ in range(KNOT_ITERATIONS if kink else 1):
-        f = local_fit(t, y, tc, half, 3, kink)
+        f = local_fit(t, y, tc, half, 3, kink, jump)
         knot = tc
         for _ in range(20):
             val, _ = f.at(tc)

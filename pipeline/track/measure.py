@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from pipeline.model import dynamics
 from pipeline.model.dynamics import ArmModel
 from pipeline.model.results import Characteristics
 from pipeline.track import events as ev
@@ -25,6 +26,7 @@ __all__ = [
     "HALF_SEPARATION",
     "HALF_SMOOTH",
     "HALF_STICK",
+    "JUMP_MODEL_REL",
     "REST_MARGIN",
     "STABLE_CONFIRM",
     "Measurement",
@@ -32,6 +34,7 @@ __all__ = [
     "analyse",
     "rail_pixels",
     "rest_corrections",
+    "separation_jump",
 ]
 
 #: Half-widths of the local fits (s): at separation, at the start, for smoothing rates.
@@ -48,6 +51,9 @@ WIDER = 1.5
 CODEC_BANDWIDTH = 0.100
 #: The pixel-locking fit starts where the base has moved this far (px) from rest.
 LOCKING_FROM_PX = 0.5
+#: Relative standard uncertainty of the model's acceleration jump at separation (its
+#: inertias and friction; the friction terms carry about a tenth, B more before calibration).
+JUMP_MODEL_REL = 0.25
 #: Rest left after the last stick for the clip to count as having reached the stable state (s).
 STABLE_CONFIRM = 0.080
 
@@ -135,6 +141,39 @@ def rest_corrections(t: np.ndarray, z: np.ndarray, heading: np.ndarray, s0: floa
                            float(u_d_rate[i_sep]))
 
 
+def separation_jump(am: ArmModel, groups, t: np.ndarray, sep, base: np.ndarray, base_heading: np.ndarray,
+                    changes: np.ndarray, rates: np.ndarray, hf: int, rate_noise: np.ndarray,
+                    rate_floor: np.ndarray) -> tuple[float, float] | None:
+    """The model's jump of the base's rail acceleration at separation (m/s^2, flight minus
+    rail; :func:`pipeline.model.dynamics.separation_jump`) and its standard uncertainty, at
+    the state measured at the first estimate ``sep`` of the crossing: the base pose (F, 3)
+    and heading (F,) and the joint ``changes`` (F, G-1) smoothed over ``hf`` frames, the
+    joints' ``rates`` (F, G-1) rad/s (a joint slides where its rate exceeds ``rate_floor``
+    (G-1,)). The uncertainty takes the rates' noise ``rate_noise`` (G-1,) through the model
+    and :data:`JUMP_MODEL_REL` of the value for the model's inertias and friction.
+    None where the state is not measured there."""
+    i = int(np.argmin(np.abs(t - sep.t)))
+    pose = np.array([[ev.smooth(t, x, hf)[i] for x in (base[:, 0], base[:, 1], base_heading)]])
+    row = np.array([[ev.smooth(t, changes[:, k], hf)[i] for k in range(changes.shape[1])]])
+    q = jt.coordinates(groups, pose, row, am)[0]
+    w = rates[i]
+    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(w)) and math.isfinite(sep.rate)):
+        return None
+
+    def model(w_):
+        v = np.zeros(am.nv)
+        v[1] = sep.rate
+        for k, j in enumerate(groups.joints):
+            v[am.joint_index(j)] = w_[k]
+        return dynamics.separation_jump(am, q, v, [j for k, j in enumerate(groups.joints) if abs(w_[k]) > rate_floor[k]])
+
+    value = model(w)
+    # the rates' noise through the model (one-sided differences; a joint near its floor may flip
+    # between sliding and held, which the difference then carries as well)
+    spread = [(model(w + np.eye(len(w))[k] * rate_noise[k]) - value) for k in range(len(w))]
+    return value, math.hypot(JUMP_MODEL_REL * abs(value), math.sqrt(sum(d * d for d in spread)))
+
+
 @dataclass(frozen=True)
 class Measurement:
     """Everything measured from one clip (SI).
@@ -206,12 +245,26 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     measured_plane = jt.attitude_from_rest(groups, rest[:, 0], am)
     changes = jt.joint_changes(headings, groups, rest[:, 0])
 
+    # rates (smoothed) and their white-noise level
+    hf = max(3, int(round(HALF_SMOOTH / dt)))
+    rates = np.column_stack([ev.smooth(t, changes[:, i], hf, deriv=1) for i in range(changes.shape[1])])
+    sigma = np.array([ev.noise_level(changes[:, i]) for i in range(changes.shape[1])])
+    rate_noise = sigma * math.sqrt(3.0 / (hf * (hf + 1) * (2 * hf + 1))) / dt
+    rate_floor = np.maximum(6 * rate_noise, math.radians(0.02))
+
     sep = ev.crossing(t, travel, stroke, half_sep, s0_unc)
+    # the base's acceleration jumps at separation (the rail lets go of x and yaw): the model
+    # predicts the jump from the state there, a prior that frees the velocity fit of a term
+    jump = separation_jump(am, groups, t, sep, poses[:, 0], headings[:, 0], changes, rates, hf,
+                           rate_noise, rate_floor)
+    i_kink = sep.fit.degree + 1  # the kink's jump of the second derivative is -2 x this coefficient
+    jump_samples = (-2 * float(sep.fit.coef[i_kink]), 2 * math.sqrt(max(float(sep.fit.cov[i_kink, i_kink]), 0.0)))
+    sep = ev.crossing(t, travel, stroke, half_sep, s0_unc, jump=jump)
     t_r = sep.t
     # what a local fit cannot see in its own residuals (a slow error it absorbs, its model's
     # bias where joints stick near separation) shows as a change of the value with the window:
     # each value read from a local fit carries the change when its window is widened by half
-    wide = ev.crossing(t, travel, stroke, WIDER * half_sep, s0_unc)
+    wide = ev.crossing(t, travel, stroke, WIDER * half_sep, s0_unc, jump=jump)
 
     half = max(HALF_JOINTS, 12 * dt)
     i_sep = int(np.flatnonzero(np.isfinite(travel) & (travel >= stroke))[0])
@@ -225,21 +278,16 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
         # the rest heading's pixel-locking error, as for the travel (see above)
         change_sep_unc[k] = math.sqrt(unc**2 + rest[i, 1] ** 2 + f.sigma**2 + (rate * sep.t_unc) ** 2 + window**2)
 
-    # rates and stick instants
-    hf = max(3, int(round(HALF_SMOOTH / dt)))
-    rates = np.column_stack([ev.smooth(t, changes[:, i], hf, deriv=1) for i in range(changes.shape[1])])
+    # stick instants
     velocity = ev.smooth(t, travel, hf, deriv=1)
-    sigma = np.array([ev.noise_level(changes[:, i]) for i in range(changes.shape[1])])
-    rate_noise = sigma * math.sqrt(3.0 / (hf * (hf + 1) * (2 * hf + 1))) / dt
     sticks = {}
     for i, k in enumerate(groups.joints):
-        floor = max(6 * rate_noise[i], math.radians(0.02))
-        s = ev.stick_time(t, changes[:, i], t_r, floor, max(HALF_STICK, 20 * dt))
+        s = ev.stick_time(t, changes[:, i], t_r, rate_floor[i], max(HALF_STICK, 20 * dt))
         if s is not None:
             sticks[k] = s
     t_end = float(t[np.isfinite(travel)][-1])
     moving_at_end = [k for i, k in enumerate(groups.joints)
-                     if np.nanmax(np.abs(rates[t > t_end - STABLE_CONFIRM, i]), initial=0.0) > max(6 * rate_noise[i], math.radians(0.02))]
+                     if np.nanmax(np.abs(rates[t > t_end - STABLE_CONFIRM, i]), initial=0.0) > rate_floor[i]]
     stable_time = stable_unc = None
     change_stable = change_stable_unc = None
     if sticks and not moving_at_end:
@@ -301,7 +349,8 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     extra = dict(angular_velocity_momentum=(w_momentum, w_momentum_unc),
                  angular_velocity_slope=(w_slope, w_slope_unc), locked_inertia=inertia,
                  push_start=(t0, start.t0_unc), separation=(t_r, sep.t_unc), rest_travel=(s0, s0_unc),
-                 push_clock=push_clock, pixel_locking=rc.locking, heading_locking=rc.heading, codec_offset=rc.codec,
+                 push_clock=push_clock, separation_jump=jump, separation_jump_samples=jump_samples,
+                 pixel_locking=rc.locking, heading_locking=rc.heading, codec_offset=rc.codec,
                  stick_times={k: v for k, v in sticks.items()}, attitude_from_frames=q_frames)
     return Measurement(ch, unc, t0, signals, groups.joints,
                        None if q0 is None else np.asarray(q0, float)[[k - 1 for k in groups.joints]],

@@ -309,3 +309,18 @@ def test_planar3_frictionless_energy(planar3):
     s = sim.sample(np.linspace(0.0, 1.0, 301))
     assert np.max(np.abs(_energy(am3, s, k) - e0)) <= 1e-6 * e0
     assert sim.segments[-1].mode.phase == FLIGHT
+
+
+@pytest.mark.parametrize("name", ["attitude1", "attitude4", "attitude5"])
+def test_separation_jump_is_the_simulated_acceleration_jump(am, sims, name):
+    """dynamics.separation_jump at the simulated state at separation equals the jump of the
+    simulated base acceleration along the rail there (one-sided differences of the sampled
+    rate, h = 1e-6 s), to 1e-3 m/s^2; it is not zero (the rail held x and yaw)."""
+    sim = sims[name]
+    tr, h = sim.separation_time, 1e-6
+    s = sim.sample(np.array([tr - 2 * h, tr - h, tr + h, tr + 2 * h]))
+    sampled = (s.v[3, 1] - s.v[2, 1]) / h - (s.v[1, 1] - s.v[0, 1]) / h
+    sliding = [j for j in am.arm.plane_joints if abs(s.v[1, am.joint_index(j)]) > 1e-9]
+    model = dynamics.separation_jump(am, s.q[1], s.v[1], sliding)
+    assert abs(model - sampled) < 1e-3
+    assert abs(model) > 0.05
