@@ -202,8 +202,10 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
     if not base_cols or not np.isfinite(tracks.corners[:, base_cols]).any():
         raise InputError(name, "base markers", f"none of the base markers "
                          f"{[m.id for m in clip.layout.on_body(groups[0])]} was found in any of {n} frames")
+    exclude, surround = _moving_surrounds(kept.kept, tracks, clip.layout, mk.choose_mapping(clip.camera, clip.mapping))
+    findings += surround
     try:
-        pp = mk.to_plane(tracks, clip.layout, clip.camera, mapping=clip.mapping)
+        pp = mk.to_plane(tracks, clip.layout, clip.camera, mapping=clip.mapping, exclude=exclude)
     except ValueError as exc:
         raise InputError(name, "reference markers", str(exc)) from None
     mapping = mk.mapping_info(tracks, pp, clip.layout, clip.camera)
@@ -270,10 +272,39 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
     return TrackResult(tracks_df, signals_df, measured, tuple(findings), n, m, frames, mapping, tracks, pp)
 
 
+def _moving_surrounds(kept: dict, tracks, layout, kind: str) -> tuple[frozenset[int], list[Finding]]:
+    """The references to leave out of the mapping because something moves beside them
+    (:mod:`pipeline.track.surround`, on the frames ``kept`` while tracking), and the finding
+    that says so. They are kept, with a warning, where too few would remain (two for the
+    camera model, three for the homography)."""
+    from pipeline.track import surround as su
+
+    refs = [r.id for r in layout.references if r.id in tracks.ids]
+    if not refs or len(kept) < 3:
+        return frozenset(), []
+    cols = [tracks.ids.index(r) for r in refs]
+    step, since = su.surround_change(kept, tracks.corners[:, cols])
+    moving, typical = su.changing(step, since)
+    if not moving.any():
+        return frozenset(), []
+    ids = [r for r, m in zip(refs, moving) if m]
+    worst = float(np.nanmax(since[:, moving]))
+    text = (f"reference marker(s) {ids}: something moves beside them (their surround changes by up to "
+            f"{worst:.0f} grey levels; {typical:.1f} between frames elsewhere), and a blur carries the surround "
+            "into a marker's fitted edges")
+    left = len(refs) - len(ids)
+    if left < (2 if kind == "camera model" else 3):
+        return frozenset(), [Finding("reference_surround", text + f"; kept, since only {left} other(s) would remain: "
+                                     "fix references away from the arm's path", "warning", value=worst, unit="grey")]
+    return frozenset(ids), [Finding("reference_surround", text + "; left out of the mapping", "info",
+                                    value=worst, unit="grey")]
+
+
 def _correction_findings(m, source) -> list[Finding]:
     """What the measurement corrected for or took from the model, as info findings: the rest
-    level's pixel-locking error, the acceleration jump at separation in the velocity fit, and a
-    lossy video's offset of predicted frames (measured, or allowed for)."""
+    level's pixel-locking error, a held joint's rest angle from the push, the acceleration jump
+    at separation in the velocity fit, and a lossy video's offset of predicted frames (measured,
+    or allowed for)."""
     out = []
     lock, head, off = (m.extra.get(k) for k in ("pixel_locking", "heading_locking", "codec_offset"))
     if lock is not None and lock.axes:
@@ -282,6 +313,11 @@ def _correction_findings(m, source) -> list[Finding]:
                            f"{-math.degrees(head.at_zero) * 1e3:+.1f} mdeg for the tracker's pixel locking "
                            f"(periodic error of amplitude {lock.amplitude * 1e3:.3f} mm, fitted over the push)",
                            "info", value=float(-lock.at_zero), unit="m"))
+    for k, (shift, unc) in sorted(m.extra.get("held_rest", {}).items()):
+        out.append(Finding("held_rest", f"joint {k} stays held by friction into the push: its rest angle is taken "
+                           f"from those frames, where its links move across the pixels ({math.degrees(shift) * 1e3:+.1f} "
+                           f"+- {math.degrees(unc) * 1e3:.1f} mdeg from the frames at rest, which share one draw of the "
+                           "tracker's and the codec's error)", "info", value=float(math.degrees(shift)), unit="deg"))
     jump, own = m.extra.get("separation_jump"), m.extra.get("separation_jump_samples")
     if jump is not None:
         out.append(Finding("separation_jump", f"ejection velocity fitted with the arm model's jump of the base "

@@ -24,7 +24,7 @@ from pipeline.common.lsq import least_squares, parabolic_minimum
 
 __all__ = ["LocalFit", "Start", "Crossing", "START_WINDOW", "MAX_LAG_FRACTION", "KNOT_ITERATIONS", "correlation_factor",
            "noise_level", "local_fit", "smooth", "savgol", "motion_start", "rest_level", "crossing", "rest_value",
-           "stick_time", "locking", "Locking", "slope"]
+           "held_until", "held_value", "stick_time", "locking", "Locking", "slope"]
 
 
 @dataclass(frozen=True)
@@ -412,6 +412,34 @@ def rest_value(t: np.ndarray, y: np.ndarray, t0: float, half: float) -> tuple[fl
     sigma2 = float(np.sum(res**2) / dof)
     cov = sigma2 * correlation_factor(res, _frame_index(t[sel])) * np.linalg.pinv(A.T @ A)
     return float(c[0]), float(math.sqrt(cov[0, 0]))
+
+
+def held_until(t: np.ndarray, y: np.ndarray, t_from: float, span: float, half_frames: int) -> float:
+    """First instant after ``t_from`` (s) at which ``y`` (F,), smoothed over ``half_frames``
+    either side, has strayed by more than ``span`` (signal units) from where it was at
+    ``t_from``: until then it was held there (inf: never). A span, not a rate, because a
+    tracker's error wanders (a codec's over tens of frames) and its rate noise is not white."""
+    s = smooth(t, y, half_frames)
+    after = np.flatnonzero((t >= t_from) & np.isfinite(s))
+    if not len(after):
+        return -math.inf
+    away = np.abs(s[after] - s[after[0]]) > span
+    return float(t[after[np.argmax(away)]]) if away.any() else math.inf
+
+
+def held_value(t: np.ndarray, y: np.ndarray, t0: float, t1: float) -> tuple[float, float, int]:
+    """Value at ``t0`` of a straight line fitted to ``y`` (F,) over t0 < t < t1 (a signal
+    held there, up to a slow creep), its standard uncertainty (residuals' autocorrelation
+    included) and the samples used."""
+    sel = np.isfinite(y) & (t > t0) & (t < t1)
+    n = int(sel.sum())
+    if n < 8:
+        return math.nan, math.nan, n
+    A = np.column_stack([np.ones(n), t[sel] - t0])
+    c, *_ = np.linalg.lstsq(A, y[sel], rcond=None)
+    res = y[sel] - A @ c
+    cov = float(res @ res) / (n - 2) * correlation_factor(res, _frame_index(t[sel])) * np.linalg.pinv(A.T @ A)
+    return float(c[0]), float(math.sqrt(cov[0, 0])), n
 
 
 def stick_time(t: np.ndarray, y: np.ndarray, t_from: float, rate_floor: float,

@@ -191,7 +191,7 @@ class PlanePoints:
     frame (F,): the mapping fit's rms residual (m on the table; the camera model's pixel
     residual scaled by the references' depth), the reference markers used; ``params`` (F, 9):
     the shake rotation (3 rad, then zeros) or the homography (row-major, undistorted px -> m);
-    ``kind``: "camera model" or "homography"."""
+    ``kind``: "camera model" or "homography"; ``excluded``: references left out (ids)."""
 
     ids: tuple[int, ...]
     points: np.ndarray
@@ -201,6 +201,7 @@ class PlanePoints:
     params: np.ndarray | None = field(default=None, repr=False, compare=False)
     camera: Camera | None = field(default=None, repr=False, compare=False)
     group_heights: tuple[tuple[str, float], ...] = ()
+    excluded: tuple[int, ...] = ()  # references left out of the mapping (ids)
 
     def to_image(self, frame: int, xz: np.ndarray, heights: np.ndarray) -> np.ndarray:
         """Image points (N, 2) px of world (x, z) points ``xz`` (N, 2) m at ``heights`` (N,)
@@ -240,10 +241,10 @@ class _PlaneMap:
     """:func:`to_plane`, one frame at a time."""
 
     def __init__(self, ids: tuple[int, ...], layout: Layout, camera: Camera, kind: str,
-                 min_references: int | None = None):
+                 min_references: int | None = None, exclude: frozenset[int] = frozenset()):
         from pipeline.rig.layout import check_heights
 
-        refs = {r.id: r for r in layout.references}
+        refs = {r.id: r for r in layout.references if r.id not in exclude}
         heights = layout.marker_heights()
         self.ref_cols = [i for i, m in enumerate(ids) if m in refs]
         self.ref_ids = [ids[c] for c in self.ref_cols]
@@ -261,7 +262,7 @@ class _PlaneMap:
             self.m_per_px = float(np.mean(ref_depth)) / self.pose.f if ref_depth else math.nan
         # the camera model holds with one reference marker (8 equations, 3 unknowns)
         self.min_references = min_references or (1 if kind == "camera model" else 2)
-        self.key = (ids, layout, camera, kind, self.min_references)
+        self.key = (ids, layout, camera, kind, self.min_references, frozenset(exclude))
         self._ref_cam: dict[tuple[int, ...], np.ndarray] = {}
 
     def _refs(self, C: np.ndarray) -> tuple[list[int], int]:
@@ -330,12 +331,13 @@ class _PlaneMap:
 
 
 def to_plane(tracks: MarkerTracks, layout: Layout, camera: Camera, min_references: int | None = None,
-             mapping: str = "auto") -> PlanePoints:
+             mapping: str = "auto", exclude: frozenset[int] = frozenset()) -> PlanePoints:
     """Map body-marker corners to the table, every frame (see :mod:`pipeline.track.plane`):
-    ``mapping`` one of MAPPINGS. Raises ValueError if no frame shows ``min_references``
-    references (default: 1 for the camera model, 2 for the homography)."""
+    ``mapping`` one of MAPPINGS, the references ``exclude`` (ids) left out. Raises ValueError
+    if no frame shows ``min_references`` references (default: 1 for the camera model, 2 for
+    the homography)."""
     kind = choose_mapping(camera, mapping)
-    mapper = _PlaneMap(tracks.ids, layout, camera, kind, min_references)
+    mapper = _PlaneMap(tracks.ids, layout, camera, kind, min_references, frozenset(exclude))
     done = tracks.plane
     if done is not None and len(done[0]) == len(mapper.key) and all(a is b or (type(a) in (str, int) and a == b)
                                                                      for a, b in zip(done[0], mapper.key)):
@@ -346,7 +348,7 @@ def to_plane(tracks: MarkerTracks, layout: Layout, camera: Camera, min_reference
         raise ValueError(f"no frame shows {mapper.min_references} of the reference markers")
     groups = tuple(dict.fromkeys(m.body for m in layout.markers))
     return PlanePoints(mapper.body_ids, out, res, n_refs, kind, params, camera,
-                       tuple((g, layout.default_height(g)) for g in groups))
+                       tuple((g, layout.default_height(g)) for g in groups), tuple(sorted(exclude)))
 
 
 def _stack(per_frame: list[_FrameMap], n_body: int):
@@ -404,7 +406,7 @@ def mapping_info(tracks: MarkerTracks, pp: PlanePoints, layout: Layout, camera: 
                  samples: int = 25) -> MappingInfo:
     """:class:`MappingInfo` for ``pp`` (the mapping :func:`to_plane` made of ``tracks``), from
     up to ``samples`` frames spread over the clip that show the arm."""
-    mapper = _PlaneMap(tracks.ids, layout, camera, pp.kind)
+    mapper = _PlaneMap(tracks.ids, layout, camera, pp.kind, exclude=frozenset(pp.excluded))
     usable = np.flatnonzero((pp.n_references >= mapper.min_references)
                             & np.any(np.isfinite(pp.points[..., 0]), axis=(1, 2)))
     pick = usable[np.unique(np.linspace(0, len(usable) - 1, min(samples, len(usable))).round().astype(int))] \

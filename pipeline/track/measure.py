@@ -26,6 +26,9 @@ __all__ = [
     "HALF_SEPARATION",
     "HALF_SMOOTH",
     "HALF_STICK",
+    "HELD_MAX",
+    "HELD_REST",
+    "HELD_SPAN",
     "JUMP_MODEL_REL",
     "REST_MARGIN",
     "STABLE_CONFIRM",
@@ -51,6 +54,15 @@ WIDER = 1.5
 CODEC_BANDWIDTH = 0.100
 #: The pixel-locking fit starts where the base has moved this far (px) from rest.
 LOCKING_FROM_PX = 0.5
+#: A joint held by friction from the push start for at least this long (s) takes its rest
+#: angle from the frames of the push where it is held (a straight line's value at the start).
+HELD_REST = 0.100
+#: ... held meaning: its smoothed angle strays by less than this (rad) from the start; a
+#: two-marker link's heading wanders by up to 0.03 deg on lossy video, a slipping joint passes
+#: 0.05 deg within 30-85 ms of the push start at the paper's attitudes.
+HELD_SPAN = math.radians(0.05)
+#: Longest stretch of the push the held value is fitted over (s).
+HELD_MAX = 0.300
 #: Relative standard uncertainty of the model's acceleration jump at separation (its
 #: inertias and friction; the friction terms carry about a tenth, B more before calibration).
 JUMP_MODEL_REL = 0.25
@@ -252,6 +264,23 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     rate_noise = sigma * math.sqrt(3.0 / (hf * (hf + 1) * (2 * hf + 1))) / dt
     rate_floor = np.maximum(6 * rate_noise, math.radians(0.02))
 
+    # a joint that friction holds through the first part of the push keeps its rest angle
+    # while its links move across the pixels: there the tracker's error (pixel locking, a
+    # codec's) averages out, where every frame at rest shares one draw of it
+    held = {}
+    for i, k in enumerate(groups.joints):
+        t_from = t0 + hf * dt
+        t_move = ev.held_until(t, changes[:, i], t_from, HELD_SPAN, hf)
+        if t_move - t0 >= HELD_REST:
+            # the first half of the held stretch: a joint that starts to slip slowly bends the line
+            value, unc, _ = ev.held_value(t, changes[:, i], t_from, t0 + min(0.5 * (t_move - t0), HELD_MAX))
+            if math.isfinite(value):
+                held[k] = (value, unc)
+                rest[i] = (rest[i, 0] + groups.signs[i] * value, unc)
+    if held:
+        measured_plane = jt.attitude_from_rest(groups, rest[:, 0], am)
+        changes = jt.joint_changes(headings, groups, rest[:, 0])
+
     sep = ev.crossing(t, travel, stroke, half_sep, s0_unc)
     # the base's acceleration jumps at separation (the rail lets go of x and yaw): the model
     # predicts the jump from the state there, a prior that frees the velocity fit of a term
@@ -351,7 +380,7 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
                  push_start=(t0, start.t0_unc), separation=(t_r, sep.t_unc), rest_travel=(s0, s0_unc),
                  push_clock=push_clock, separation_jump=jump, separation_jump_samples=jump_samples,
                  pixel_locking=rc.locking, heading_locking=rc.heading, codec_offset=rc.codec,
-                 stick_times={k: v for k, v in sticks.items()}, attitude_from_frames=q_frames)
+                 stick_times={k: v for k, v in sticks.items()}, held_rest=held, attitude_from_frames=q_frames)
     return Measurement(ch, unc, t0, signals, groups.joints,
                        None if q0 is None else np.asarray(q0, float)[[k - 1 for k in groups.joints]],
                        measured_plane, rest[:, 1], extra)
