@@ -10,7 +10,10 @@ model and through the one-plane homography, against the render stage's truth:
   apart);
 - ``harsh``: ``sparse`` with mains flicker at 100 and 120 Hz, vignetting, slight defocus and a
   specular glint crossing a base marker; ``flicker``, ``vignetting``, ``defocus``, ``glint``:
-  each alone (one attitude), to say which costs what.
+  each alone (one attitude), to say which costs what;
+- ``...-ffv1``: ``sparse`` and each single effect written lossless (the others go through the
+  render stage's default MPEG-4 writer, a keyframe every 300 frames): an effect's own cost
+  apart from what it does to a lossy codec (camera model only).
 
 Every clip has camera shake after the push (``SHAKE_PX``), which the camera model takes out
 as a small turn of the camera per frame.
@@ -66,14 +69,16 @@ SINGLE = ("flicker", "vignetting", "defocus", "glint")
 
 @dataclass(frozen=True)
 class Case:
-    """One clip: ``rig`` ("sparse", "heights", "harsh" or one of SINGLE), attitude name and seed."""
+    """One clip: ``rig`` ("sparse", "heights", "harsh" or one of SINGLE), attitude name, seed
+    and the render stage's ``writer`` (mp4v: lossy MPEG-4 with few keyframes; ffv1: lossless)."""
 
     rig: str
     attitude: str
     seed: int
+    writer: str = "mp4v"
 
     def name(self) -> str:
-        return f"{self.rig}-{self.attitude}-s{self.seed}"
+        return f"{self.rig}-{self.attitude}-s{self.seed}" + ("" if self.writer == "mp4v" else f"-{self.writer}")
 
 
 @dataclass(frozen=True)
@@ -95,9 +100,11 @@ class Row:
 
 def default_cases() -> list[Case]:
     """sparse, heights and harsh with attitudes 1 and 4 (two arm reaches), each single effect
-    with attitude 1."""
+    with attitude 1; sparse and each single effect once more written lossless (FFV1), which
+    tells an effect's own cost from what it does to a lossy codec."""
     return ([Case(r, a, s) for r in ("sparse", "heights", "harsh") for a, s in (("attitude1", 41), ("attitude4", 44))]
-            + [Case(r, "attitude1", 41) for r in SINGLE])
+            + [Case(r, "attitude1", 41) for r in SINGLE]
+            + [Case(r, "attitude1", 41, "ffv1") for r in ("sparse",) + SINGLE])
 
 
 def realism_of(rig_: str):
@@ -163,12 +170,15 @@ def _render(case: Case, files: dict[str, Path], folder: Path) -> Path:
     from pipeline.model.data import DEFAULT_MODEL
     from pipeline.render.clip import render
 
+    from pipeline import rig
+
     video = folder / f"{case.name()}.mp4"
-    if not video.exists() or not video.with_suffix(".truth.json").exists():
+    sidecar = video.with_suffix(".toml")
+    if not sidecar.exists() or not video.with_suffix(".truth.json").exists():
         layout = files["heights" if case.rig == "heights" else "sparse"]
         render(case.attitude, DEFAULT_MODEL, video, seed=case.seed, layout_path=layout, camera_path=files["camera"],
-               realism=realism_of(case.rig), shake_px=SHAKE_PX, progress=False)
-    return video
+               realism=realism_of(case.rig), shake_px=SHAKE_PX, progress=False, writer=case.writer)
+    return rig.load_sidecar(sidecar).video  # the writer's own file name (FFV1 goes into .mkv)
 
 
 def _measure(case: Case, video: Path, mapping: str) -> Row:
@@ -236,7 +246,7 @@ def bench(cases: list[Case] | None = None, folder: str | Path | None = None) -> 
     t0 = time.perf_counter()
     for case in cases or default_cases():
         video = _render(case, files, root)
-        for mapping in ("camera model", "homography"):
+        for mapping in ("camera model", "homography") if case.writer == "mp4v" else ("camera model",):
             rows.append(_measure(case, video, mapping))
     print(table(["clip", "mapping", "pos sys mm", "max", "rms", "v err %", "(unc)", "dq err deg", "(unc)",
                  "t err frames", "mapping says"],
@@ -253,8 +263,8 @@ def bench(cases: list[Case] | None = None, folder: str | Path | None = None) -> 
     return {"rows": rows, "verdicts": verdicts}
 
 
-def _worst(rows: list[Row], rig_: str, mapping: str) -> dict:
-    sel = [r for r in rows if r.case.rig == rig_ and r.mapping == mapping]
+def _worst(rows: list[Row], rig_: str, mapping: str, writer: str = "mp4v") -> dict:
+    sel = [r for r in rows if r.case.rig == rig_ and r.mapping == mapping and r.case.writer == writer]
     if not sel:
         return {}
     return dict(position_mm=max(r.pos_sys for r in sel) / MM, v_pct=max(abs(r.v_rel) for r in sel) * 100,
@@ -277,17 +287,18 @@ def _verdicts(rows: list[Row]) -> list[str]:
                    f"{cam['v_pct']:.3f} % ({TARGETS['v_pct']}), joint change {cam['dq_deg']:.4f} deg "
                    f"({TARGETS['dq_deg']}): {'ok' if ok else 'MISSED'}; one-plane homography "
                    f"{hom['position_mm']:.2f} mm, {hom['v_pct']:.2f} %, {hom['dq_deg']:.4f} deg")
-    for rig_ in ("harsh",) + SINGLE:
-        same = [r for r in rows if r.case.rig == rig_]
-        attitudes = {r.case.attitude for r in same}
-        base = _worst([r for r in rows if r.case.attitude in attitudes], "sparse", "camera model")
-        worse = _worst(rows, rig_, "camera model")
-        if not (base and worse):
-            continue
-        keys = ("position_mm", "position_rms_mm", "v_unc_pct", "dq_unc_deg")
-        ratios = {k: worse[k] / base[k] if base[k] > 0 else math.inf for k in keys}
-        within = all(v <= TARGETS["realism_factor"] for v in ratios.values())
-        out.append(f"{rig_} / sparse (camera model, same clips): "
-                   + ", ".join(f"{k} x{v:.2f}" for k, v in ratios.items())
-                   + f" (target x{TARGETS['realism_factor']}: " + ("ok" if within else "MISSED") + ")")
+    for writer in ("mp4v", "ffv1"):
+        for rig_ in ("harsh",) + SINGLE:
+            same = [r for r in rows if r.case.rig == rig_ and r.case.writer == writer]
+            attitudes = {r.case.attitude for r in same}
+            base = _worst([r for r in rows if r.case.attitude in attitudes], "sparse", "camera model", writer)
+            worse = _worst(rows, rig_, "camera model", writer)
+            if not (base and worse):
+                continue
+            keys = ("position_mm", "position_rms_mm", "v_unc_pct", "dq_unc_deg")
+            ratios = {k: worse[k] / base[k] if base[k] > 0 else math.inf for k in keys}
+            within = all(v <= TARGETS["realism_factor"] for v in ratios.values())
+            out.append(f"{rig_} / sparse (camera model, same clips, {writer}): "
+                       + ", ".join(f"{k} x{v:.2f}" for k, v in ratios.items())
+                       + f" (target x{TARGETS['realism_factor']}: " + ("ok" if within else "MISSED") + ")")
     return out

@@ -275,14 +275,17 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
 def _moving_surrounds(kept: dict, tracks, layout, kind: str) -> tuple[frozenset[int], list[Finding]]:
     """The references to leave out of the mapping because something moves beside them
     (:mod:`pipeline.track.surround`, on the frames ``kept`` while tracking), and the finding
-    that says so. They are kept, with a warning, where too few would remain (two for the
-    camera model, three for the homography)."""
+    that says so. They are kept, with a warning, where too few references in view would remain
+    (two for the camera model, three for the homography)."""
     from pipeline.track import surround as su
 
     refs = [r.id for r in layout.references if r.id in tracks.ids]
+    cols = [tracks.ids.index(r) for r in refs]
+    # the references in view (in at least half the frames): only they can stand in for others
+    seen = np.all(np.isfinite(tracks.corners[:, cols]), axis=(2, 3)).mean(axis=0) >= 0.5 if cols else []
+    refs, cols = [r for r, s in zip(refs, seen) if s], [c for c, s in zip(cols, seen) if s]
     if not refs or len(kept) < 3:
         return frozenset(), []
-    cols = [tracks.ids.index(r) for r in refs]
     step, since = su.surround_change(kept, tracks.corners[:, cols])
     moving, typical = su.changing(step, since)
     if not moving.any():

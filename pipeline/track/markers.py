@@ -30,14 +30,12 @@ class MarkerTracks:
     """Image corners of every layout marker in every frame: ``ids`` (M,), ``corners``
     (F, M, 4, 2) px (NaN: not found), ``unknown``: ids seen that the layout does not know,
     ``change`` (F,): mean absolute grey difference to the previous frame on a sparse grid
-    (NaN for the first; near zero for a frame the recorder repeated). ``plane``: the
-    marker-plane mapping done during tracking (see :func:`track_markers`), or None."""
+    (NaN for the first; near zero for a frame the recorder repeated)."""
 
     ids: tuple[int, ...]
     corners: np.ndarray
     unknown: frozenset[int]
     change: np.ndarray
-    plane: tuple | None = field(default=None, repr=False, compare=False)
 
     @property
     def n_frames(self) -> int:
@@ -113,10 +111,10 @@ def track_markers(frames: Iterable[np.ndarray], layout: Layout, *, refine: str =
     """Corners of the layout's markers in every frame of ``frames`` (grey (H, W) uint8).
 
     ``refine``: "template" (the batched template fit, detect.fit_batch), or a detector
-    refinement ("none", "subpix", "contour") alone. With ``camera``, each frame's corners are
-    also mapped to the table as they come, through ``mapping`` (:func:`to_plane` then uses that
-    work: the tracking loop does it while it waits for frames). Raises ValueError if there are
-    no frames; InputError if the camera model is asked for and the camera has no pose.
+    refinement ("none", "subpix", "contour") alone. With ``camera``, the ``mapping`` asked for
+    is checked before the first frame (:func:`to_plane` maps the corners afterwards, all frames
+    at once). Raises ValueError if there are no frames; InputError if the camera model is asked
+    for and the camera has no pose.
     """
     from tqdm import tqdm
 
@@ -125,8 +123,9 @@ def track_markers(frames: Iterable[np.ndarray], layout: Layout, *, refine: str =
     finder = dt.Finder(det, layout.dictionary, frozenset(ids), templates=refine == "template")
     assert finder.order == ids
     none = np.full((len(ids), 4, 2), np.nan)
-    mapper = None if camera is None else _PlaneMap(ids, layout, camera, choose_mapping(camera, mapping))
-    rows, unknown, change, last, prev, plane = [], set(), [], None, None, []
+    if camera is not None:
+        choose_mapping(camera, mapping)  # a camera model asked of a camera without a pose: say so now
+    rows, unknown, change, last, prev = [], set(), [], None, None
     bar = tqdm(total=total, desc=desc, unit="frame", disable=not progress, leave=False)
     threads = cv2.getNumThreads()
     # one OpenCV thread here: the other core decodes (frames come from a background thread), and
@@ -143,8 +142,6 @@ def track_markers(frames: Iterable[np.ndarray], layout: Layout, *, refine: str =
             rows.append(found)
             change.append(changed)
             prev, last = last, found
-            if mapper is not None:
-                plane.append(mapper.frame(found))
             bar.update()
     finally:
         source.close()
@@ -152,10 +149,7 @@ def track_markers(frames: Iterable[np.ndarray], layout: Layout, *, refine: str =
         bar.close()
     if not rows:
         raise ValueError("no frames")
-    done = None
-    if mapper is not None:
-        done = (mapper.key, *_stack(plane, len(mapper.body_cols)))
-    return MarkerTracks(ids, np.stack(rows), frozenset(unknown), np.array(change), done)
+    return MarkerTracks(ids, np.stack(rows), frozenset(unknown), np.array(change))
 
 
 # --------------------------------------------------------------------------------------------
@@ -262,7 +256,6 @@ class _PlaneMap:
             self.m_per_px = float(np.mean(ref_depth)) / self.pose.f if ref_depth else math.nan
         # the camera model holds with one reference marker (8 equations, 3 unknowns)
         self.min_references = min_references or (1 if kind == "camera model" else 2)
-        self.key = (ids, layout, camera, kind, self.min_references, frozenset(exclude))
         self._ref_cam: dict[tuple[int, ...], np.ndarray] = {}
 
     def _refs(self, C: np.ndarray) -> tuple[list[int], int]:
@@ -282,6 +275,37 @@ class _PlaneMap:
         if self.kind == "camera model":
             return self._camera_frame(ref_px, use, pts, ok, out, n_refs, detail)
         return self._homography_frame(ref_px, use, pts, ok, out, n_refs, detail)
+
+    def frames(self, corners: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`frame` for every frame, corners (F, M, 4, 2) px -> body corners (F, Mb, 4, 2)
+        m, residuals (F,) m, references used (F,), parameters (F, 9). The camera model fits
+        the frames that see the same references together (plane.fit_shake_batch)."""
+        if self.kind != "camera model":
+            return _stack([self.frame(c) for c in corners], len(self.body_cols))
+        F, Mb = len(corners), len(self.body_cols)
+        out = np.full((F, Mb, 4, 2), np.nan)
+        res = np.full(F, np.nan)
+        params = np.full((F, 9), np.nan)
+        seen = np.all(np.isfinite(corners[:, self.ref_cols]), axis=(2, 3))  # (F, R)
+        n_refs = seen.sum(axis=1).astype(int)
+        for pattern_ in np.unique(seen, axis=0) if F else []:
+            use = np.flatnonzero(pattern_).tolist()
+            if len(use) < self.min_references:
+                continue
+            rows = np.flatnonzero(np.all(seen == pattern_, axis=1))
+            ref_px = corners[np.ix_(rows, [self.ref_cols[k] for k in use])].reshape(len(rows), -1, 2)
+            body_px = corners[np.ix_(rows, self.body_cols)].reshape(len(rows), -1, 2)
+            px = np.concatenate([ref_px, body_px], axis=1)
+            ok = np.all(np.isfinite(px), axis=2)
+            norm = np.full(px.shape, np.nan)
+            norm[ok] = pl.normalised(px[ok], self.camera)
+            nr = ref_px.shape[1]
+            S, omega, rms = pl.fit_shake_batch(self._ref_camera_points(use), norm[:, :nr])
+            xz = pl.table_points_batch(self.pose, S, norm[:, nr:], self.body_heights)
+            out[rows] = xz.reshape(len(rows), Mb, 4, 2)
+            res[rows] = rms * self.pose.f * self.m_per_px
+            params[rows, :3], params[rows, 3:] = omega, 0.0
+        return out, res, n_refs, params
 
     def _ref_camera_points(self, use: list[int]) -> np.ndarray:
         """The corners (4 K, 3) m of the references ``use`` in the unshaken camera's frame
@@ -338,12 +362,7 @@ def to_plane(tracks: MarkerTracks, layout: Layout, camera: Camera, min_reference
     the homography)."""
     kind = choose_mapping(camera, mapping)
     mapper = _PlaneMap(tracks.ids, layout, camera, kind, min_references, frozenset(exclude))
-    done = tracks.plane
-    if done is not None and len(done[0]) == len(mapper.key) and all(a is b or (type(a) in (str, int) and a == b)
-                                                                     for a, b in zip(done[0], mapper.key)):
-        out, res, n_refs, params = done[1:]
-    else:
-        out, res, n_refs, params = _stack([mapper.frame(c) for c in tracks.corners], len(mapper.body_cols))
+    out, res, n_refs, params = mapper.frames(tracks.corners)
     if not np.any(n_refs >= mapper.min_references):
         raise ValueError(f"no frame shows {mapper.min_references} of the reference markers")
     groups = tuple(dict.fromkeys(m.body for m in layout.markers))

@@ -27,8 +27,9 @@ import numpy as np
 
 from pipeline.rig import Camera
 
-__all__ = ["CameraPose", "NO_SHAKE_BELOW", "apply", "fit_homography", "fit_shake", "fit_shake_points",
-           "homography_jacobian", "normalised", "rot", "shaken", "table_points", "table_points_jacobian", "undistort"]
+__all__ = ["CameraPose", "NO_SHAKE_BELOW", "apply", "fit_homography", "fit_shake", "fit_shake_batch",
+           "fit_shake_points", "homography_jacobian", "normalised", "rot", "shaken", "table_points",
+           "table_points_batch", "table_points_jacobian", "undistort"]
 
 
 def rot(phi: float) -> np.ndarray:
@@ -200,6 +201,76 @@ def fit_shake_points(P0: np.ndarray, obs: np.ndarray, iterations: int = 4
         if np.max(np.abs(step)) < _SHAKE_STEP_TOL:
             break
     return S, _log(S), math.sqrt(float(r @ r) / max(len(r) - 3, 1)), JtJ
+
+
+def _exp_batch(omega: np.ndarray) -> np.ndarray:
+    """:func:`_exp` of rotation vectors (F, 3) rad: matrices (F, 3, 3)."""
+    w = np.asarray(omega, float)
+    th2 = np.einsum("fi,fi->f", w, w)
+    th = np.sqrt(th2)
+    safe = np.where(th2 > 0, th, 1.0)
+    a = np.where(th2 > 0, np.sin(th) / safe, 1.0)
+    b = np.where(th2 > 0, 2.0 * np.sin(0.5 * th) ** 2 / np.where(th2 > 0, th2, 1.0), 0.5)
+    K = np.zeros((len(w), 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
+    K[:, 1, 0], K[:, 2, 0], K[:, 2, 1] = w[:, 2], -w[:, 1], w[:, 0]
+    return np.eye(3) + a[:, None, None] * K + b[:, None, None] * (K @ K)
+
+
+def _projection_batch(P: np.ndarray, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_projection` of F frames at once: points (F, N, 3), observations (F, N, 2) ->
+    residuals (F, 2N) and derivatives (F, 2N, 3)."""
+    uv = P[..., :2] / P[..., 2:3]
+    a, b = uv[..., 0], uv[..., 1]
+    ab = a * b
+    J = np.empty((len(P), 2, P.shape[1], 3))
+    J[:, 0, :, 0], J[:, 0, :, 1], J[:, 0, :, 2] = -ab, 1.0 + a * a, -b
+    J[:, 1, :, 0], J[:, 1, :, 1], J[:, 1, :, 2] = -1.0 - b * b, ab, a
+    return (uv - obs).transpose(0, 2, 1).reshape(len(P), -1), J.reshape(len(P), -1, 3)
+
+
+def fit_shake_batch(P0: np.ndarray, obs: np.ndarray, iterations: int = 4) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`fit_shake_points` for F frames that see the same points ``P0`` (N, 3) m, with
+    normalised observations ``obs`` (F, N, 2): the shake matrices (F, 3, 3), rotation vectors
+    (F, 3) rad and rms residuals (F,) (normalised units), each frame stopped as the single
+    fit stops it (no shake below :data:`NO_SHAKE_BELOW`; a step under the tolerance)."""
+    F = len(obs)
+    S = np.repeat(np.eye(3)[None], F, axis=0)
+    rms = np.zeros(F)
+    active = np.ones(F, bool)
+    dof = max(2 * P0.shape[0] - 3, 1)
+    for k in range(iterations):
+        idx = np.flatnonzero(active)
+        if not len(idx):
+            break
+        P = np.einsum("nj,fij->fni", P0, S[idx])
+        r, J = _projection_batch(P, obs[idx])
+        rms[idx] = np.sqrt(np.einsum("fi,fi->f", r, r) / dof)
+        JtJ = np.einsum("fki,fkj->fij", J, J)
+        g = np.einsum("fki,fk->fi", J, r)
+        try:
+            step = -np.linalg.solve(JtJ, g[..., None])[..., 0]
+        except np.linalg.LinAlgError:  # a degenerate frame among them: each on its own
+            step = np.stack([-np.linalg.lstsq(Ji, ri, rcond=None)[0] for Ji, ri in zip(J, r)])
+        if k == 0:
+            still = np.sqrt(np.einsum("fi,fi->f", step, step)) < NO_SHAKE_BELOW
+            active[idx[still]] = False
+            idx, step = idx[~still], step[~still]
+        S[idx] = _exp_batch(step) @ S[idx]
+        active[idx[np.max(np.abs(step), axis=1) < _SHAKE_STEP_TOL]] = False
+    omega = np.stack([_log(Si) for Si in S]) if F else np.zeros((0, 3))
+    return S, omega, rms
+
+
+def table_points_batch(pose: CameraPose, S: np.ndarray, norm: np.ndarray, heights: np.ndarray) -> np.ndarray:
+    """:func:`table_points` through the pose turned by each frame's shake ``S`` (F, 3, 3), for
+    normalised points ``norm`` (F, N, 2) at ``heights`` (N,) m: world (x, z) (F, N, 2) m. The
+    turn is about the camera centre, which stays where it is."""
+    C = pose.centre
+    R = S @ pose.R  # (F, 3, 3)
+    d = np.einsum("fni,fij->fnj", norm, R[:, :2]) + R[:, 2][:, None, :]
+    s = (np.asarray(heights, float)[None, :] - C[1]) / d[..., 1]
+    return C[::2] + s[..., None] * d[..., ::2]
 
 
 def fit_shake(pose: CameraPose, world: np.ndarray, obs: np.ndarray, iterations: int = 4

@@ -25,7 +25,7 @@ import math
 import cv2
 import numpy as np
 
-__all__ = ["BAND", "CHANGE_RATIO", "MIN_CHANGE_GREY", "band_points", "changing", "surround_change"]
+__all__ = ["BAND", "CHANGE_RATIO", "EVERY", "MIN_CHANGE_GREY", "band_points", "changing", "surround_change"]
 
 #: The watched band in the marker's normalised square (black square at +-1, quiet border to
 #: +-4/3): from just outside the border to half a marker further (Chebyshev radius).
@@ -56,8 +56,15 @@ def _sample(gray: np.ndarray, corners: np.ndarray, pts: np.ndarray) -> np.ndarra
     uv = cv2.perspectiveTransform(pts.reshape(-1, 1, 2).astype(np.float64), H).reshape(-1, 2)
     h, w = gray.shape
     inside = (uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= h - 1)
-    out = cv2.remap(gray.astype(np.float32), uv[:, 0].astype(np.float32).reshape(-1, 1),
-                    uv[:, 1].astype(np.float32).reshape(-1, 1), cv2.INTER_LINEAR).ravel()
+    if not inside.any():
+        return np.full(len(pts), np.nan)
+    # only the marker's neighbourhood is converted and sampled (a whole frame costs 100 times more)
+    x0, y0 = (max(int(np.floor(uv[inside, k].min())) - 1, 0) for k in (0, 1))
+    x1, y1 = min(int(np.ceil(uv[inside, 0].max())) + 2, w), min(int(np.ceil(uv[inside, 1].max())) + 2, h)
+    crop = gray[y0:y1, x0:x1].astype(np.float32)
+    out = cv2.remap(crop, (uv[:, 0] - x0).astype(np.float32).reshape(-1, 1),
+                    (uv[:, 1] - y0).astype(np.float32).reshape(-1, 1), cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_REPLICATE).ravel()
     return np.where(inside, out, np.nan)
 
 
@@ -66,18 +73,28 @@ def _change(a: np.ndarray, b: np.ndarray) -> float:
     ok = np.isfinite(a) & np.isfinite(b)
     if ok.sum() < 16:
         return math.nan
-    A = np.column_stack([a[ok], np.ones(int(ok.sum()))])
-    coef, *_ = np.linalg.lstsq(A, b[ok], rcond=None)
-    return float(np.sqrt(np.mean((b[ok] - A @ coef) ** 2)))
+    x, y = a[ok] - a[ok].mean(), b[ok] - b[ok].mean()
+    xx = float(x @ x)
+    gain = float(x @ y) / xx if xx > 0 else 0.0
+    r = y - gain * x
+    return math.sqrt(float(r @ r) / len(r))
+
+
+#: Frames (decoded) at least this far apart are compared (motion beside a fixed marker is slow).
+EVERY = 10
 
 
 def surround_change(frames: dict[int, np.ndarray], corners: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Change of each marker's surround over ``frames`` (decoded index -> (H, W) uint8),
-    for markers whose corners ``corners`` (F, M, 4, 2) px were found: (K - 1, M) rms grey
-    levels between successive frames (in index order; the noise), and (K - 1, M) against the
-    first frame that shows the marker (what has moved since). NaN where not found."""
+    """Change of each marker's surround over ``frames`` (decoded index -> (H, W) uint8; those
+    at least :data:`EVERY` apart are used), for markers whose corners ``corners``
+    (F, M, 4, 2) px were found: (K - 1, M) rms grey levels between successive frames (in
+    index order; the noise), and (K - 1, M) against the first frame that shows the marker
+    (what has moved since). NaN where not found."""
     pts = band_points()
-    keys = sorted(frames)
+    keys = []
+    for k in sorted(frames):
+        if not keys or k - keys[-1] >= EVERY:
+            keys.append(k)
     step = np.full((max(len(keys) - 1, 0), corners.shape[1]), np.nan)
     since = step.copy()
     first, prev = {}, {}

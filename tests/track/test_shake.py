@@ -46,3 +46,44 @@ def test_fit_shake_covariance_matches_the_scatter():
     got = np.array([f[0] for f in fits])
     stated = np.mean([np.sqrt(np.diag(f[2])) for f in fits], axis=0)
     assert np.allclose(got.std(axis=0), stated, rtol=0.25)
+
+
+def test_batched_mapping_equals_frame_by_frame():
+    """markers._PlaneMap.frames (the camera model's frames fitted together, grouped by the
+    references they see) gives the frame-by-frame mapping to 1e-9 m, shakes to 1e-12 rad,
+    with frames that lack a reference or a body marker."""
+    from pipeline.rig import load_camera, load_layout, square_corners
+    from pipeline.track.markers import _PlaneMap
+
+    layout, camera = load_layout(), load_camera()
+    ids = tuple(sorted(layout.ids()))
+    mapper = _PlaneMap(ids, layout, camera, "camera model")
+    rng = np.random.default_rng(4)
+    K, dist = camera.K, camera.dist
+    # every fifth frame without shake
+    poses = [pl.shaken(pl.CameraPose.of(camera), rng.normal(0, 2e-4, 3) * (f % 5 != 0)) for f in range(40)]
+    # corners of every marker from the layout through each frame's pose, with noise
+    heights = layout.marker_heights()
+    world = {}
+    for r in layout.references:
+        c = square_corners(r.position, r.angle, layout.side)
+        world[r.id] = np.column_stack([c[:, 0], np.full(4, heights[r.id]), c[:, 1]])
+    for m in layout.markers:
+        c = square_corners(m.position, m.angle, layout.side)
+        world[m.id] = np.column_stack([c[:, 0], np.full(4, heights[m.id]), c[:, 1]])
+    corners = np.full((len(poses), len(ids), 4, 2), np.nan)
+    for f, pose in enumerate(poses):
+        for i, mid in enumerate(ids):
+            if mid not in world:
+                continue
+            P = world[mid] @ pose.R.T + pose.t
+            px, _ = cv2.projectPoints(P.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, dist)
+            corners[f, i] = px.reshape(4, 2) + rng.normal(0, 0.02, (4, 2))
+    corners[3, ids.index(layout.references[0].id)] = np.nan  # a reference not seen
+    corners[7, ids.index(layout.markers[2].id)] = np.nan  # a body marker not seen
+    out, res, n_refs, params = mapper.frames(corners)
+    one = [mapper.frame(c) for c in corners]
+    assert np.allclose(out, np.stack([o.points for o in one]), atol=1e-9, equal_nan=True)
+    assert np.allclose(params[:, :3], np.stack([o.params[:3] for o in one]), atol=1e-12)
+    assert np.allclose(res, [o.residual for o in one], rtol=1e-9)
+    assert n_refs.tolist() == [o.n_refs for o in one]

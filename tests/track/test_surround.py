@@ -63,16 +63,18 @@ def _clip(n_refs):
     return SimpleNamespace(references=refs)
 
 
-@pytest.mark.parametrize("kind, n_refs, left_out", [("camera model", 3, [0]), ("camera model", 2, []),
-                                                    ("homography", 3, [])])
-def test_references_left_out_only_where_enough_remain(kind, n_refs, left_out):
-    """Three references, one disturbed: the camera model leaves it out (two remain); with two
-    references, or for the homography (three needed), it is kept and the record warns."""
+@pytest.mark.parametrize("kind, third, left_out", [("camera model", "still", [0]), ("camera model", None, []),
+                                                   ("camera model", "unseen", []), ("homography", "still", [])])
+def test_references_left_out_only_where_enough_remain(kind, third, left_out):
+    """A disturbed reference beside a still one, and a third (still, never in view, or none):
+    the camera model leaves the disturbed one out where two references in view remain; else,
+    and for the homography (three needed), it is kept and the record warns."""
     frames, corners = _frames()
-    extra = np.repeat(corners[:, 1:2], n_refs - 2, axis=1) + np.array([0.0, 0.0])  # a still copy
-    tracks = SimpleNamespace(ids=tuple(range(n_refs)),
-                             corners=np.concatenate([corners, extra], axis=1) if n_refs > 2 else corners)
-    exclude, findings = _moving_surrounds(frames, tracks, _clip(n_refs), kind)
+    if third is not None:
+        extra = corners[:, 1:2] + (0.0 if third == "still" else np.nan)
+        corners = np.concatenate([corners, extra], axis=1)
+    tracks = SimpleNamespace(ids=tuple(range(corners.shape[1])), corners=corners)
+    exclude, findings = _moving_surrounds(frames, tracks, _clip(corners.shape[1]), kind)
     assert sorted(exclude) == left_out
     assert [f.code for f in findings] == ["reference_surround"]
     assert findings[0].severity == ("info" if left_out else "warning")
