@@ -323,10 +323,15 @@ def _correction_findings(m, source) -> list[Finding]:
                            "tracker's and the codec's error)", "info", value=float(math.degrees(shift)), unit="deg"))
     jump, own = m.extra.get("separation_jump"), m.extra.get("separation_jump_samples")
     if jump is not None:
-        out.append(Finding("separation_jump", f"ejection velocity fitted with the arm model's jump of the base "
-                           f"acceleration at separation, {jump[0]:+.3f} +- {jump[1]:.3f} m/s^2 (the rail letting "
-                           f"go of x and yaw); the travel alone gives {own[0]:+.3f} +- {own[1]:.3f} m/s^2",
-                           "info", value=float(jump[0]), unit="m/s^2"))
+        z, u_v = m.extra.get("separation_jump_tension", (0.0, 0.0))
+        text = (f"ejection velocity fitted with the arm model's jump of the base acceleration at separation, "
+                f"{jump[0]:+.3f} +- {jump[1]:.3f} m/s^2 (the rail letting go of x and yaw); the travel alone gives "
+                f"{own[0]:+.3f} +- {own[1]:.3f} m/s^2")
+        if u_v:
+            text += (f", {z:+.1f} standard deviations off: something the fit does not model acts near separation "
+                     f"(a joint sticking just before it, a slow error in the positions), so u(v) holds the two fits' "
+                     f"difference, {u_v * 1e3:.2f} mm/s")
+        out.append(Finding("separation_jump", text, "warning" if u_v else "info", value=float(jump[0]), unit="m/s^2"))
     if off is not None:
         name = Path(getattr(source, "path", "")).name
         if off.n:

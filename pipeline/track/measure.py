@@ -30,6 +30,7 @@ __all__ = [
     "HELD_REST",
     "HELD_SPAN",
     "JUMP_MODEL_REL",
+    "JUMP_TENSION",
     "REST_MARGIN",
     "STABLE_CONFIRM",
     "Measurement",
@@ -66,6 +67,9 @@ HELD_MAX = 0.300
 #: Relative standard uncertainty of the model's acceleration jump at separation (its
 #: inertias and friction; the friction terms carry about a tenth, B more before calibration).
 JUMP_MODEL_REL = 0.25
+#: Beyond this many standard deviations between the model's jump and the travel's own, the
+#: velocity's u holds the difference between the fits with and without the model.
+JUMP_TENSION = 2.0
 #: Rest left after the last stick for the clip to count as having reached the stable state (s).
 STABLE_CONFIRM = 0.080
 
@@ -281,7 +285,7 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
         measured_plane = jt.attitude_from_rest(groups, rest[:, 0], am)
         changes = jt.joint_changes(headings, groups, rest[:, 0])
 
-    sep = ev.crossing(t, travel, stroke, half_sep, s0_unc)
+    sep = free = ev.crossing(t, travel, stroke, half_sep, s0_unc)
     # the base's acceleration jumps at separation (the rail lets go of x and yaw): the model
     # predicts the jump from the state there, a prior that frees the velocity fit of a term
     jump = separation_jump(am, groups, t, sep, poses[:, 0], headings[:, 0], changes, rates, hf,
@@ -289,6 +293,11 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     i_kink = sep.fit.degree + 1  # the kink's jump of the second derivative is -2 x this coefficient
     jump_samples = (-2 * float(sep.fit.coef[i_kink]), 2 * math.sqrt(max(float(sep.fit.cov[i_kink, i_kink]), 0.0)))
     sep = ev.crossing(t, travel, stroke, half_sep, s0_unc, jump=jump)
+    # where the travel itself disagrees with the model's jump, something the fit does not model
+    # acts near separation (a joint sticking just before it, a slow error in the positions):
+    # the velocity's u then holds the difference between the fits with and without the model
+    tension = (jump_samples[0] - jump[0]) / math.hypot(jump[1], jump_samples[1]) if jump is not None else 0.0
+    u_tension = abs(sep.rate - free.rate) if abs(tension) > JUMP_TENSION else 0.0
     t_r = sep.t
     # what a local fit cannot see in its own residuals (a slow error it absorbs, its model's
     # bias where joints stick near separation) shows as a change of the value with the window:
@@ -366,7 +375,8 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
                          joint_change_at_separation=change_sep, stable_time=None if stable_time is None else stable_time - origin,
                          joint_change_at_stable=change_stable, stable_velocity=stable_velocity, angular_velocity=w)
     unc = dict(ejection_time=math.sqrt(sep.t_unc**2 + origin_unc**2 + (wide.t - sep.t) ** 2),
-               ejection_velocity=math.sqrt(sep.rate_unc**2 + rc.codec_rate_unc**2 + (wide.rate - sep.rate) ** 2),
+               ejection_velocity=math.sqrt(sep.rate_unc**2 + rc.codec_rate_unc**2 + (wide.rate - sep.rate) ** 2
+                                           + u_tension**2),
                joint_change_at_separation=change_sep_unc,
                stable_time=None if stable_time is None else math.hypot(stable_unc, origin_unc),
                joint_change_at_stable=change_stable_unc, stable_velocity=stable_velocity_unc, angular_velocity=w_unc)
@@ -379,6 +389,7 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
                  angular_velocity_slope=(w_slope, w_slope_unc), locked_inertia=inertia,
                  push_start=(t0, start.t0_unc), separation=(t_r, sep.t_unc), rest_travel=(s0, s0_unc),
                  push_clock=push_clock, separation_jump=jump, separation_jump_samples=jump_samples,
+                 separation_jump_tension=(tension, u_tension),
                  pixel_locking=rc.locking, heading_locking=rc.heading, codec_offset=rc.codec,
                  stick_times={k: v for k, v in sticks.items()}, held_rest=held, attitude_from_frames=q_frames)
     return Measurement(ch, unc, t0, signals, groups.joints,

@@ -1,0 +1,71 @@
+"""measure.analyse on group poses from the model's own simulation (no images): what it takes
+from the push frames of a held joint, and what it says where the travel disagrees with the
+model's acceleration jump at separation."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from pipeline.model.simulate import simulate
+from pipeline.track import measure as ms
+
+FPS = 1000.0
+
+
+@pytest.fixture(scope="module")
+def clip(am, attitudes):
+    """Times (F,) s from 30 ms before the push, group poses (F, G, 3) of attitude 1 (joint 6
+    held by friction throughout) and the simulation."""
+    q0 = attitudes["attitude1"].q
+    sim = simulate(am, q0, t_max=1.0)
+    t = np.arange(-0.03, 0.55, 1 / FPS)
+    bodies = sim.sample(t).bodies
+    first = [g[0] for g in am.arm.rigid_groups()]
+    return t, bodies[:, first].copy(), sim, q0
+
+
+def _noisy(poses, seed, sigma_m=2e-5, sigma_rad=5e-5):
+    rng = np.random.default_rng(seed)
+    out = poses.copy()
+    out[..., :2] += rng.normal(0, sigma_m, out[..., :2].shape)
+    out[..., 2] += rng.normal(0, sigma_rad, out[..., 2].shape)
+    return out
+
+
+def test_held_joint_takes_its_rest_from_the_push(clip, am, monkeypatch):
+    """A static error of 0.03 deg in the last link's heading in every frame at rest (one draw
+    of a tracker's or codec's error, shared by them all): joint 6, held throughout, takes its
+    rest angle from the push, and its change at separation is right to 0.005 deg; from the
+    frames at rest alone it is off by more than 0.01 deg."""
+    t, poses, sim, q0 = clip
+    bad = _noisy(poses, 1)
+    bad[t < 0.0, -1, 2] += math.radians(0.03)
+    truth = sim.characteristics.joint_change_at_separation[6]
+    m = ms.analyse(t, bad, am, q0, push_clock=True)
+    assert 6 in m.extra["held_rest"] and 2 not in m.extra["held_rest"]
+    assert abs(math.degrees(m.characteristics.joint_change_at_separation[6] - truth)) < 0.005
+    monkeypatch.setattr(ms, "HELD_SPAN", 0.0)  # nothing counts as held
+    at_rest = ms.analyse(t, bad, am, q0, push_clock=True)
+    assert not at_rest.extra["held_rest"]
+    assert abs(math.degrees(at_rest.characteristics.joint_change_at_separation[6] - truth)) > 0.01
+
+
+def test_travel_against_the_model_jump_widens_u_of_the_velocity(clip, am):
+    """The model's jump is used as a prior (velocity right to 0.1 %); a travel whose
+    acceleration after separation is 0.5 m/s^2 off the model's disagrees with it by over 2
+    standard deviations, and u(v) then holds the difference of the fits and covers the error."""
+    t, poses, sim, q0 = clip
+    v_true = sim.characteristics.ejection_velocity
+    good = ms.analyse(t, _noisy(poses, 2), am, q0, push_clock=True)
+    assert abs(good.characteristics.ejection_velocity / v_true - 1) < 1e-3
+    assert good.extra["separation_jump_tension"][1] == 0.0
+    bent = poses.copy()
+    tau = np.maximum(t - sim.separation_time, 0.0)
+    bent[:, :, 1] += (0.5 * 0.5 * tau**2)[:, None]  # every group, so the joints do not see it
+    m = ms.analyse(t, _noisy(bent, 2), am, q0, push_clock=True)
+    z, u_extra = m.extra["separation_jump_tension"]
+    assert abs(z) > ms.JUMP_TENSION and u_extra > 0
+    assert abs(m.characteristics.ejection_velocity - v_true) < 2 * m.uncertainty["ejection_velocity"]
