@@ -32,6 +32,7 @@ __all__ = ["AXIS", "OverlayData", "contact_sheet", "draw_frame", "event_times", 
 
 AXIS = 0.30  # length of the drawn body-frame axes (m)
 GREEN, RED, BLUE, YELLOW, WHITE = (0, 220, 0), (40, 40, 255), (255, 120, 0), (0, 230, 255), (255, 255, 255)
+ORANGE = (0, 140, 255)  # a reference left out of the mapping
 
 
 @dataclass(frozen=True)
@@ -87,13 +88,17 @@ def _finite(p) -> bool:
     return bool(np.all(np.isfinite(p)))
 
 
-def _draw_markers(img: np.ndarray, ids, corners: np.ndarray, scale: float) -> None:
+def _draw_markers(img: np.ndarray, ids, corners: np.ndarray, scale: float, unused=()) -> None:
+    """Each detected marker's outline, corner 0 and id; references left out of the mapping
+    (``unused`` ids) in orange, marked "not used"."""
     for mid, c in zip(ids, corners):
         if not _finite(c):
             continue
-        cv2.polylines(img, [np.rint(c).astype(np.int32)], True, GREEN, 1, cv2.LINE_AA)
-        cv2.circle(img, _pt(c[0]), 2, GREEN, -1, cv2.LINE_AA)
-        cv2.putText(img, str(mid), _pt(c.min(axis=0) - [0, 3]), cv2.FONT_HERSHEY_SIMPLEX, 0.35 * scale, GREEN, 1,
+        colour = ORANGE if mid in unused else GREEN
+        cv2.polylines(img, [np.rint(c).astype(np.int32)], True, colour, 1, cv2.LINE_AA)
+        cv2.circle(img, _pt(c[0]), 2, colour, -1, cv2.LINE_AA)
+        label = f"{mid} not used" if mid in unused else str(mid)
+        cv2.putText(img, label, _pt(c.min(axis=0) - [0, 3]), cv2.FONT_HERSHEY_SIMPLEX, 0.35 * scale, colour, 1,
                     cv2.LINE_AA)
 
 
@@ -143,7 +148,8 @@ def draw_frame(gray: np.ndarray, i: int, result, data: OverlayData | None = None
     img = cv2.cvtColor(gray, cv2.COLOR_GRAY2BGR) if gray.ndim == 2 else gray.copy()
     scale = max(1.0, img.shape[0] / 1024)
     if result.markers is not None and i < result.markers.n_frames:
-        _draw_markers(img, result.markers.ids, result.markers.corners[i], scale)
+        _draw_markers(img, result.markers.ids, result.markers.corners[i], scale,
+                      getattr(result.plane, "excluded", ()))
     if result.plane is not None and i < len(data.t):
         _draw_bodies(img, result.plane, data, i, scale)
     if i < len(data.t):

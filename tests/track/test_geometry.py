@@ -200,6 +200,12 @@ def test_overlay_and_contact_sheet_draw_the_result(tmp_path):
     x, y = np.rint(o).astype(int)
     assert np.any(img[y - 2:y + 3, x - 2:x + 3] != 90)
     assert np.any(np.all(img == ov.GREEN, axis=2))  # detected markers
+    assert not np.any(np.all(img == ov.ORANGE, axis=2))
+    # a reference left out of the mapping is drawn orange
+    ref = layout.references[0].id
+    left_out = SimpleNamespace(**{**vars(result), "plane": mk.to_plane(tracks, layout, camera, exclude={ref})})
+    assert left_out.plane.excluded == (ref,)
+    assert np.any(np.all(ov.draw_frame(frames[0], 0, left_out) == ov.ORANGE, axis=2))
     picks = ov.sheet_frames(frames, ov.overlay_data(result))
     assert [p[0] for p in picks] == ["rest", "push start", "separation", "end"]
     assert [p[1] for p in picks] == [0, 3, 9, 9]
