@@ -18,8 +18,10 @@ model and through the one-plane homography, against the render stage's truth:
 Every clip has camera shake after the push (``SHAKE_PX``), which the camera model takes out
 as a small turn of the camera per frame.
 
-Per clip and mapping: the position error on the table of every body marker's centre (the
-tracked group pose against the true one, at the layout's marker positions): "sys", the worst
+Per clip and mapping: the position error on the table of every body marker's centre in the
+footage (the tracked group pose against the true one, at the layout's marker positions; a
+marker on a face the attitude turns down is not on the arm, and its layout position lies off
+the link, so it is left out): "sys", the worst
 of its 21-frame running mean (the mapping's error where the arm is, frame noise averaged
 out), "max" the worst single frame, "rms" over all frames (mm); the ejection velocity error
 (%) and the uncertainty the tracker states for it; the worst joint-change error at separation
@@ -203,23 +205,26 @@ def _measure(case: Case, video: Path, mapping: str) -> Row:
     dq = max(abs(m["joint_change_at_separation_deg"][k] - truth["joint_change_at_separation_deg"][k])
              for k in truth["joint_change_at_separation_deg"]) * DEG
     t_frames = (m["ejection_time_s"] - truth["ejection_time_s"]) * sc.capture_fps
-    err, sys_ = _position_errors(r.tracks, pd.read_csv(video.with_suffix(".truth.csv")), layout)
+    seen = {m for m, c in zip(r.markers.ids, np.moveaxis(r.markers.corners, 1, 0)) if np.isfinite(c).any()}
+    err, sys_ = _position_errors(r.tracks, pd.read_csv(video.with_suffix(".truth.csv")), layout, seen)
     v_unc = m["ejection_velocity_mm_s_unc"] / m["ejection_velocity_mm_s"]
     dq_unc = max(m["joint_change_at_separation_deg_unc"].values()) * DEG
     return Row(case, mapping, float(np.max(err)), float(np.sqrt(np.mean(err**2))), v_rel, dq, t_frames, r.mapping,
                sys_, float(v_unc), float(dq_unc))
 
 
-def _position_errors(tracks, truth, layout, window: int = 21) -> tuple[np.ndarray, float]:
-    """Distances (m) between tracked and true world (x, z) of every body marker's centre, all
-    frames where its group was measured (not gap-filled), and the worst distance of the error
-    vectors' running mean over ``window`` frames (m)."""
+def _position_errors(tracks, truth, layout, seen: set[int], window: int = 21) -> tuple[np.ndarray, float]:
+    """Distances (m) between tracked and true world (x, z) of the centre of every body marker
+    in the footage (``seen``: ids found in some frame; a layout marker on a face the attitude
+    turns down is not on the arm, and its layout position lies off the link), all frames where
+    its group was measured (not gap-filled), and the worst distance of the error vectors'
+    running mean over ``window`` frames (m)."""
     from pipeline.rig import planar_to_world
 
     out, worst = [], 0.0
     for body, g in tracks.groupby("body"):
         g = g[~g["filled"].astype(bool)].dropna(subset=["x_m"])
-        uw = np.array([m.position for m in layout.on_body(body)])
+        uw = np.array([m.position for m in layout.on_body(body) if m.id in seen]).reshape(-1, 2)
         if not len(uw) or f"{body}_x_mm" not in truth or not len(g):
             continue
         tr = truth.set_index("frame").loc[g["frame"]]
