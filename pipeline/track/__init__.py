@@ -211,6 +211,12 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
     mapping = mk.mapping_info(tracks, pp, clip.layout, clip.camera)
     findings.append(mapping.finding())
     gp = mk.fit_groups(pp, clip.layout, groups)
+    if gp.left_out:
+        shown = ", ".join(f"{m} in {k} frame(s)" for m, k in sorted(gp.left_out.items()))
+        findings.append(Finding("marker_outliers", f"markers left out of their group's fit where they lay off the "
+                                f"others' rigid pose by over {mk.OUTLIER_RATIO:g} times the typical residual (a glint, "
+                                f"a partial occlusion): {shown}", "info", value=float(sum(gp.left_out.values())),
+                                unit="frames"))
     timing, timing_findings = tm.decide(n, clip.fps, gp.poses[:, 0, 1], tracks.change,
                                         source_times=getattr(source, "timestamps", lambda: None)(),
                                         frame_times=clip.frame_times, source=Path(name).name)

@@ -21,7 +21,7 @@ from pipeline.rig import Camera, Layout, square_corners
 from pipeline.track import detect as dt
 from pipeline.track import plane as pl
 
-__all__ = ["GroupPoses", "MAPPINGS", "MappingInfo", "MarkerTracks", "PlanePoints", "choose_mapping", "fit_groups",
+__all__ = ["GroupPoses", "MAPPINGS", "MappingInfo", "MarkerTracks", "OUTLIER_RATIO", "PlanePoints", "choose_mapping", "fit_groups",
            "mapping_info", "to_plane", "track_markers"]
 
 
@@ -458,24 +458,62 @@ def _one_plane_error(layout: Layout, camera: Camera, kind: str) -> float | None:
 class GroupPoses:
     """Planar pose of every rigid group in every frame: ``names`` (G,), ``poses`` (F, G, 3)
     (m, m, rad; NaN where no marker of the group was seen), rms fit residual (F, G) m,
-    markers used (F, G)."""
+    markers used (F, G), and the markers left out of their group's fit as outliers (id -> frames)."""
 
     names: tuple[str, ...]
     poses: np.ndarray
     residual: np.ndarray
     n_markers: np.ndarray
+    left_out: dict = field(default_factory=dict)  # marker id -> frames it was left out of its group's fit
+
+
+#: A marker whose corners lie off its group's fitted rigid pose by more than this many times
+#: the group's typical marker residual (and is the worst of at least three) is left out of that
+#: frame's fit: a glint across it, a partial occlusion the template fit did not reject.
+OUTLIER_RATIO = 4.0
+
+
+def _fit_seen(local: np.ndarray, Q: np.ndarray, seen: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rigid fits of markers' layout corners ``local`` (K, 4, 2) m to their plane corners
+    ``Q`` (F, K, 4, 2) m in the frames that see them (``seen`` (F, K)), frames with the same
+    markers together: poses (F, 3), rms residuals (F,) m, markers used (F,)."""
+    from pipeline.track.poses import fit_rigid_batch
+
+    F = len(Q)
+    poses, res, used = np.full((F, 3), np.nan), np.full(F, np.nan), np.zeros(F, int)
+    for pattern_ in np.unique(seen, axis=0):
+        if not pattern_.any():
+            continue
+        frames_ = np.flatnonzero(np.all(seen == pattern_, axis=1))
+        k = np.flatnonzero(pattern_)
+        poses[frames_], res[frames_] = fit_rigid_batch(local[k].reshape(-1, 2), Q[np.ix_(frames_, k)].reshape(len(frames_), -1, 2))
+        used[frames_] = len(k)
+    return poses, res, used
+
+
+def _marker_residuals(local: np.ndarray, Q: np.ndarray, poses: np.ndarray) -> np.ndarray:
+    """Rms distance (F, K) m of each marker's plane corners ``Q`` (F, K, 4, 2) from its layout
+    corners ``local`` (K, 4, 2) placed by the group's poses (F, 3)."""
+    from pipeline.track.plane import rot
+
+    out = np.full(Q.shape[:2], np.nan)
+    for f in np.flatnonzero(np.isfinite(poses[:, 2])):
+        placed = local @ rot(poses[f, 2]).T + poses[f, :2]
+        out[f] = np.sqrt(np.mean(np.sum((Q[f] - placed) ** 2, axis=-1), axis=-1))
+    return out
 
 
 def fit_groups(pp: PlanePoints, layout: Layout, names: tuple[str, ...]) -> GroupPoses:
     """Least-squares rigid fit of each group's layout corners to its measured plane corners,
     every frame (all four corners of each marker seen); frames that see the same markers of
-    a group are fitted together."""
-    from pipeline.track.poses import fit_rigid_batch
-
+    a group are fitted together. In a frame where one of three or more markers lies off the
+    others' rigid pose (:data:`OUTLIER_RATIO`), the group is fitted again without it
+    (``left_out`` counts those frames per marker id)."""
     F = len(pp.points)
     poses = np.full((F, len(names), 3), np.nan)
     res = np.full((F, len(names)), np.nan)
     used = np.zeros((F, len(names)), int)
+    left_out: dict[int, int] = {}
     by_id = {m.id: m for m in layout.markers}
     for g, name in enumerate(names):
         cols = [i for i, m in enumerate(pp.ids) if by_id[m].body == name]
@@ -483,14 +521,21 @@ def fit_groups(pp: PlanePoints, layout: Layout, names: tuple[str, ...]) -> Group
             continue
         local = np.stack([square_corners(by_id[pp.ids[i]].position, by_id[pp.ids[i]].angle, layout.side)
                           for i in cols])
-        seen = np.all(np.isfinite(pp.points[:, cols]), axis=(2, 3))  # (F, K)
-        for pattern_ in np.unique(seen, axis=0):
-            if not pattern_.any():
-                continue
-            frames_ = np.flatnonzero(np.all(seen == pattern_, axis=1))
-            k = np.flatnonzero(pattern_)
-            P = local[k].reshape(-1, 2)
-            Q = pp.points[np.ix_(frames_, [cols[j] for j in k])].reshape(len(frames_), -1, 2)
-            poses[frames_, g], res[frames_, g] = fit_rigid_batch(P, Q)
-            used[frames_, g] = len(k)
-    return GroupPoses(names, poses, res, used)
+        Q = pp.points[:, cols]
+        seen = np.all(np.isfinite(Q), axis=(2, 3))  # (F, K)
+        poses[:, g], res[:, g], used[:, g] = _fit_seen(local, Q, seen)
+        if len(cols) < 3:
+            continue
+        r = _marker_residuals(local, Q, poses[:, g])
+        typical = float(np.nanmedian(r)) if np.isfinite(r).any() else math.nan
+        worst = np.argmax(np.where(np.isfinite(r), r, -np.inf), axis=1)
+        bad = np.zeros_like(seen)
+        rows = np.flatnonzero((seen.sum(axis=1) >= 3) & (np.nanmax(np.where(np.isfinite(r), r, -np.inf), axis=1)
+                                                          > OUTLIER_RATIO * typical))
+        bad[rows, worst[rows]] = True
+        if rows.size:
+            p2, r2, u2 = _fit_seen(local, Q[rows], seen[rows] & ~bad[rows])
+            poses[rows, g], res[rows, g], used[rows, g] = p2, r2, u2
+            for k in np.flatnonzero(bad.any(axis=0)):
+                left_out[pp.ids[cols[k]]] = int(bad[:, k].sum())
+    return GroupPoses(names, poses, res, used, left_out)
