@@ -169,10 +169,9 @@ def write_rig(folder: Path) -> dict[str, Path]:
 
 
 def _render(case: Case, files: dict[str, Path], folder: Path) -> Path:
+    from pipeline import rig
     from pipeline.model.data import DEFAULT_MODEL
     from pipeline.render.clip import render
-
-    from pipeline import rig
 
     video = folder / f"{case.name()}.mp4"
     sidecar = video.with_suffix(".toml")

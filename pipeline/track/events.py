@@ -417,8 +417,9 @@ def rest_value(t: np.ndarray, y: np.ndarray, t0: float, half: float) -> tuple[fl
 def held_until(t: np.ndarray, y: np.ndarray, t_from: float, span: float, half_frames: int) -> float:
     """First instant after ``t_from`` (s) at which ``y`` (F,), smoothed over ``half_frames``
     either side, has strayed by more than ``span`` (signal units) from where it was at
-    ``t_from``: until then it was held there (inf: never). A span, not a rate, because a
-    tracker's error wanders (a codec's over tens of frames) and its rate noise is not white."""
+    ``t_from``: until then it was held there (inf: never; -inf: no finite sample after
+    ``t_from``). A span, not a rate, because a tracker's error wanders (a codec's over tens of
+    frames) and its rate noise is not white."""
     s = smooth(t, y, half_frames)
     after = np.flatnonzero((t >= t_from) & np.isfinite(s))
     if not len(after):
@@ -428,9 +429,9 @@ def held_until(t: np.ndarray, y: np.ndarray, t_from: float, span: float, half_fr
 
 
 def held_value(t: np.ndarray, y: np.ndarray, t0: float, t1: float) -> tuple[float, float, int]:
-    """Value at ``t0`` of a straight line fitted to ``y`` (F,) over t0 < t < t1 (a signal
+    """Value at ``t0`` (s) of a straight line fitted to ``y`` (F,) over t0 < t < t1 (a signal
     held there, up to a slow creep), its standard uncertainty (residuals' autocorrelation
-    included) and the samples used."""
+    included) and the samples used (NaN, NaN with fewer than 8)."""
     sel = np.isfinite(y) & (t > t0) & (t < t1)
     n = int(sel.sum())
     if n < 8:

@@ -36,6 +36,7 @@ __all__ = [
     "Measurement",
     "RestCorrections",
     "analyse",
+    "held_rests",
     "rail_pixels",
     "rest_corrections",
     "separation_jump",
@@ -157,6 +158,28 @@ def rest_corrections(t: np.ndarray, z: np.ndarray, heading: np.ndarray, s0: floa
                            float(u_d_rate[i_sep]))
 
 
+def held_rests(t: np.ndarray, changes: np.ndarray, joints: tuple[int, ...], t0: float, hf: int) -> dict:
+    """Joints that friction holds from the push start ``t0`` (s) for at least
+    :data:`HELD_REST`, from their changes (F, G-1) rad (smoothed over ``hf`` frames to tell):
+    joint -> (its change while held, rad: the rest value's correction; standard uncertainty).
+
+    Such a joint keeps its rest angle while its links already move across the pixels; there
+    the tracker's error (pixel locking, a codec's) averages out, where every frame at rest
+    shares one draw of it. The value is a straight line's where the held stretch is first
+    looked at (``hf`` frames into the push; the smoothing reaches back to rest before), over the
+    first half of the stretch (a joint that starts to slip slowly bends the line)."""
+    out = {}
+    dt = float(t[1] - t[0])
+    for i, k in enumerate(joints):
+        t_from = t0 + hf * dt
+        t_move = ev.held_until(t, changes[:, i], t_from, HELD_SPAN, hf)
+        if t_move - t0 >= HELD_REST:
+            value, unc, _ = ev.held_value(t, changes[:, i], t_from, t0 + min(0.5 * (t_move - t0), HELD_MAX))
+            if math.isfinite(value):
+                out[k] = (value, unc)
+    return out
+
+
 def separation_jump(am: ArmModel, groups, t: np.ndarray, sep, base: np.ndarray, base_heading: np.ndarray,
                     changes: np.ndarray, rates: np.ndarray, hf: int, rate_noise: np.ndarray,
                     rate_floor: np.ndarray) -> tuple[float, float] | None:
@@ -268,19 +291,10 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     rate_noise = sigma * math.sqrt(3.0 / (hf * (hf + 1) * (2 * hf + 1))) / dt
     rate_floor = np.maximum(6 * rate_noise, math.radians(0.02))
 
-    # a joint that friction holds through the first part of the push keeps its rest angle
-    # while its links move across the pixels: there the tracker's error (pixel locking, a
-    # codec's) averages out, where every frame at rest shares one draw of it
-    held = {}
+    held = held_rests(t, changes, groups.joints, t0, hf)
     for i, k in enumerate(groups.joints):
-        t_from = t0 + hf * dt
-        t_move = ev.held_until(t, changes[:, i], t_from, HELD_SPAN, hf)
-        if t_move - t0 >= HELD_REST:
-            # the first half of the held stretch: a joint that starts to slip slowly bends the line
-            value, unc, _ = ev.held_value(t, changes[:, i], t_from, t0 + min(0.5 * (t_move - t0), HELD_MAX))
-            if math.isfinite(value):
-                held[k] = (value, unc)
-                rest[i] = (rest[i, 0] + groups.signs[i] * value, unc)
+        if k in held:
+            rest[i] = (rest[i, 0] + groups.signs[i] * held[k][0], held[k][1])
     if held:
         measured_plane = jt.attitude_from_rest(groups, rest[:, 0], am)
         changes = jt.joint_changes(headings, groups, rest[:, 0])
