@@ -65,9 +65,12 @@ HELD_REST = 0.100
 HELD_SPAN = math.radians(0.05)
 #: Longest stretch of the push the held value is fitted over (s).
 HELD_MAX = 0.300
-#: Relative standard uncertainty of the model's acceleration jump at separation (its
-#: inertias and friction; the friction terms carry about a tenth, B more before calibration).
-JUMP_MODEL_REL = 0.25
+#: Relative standard uncertainty of the model's acceleration jump at separation from its
+#: inputs: model/uncertainty.toml's masses, centroids, inertias and friction (B before
+#: calibration) sampled through dynamics.separation_jump at each attitude's simulated state
+#: give 5-11 % (200 samples; attitude 2, the smallest jump, 11 %). What the fit itself does
+#: not model (a joint sticking near separation) is the tension rule's (JUMP_TENSION).
+JUMP_MODEL_REL = 0.12
 #: Beyond this many standard deviations between the model's jump and the travel's own, the
 #: velocity's u holds the difference between the fits with and without the model.
 JUMP_TENSION = 2.0
