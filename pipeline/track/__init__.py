@@ -19,13 +19,16 @@ import math
 import os
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pandas as pd
 
 from pipeline.common import Finding
 from pipeline.errors import InputError, PipelineError
 from pipeline.track.frames import FrameSource, VideoFrames
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 __all__ = ["Clip", "MAX_GAP", "TrackResult", "track"]
 
@@ -161,7 +164,6 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
     """
     from pipeline.track import markers as mk
     from pipeline.track import measure as ms
-    from pipeline.track import record
     from pipeline.track import timing as tm
     from pipeline.track.poses import fill_gaps
 
@@ -269,6 +271,8 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
         m = replace(m, uncertainty=unc)
     if clip.start_time is None:  # put the tables on the push clock too
         t = t - t0
+
+    from pipeline.track import record
 
     tracks_df = record.tracks_frame(t[capture], groups, poses[capture], gp.n_markers, gp.residual, filled[capture])
     signals_df = record.signals_frame(t, m)

@@ -257,8 +257,6 @@ def track_record(video, *, out=None, sidecar=None, fps=None, model=None, force=F
     record is replaced only with ``force``. With ``overlay`` (an .mp4 path) also the footage
     annotated by the track stage (markers, body frames, chain, event times). Returns
     (folder, TrackResult)."""
-    from pipeline.track.record import write_record
-
     folder = Path(out) if out is not None else DEFAULT_OUT / f"{stem_of(Path(video))}.track"
     check_writable(folder, force, "track record folder")
     if overlay is not None:
@@ -266,6 +264,8 @@ def track_record(video, *, out=None, sidecar=None, fps=None, model=None, force=F
     test = make_test(video, out=folder.parent, fps=fps, model=model, sidecar=sidecar)
     with atomic_folder(folder, force) as tmp:
         result = run_track(test, progress)
+        from pipeline.track.record import write_record
+
         write_record(tmp, result)
         if overlay is not None:
             _write_overlay(test, result, Path(overlay), progress)

@@ -94,3 +94,15 @@ def test_pyav_decoder_and_decode_only(tmp_path):
     assert len(av_frames) == 6 and np.array_equal(av_frames[4], picture(4))
     assert fr.decode_only(path) == 6
     assert fr.decode_only(record(tmp_path, "png")) == 6
+
+
+def test_decoding_alone_imports_no_table_library():
+    """The speed target's baseline (frames.decode_only in a fresh process) must not carry the
+    track stage's own imports: importing the frame sources leaves pandas and pinocchio out."""
+    import subprocess
+    import sys
+
+    code = ("import sys; from pipeline.track.frames import decode_only; "
+            "print(sorted(m for m in ('pandas', 'pinocchio', 'av') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert "pandas" not in out and "pinocchio" not in out
