@@ -494,13 +494,10 @@ def _fit_seen(local: np.ndarray, Q: np.ndarray, seen: np.ndarray) -> tuple[np.nd
 def _marker_residuals(local: np.ndarray, Q: np.ndarray, poses: np.ndarray) -> np.ndarray:
     """Rms distance (F, K) m of each marker's plane corners ``Q`` (F, K, 4, 2) from its layout
     corners ``local`` (K, 4, 2) placed by the group's poses (F, 3)."""
-    from pipeline.track.plane import rot
-
-    out = np.full(Q.shape[:2], np.nan)
-    for f in np.flatnonzero(np.isfinite(poses[:, 2])):
-        placed = local @ rot(poses[f, 2]).T + poses[f, :2]
-        out[f] = np.sqrt(np.mean(np.sum((Q[f] - placed) ** 2, axis=-1), axis=-1))
-    return out
+    c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
+    R = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], -2)  # (F, 2, 2): plane.rot per frame
+    placed = np.einsum("fij,kcj->fkci", R, local) + poses[:, None, None, :2]
+    return np.sqrt(np.mean(np.sum((Q - placed) ** 2, axis=-1), axis=-1))
 
 
 def fit_groups(pp: PlanePoints, layout: Layout, names: tuple[str, ...]) -> GroupPoses:
@@ -527,11 +524,12 @@ def fit_groups(pp: PlanePoints, layout: Layout, names: tuple[str, ...]) -> Group
         if len(cols) < 3:
             continue
         r = _marker_residuals(local, Q, poses[:, g])
-        typical = float(np.nanmedian(r)) if np.isfinite(r).any() else math.nan
-        worst = np.argmax(np.where(np.isfinite(r), r, -np.inf), axis=1)
+        if not np.isfinite(r).any():
+            continue
+        r = np.where(np.isfinite(r), r, -np.inf)
+        worst = np.argmax(r, axis=1)
+        rows = np.flatnonzero((seen.sum(axis=1) >= 3) & (r[np.arange(F), worst] > OUTLIER_RATIO * np.median(r[seen])))
         bad = np.zeros_like(seen)
-        rows = np.flatnonzero((seen.sum(axis=1) >= 3) & (np.nanmax(np.where(np.isfinite(r), r, -np.inf), axis=1)
-                                                          > OUTLIER_RATIO * typical))
         bad[rows, worst[rows]] = True
         if rows.size:
             p2, r2, u2 = _fit_seen(local, Q[rows], seen[rows] & ~bad[rows])

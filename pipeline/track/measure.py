@@ -183,21 +183,17 @@ def held_rests(t: np.ndarray, changes: np.ndarray, joints: tuple[int, ...], t0: 
     return out
 
 
-def separation_jump(am: ArmModel, groups, t: np.ndarray, sep, base: np.ndarray, base_heading: np.ndarray,
-                    changes: np.ndarray, rates: np.ndarray, hf: int, rate_noise: np.ndarray,
-                    rate_floor: np.ndarray) -> tuple[float, float] | None:
+def separation_jump(am: ArmModel, groups, t: np.ndarray, sep, Q: np.ndarray, rates: np.ndarray,
+                    rate_noise: np.ndarray, rate_floor: np.ndarray) -> tuple[float, float] | None:
     """The model's jump of the base's rail acceleration at separation (m/s^2, flight minus
     rail; :func:`pipeline.model.dynamics.separation_jump`) and its standard uncertainty, at
-    the state measured at the first estimate ``sep`` of the crossing: the base pose (F, 3)
-    and heading (F,) and the joint ``changes`` (F, G-1) smoothed over ``hf`` frames, the
-    joints' ``rates`` (F, G-1) rad/s (a joint slides where its rate exceeds ``rate_floor``
-    (G-1,)). The uncertainty takes the rates' noise ``rate_noise`` (G-1,) through the model
-    and :data:`JUMP_MODEL_REL` of the value for the model's inertias and friction.
-    None where the state is not measured there."""
+    the state measured at the first estimate ``sep`` of the crossing: the smoothed
+    coordinates ``Q`` (F, nv) and the joints' ``rates`` (F, G-1) rad/s (a joint slides where
+    its rate exceeds ``rate_floor`` (G-1,)). The uncertainty takes the rates' noise
+    ``rate_noise`` (G-1,) through the model and :data:`JUMP_MODEL_REL` of the value for the
+    model's inputs. None where the state is not measured there."""
     i = int(np.argmin(np.abs(t - sep.t)))
-    pose = np.array([[ev.smooth(t, x, hf)[i] for x in (base[:, 0], base[:, 1], base_heading)]])
-    row = np.array([[ev.smooth(t, changes[:, k], hf)[i] for k in range(changes.shape[1])]])
-    q = jt.coordinates(groups, pose, row, am)[0]
+    q = Q[i]
     w = rates[i]
     if not (np.all(np.isfinite(q)) and np.all(np.isfinite(w)) and math.isfinite(sep.rate)):
         return None
@@ -302,11 +298,15 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
         measured_plane = jt.attitude_from_rest(groups, rest[:, 0], am)
         changes = jt.joint_changes(headings, groups, rest[:, 0])
 
+    # the whole arm's smoothed coordinates (for the model: the jump at separation, the momentum)
+    smooth_base = np.column_stack([ev.smooth(t, x, hf) for x in (poses[:, 0, 0], poses[:, 0, 1], headings[:, 0])])
+    smooth_changes = np.column_stack([ev.smooth(t, changes[:, i], hf) for i in range(changes.shape[1])])
+    Q = jt.coordinates(groups, smooth_base, smooth_changes, am)
+
     sep = free = ev.crossing(t, travel, stroke, half_sep, s0_unc)
     # the base's acceleration jumps at separation (the rail lets go of x and yaw): the model
     # predicts the jump from the state there, a prior that frees the velocity fit of a term
-    jump = separation_jump(am, groups, t, sep, poses[:, 0], headings[:, 0], changes, rates, hf,
-                           rate_noise, rate_floor)
+    jump = separation_jump(am, groups, t, sep, Q, rates, rate_noise, rate_floor)
     i_kink = sep.fit.degree + 1  # the kink's jump of the second derivative is -2 x this coefficient
     jump_samples = (-2 * float(sep.fit.coef[i_kink]), 2 * math.sqrt(max(float(sep.fit.cov[i_kink, i_kink]), 0.0)))
     sep = ev.crossing(t, travel, stroke, half_sep, s0_unc, jump=jump)
@@ -358,12 +358,8 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
             stable_time = stable_unc = None
 
     # whole-arm motion after separation: angular momentum about the centre of mass
-    smooth_pose = np.stack([np.column_stack([ev.smooth(t, x, hf) for x in (poses[:, 0, 0], poses[:, 0, 1], headings[:, 0])]),
-                            np.column_stack([ev.smooth(t, x, hf, deriv=1) for x in (poses[:, 0, 0], poses[:, 0, 1], headings[:, 0])])])
-    smooth_changes = np.column_stack([ev.smooth(t, changes[:, i], hf) for i in range(changes.shape[1])])
-    Q = jt.coordinates(groups, smooth_pose[0], smooth_changes, am)
     V = np.zeros_like(Q)
-    V[:, :3] = smooth_pose[1]
+    V[:, :3] = np.column_stack([ev.smooth(t, x, hf, deriv=1) for x in (poses[:, 0, 0], poses[:, 0, 1], headings[:, 0])])
     for i, k in enumerate(groups.joints):
         V[:, am.joint_index(k)] = rates[:, i]
     after = (t > t_r + 2 * hf * dt) & np.all(np.isfinite(Q), axis=1) & np.all(np.isfinite(V), axis=1)
