@@ -38,7 +38,8 @@ def _noisy(poses, seed, sigma_m=2e-5, sigma_rad=5e-5):
 def test_held_joint_takes_its_rest_from_the_push(clip, am, monkeypatch):
     """A static error of 0.03 deg in the last link's heading in every frame at rest (one draw
     of a tracker's or codec's error, shared by them all): joint 6, held throughout, takes its
-    rest angle from the push, and its change at separation is right to 0.005 deg; from the
+    rest angle from the push, and its change at separation is right to 0.002 deg (0.0003 on this
+    draw); from the
     frames at rest alone it is off by more than 0.01 deg."""
     t, poses, sim, q0 = clip
     bad = _noisy(poses, 1)
@@ -46,7 +47,7 @@ def test_held_joint_takes_its_rest_from_the_push(clip, am, monkeypatch):
     truth = sim.characteristics.joint_change_at_separation[6]
     m = ms.analyse(t, bad, am, q0, push_clock=True)
     assert 6 in m.extra["held_rest"] and 2 not in m.extra["held_rest"]
-    assert abs(math.degrees(m.characteristics.joint_change_at_separation[6] - truth)) < 0.005
+    assert abs(math.degrees(m.characteristics.joint_change_at_separation[6] - truth)) < 0.002
     monkeypatch.setattr(ms, "HELD_SPAN", 0.0)  # nothing counts as held
     at_rest = ms.analyse(t, bad, am, q0, push_clock=True)
     assert not at_rest.extra["held_rest"]
@@ -54,13 +55,14 @@ def test_held_joint_takes_its_rest_from_the_push(clip, am, monkeypatch):
 
 
 def test_travel_against_the_model_jump_widens_u_of_the_velocity(clip, am):
-    """The model's jump is used as a prior (velocity right to 0.1 %); a travel whose
-    acceleration after separation is 0.5 m/s^2 off the model's disagrees with it by over 2
-    standard deviations, and u(v) then holds the difference of the fits and covers the error."""
+    """The model's jump is used as a prior: the velocity is right to 0.03 % (its u is 0.037 %
+    here). A travel whose acceleration after separation is 0.5 m/s^2 off the model's disagrees
+    with it by over 2 standard deviations, and u(v) then holds the difference of the fits and
+    covers the error."""
     t, poses, sim, q0 = clip
     v_true = sim.characteristics.ejection_velocity
     good = ms.analyse(t, _noisy(poses, 2), am, q0, push_clock=True)
-    assert abs(good.characteristics.ejection_velocity / v_true - 1) < 1e-3
+    assert abs(good.characteristics.ejection_velocity / v_true - 1) < 3e-4
     assert good.extra["separation_jump_tension"][1] == 0.0
     bent = poses.copy()
     tau = np.maximum(t - sim.separation_time, 0.0)

@@ -294,7 +294,8 @@ def test_start_and_separation_on_spring_signal():
 def test_acceleration_jump_prior_at_separation():
     """A push whose acceleration jumps by -0.25 m/s^2 at separation (the rail letting go):
     with the jump known to 10 % the crossing's rate is nearer the truth and its u smaller than
-    from the samples alone; a prior of no weight (u huge) leaves the fit as it was."""
+    from the samples alone (rms error and u both about 0.45-0.55 times, 20 draws); a prior of
+    no weight (u huge) leaves the fit as it was."""
     rng = np.random.default_rng(3)
     fps, l, w, jump = 1000.0, 0.086, 5.8, -0.25
     t = np.arange(0.0, 0.5, 1 / fps)
@@ -308,12 +309,12 @@ def test_acceleration_jump_prior_at_separation():
         prior = events.crossing(t, z, l, 0.1, jump=(jump, 0.1 * abs(jump)))
         none = events.crossing(t, z, l, 0.1, jump=(0.0, 1e6))
         assert none.rate == pytest.approx(free.rate, rel=1e-9)
-        assert prior.rate_unc < 0.8 * free.rate_unc
+        assert prior.rate_unc < 0.6 * free.rate_unc
         errors["free"].append(free.rate - l * w)
         errors["prior"].append(prior.rate - l * w)
-        assert abs(prior.rate - l * w) < 4 * prior.rate_unc
+        assert abs(prior.rate - l * w) < 3 * prior.rate_unc
     rms = {k: math.sqrt(np.mean(np.square(v))) for k, v in errors.items()}
-    assert rms["prior"] < 0.8 * rms["free"]
+    assert rms["prior"] < 0.6 * rms["free"]
 
 
 def test_start_needs_a_push():
