@@ -96,7 +96,8 @@ def fake_track_result(arm, q0, *, B: float | None = None, fps: float = 250.0, du
     m["findings"] = [f.to_json() for f in findings]
     frame = len(t) // 3
     image = np.full((240, 320), 60, np.uint8)
-    return TrackResult(tracks, signals, m, tuple(findings), len(t), None, {frame: image})
+    return TrackResult({c: tracks[c].to_numpy() for c in tracks.columns},
+                       {c: signals[c].to_numpy() for c in signals.columns}, m, tuple(findings), len(t), None, {frame: image})
 
 
 def write_test_inputs(folder: Path, name: str, attitude: str, frames: int = 300,

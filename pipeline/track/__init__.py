@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 import os
 from dataclasses import dataclass, replace
+from functools import cached_property
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -65,21 +66,25 @@ class Clip:
 class TrackResult:
     """The track stage's output, SI.
 
-    - ``tracks``: per decoded frame and rigid group (columns :data:`record.TRACK_COLUMNS`):
-      frame, t_s, body, x_m, z_m, heading_rad, markers, residual_m, filled;
-    - ``signals``: per capture (columns :data:`record.SIGNAL_COLUMNS`): t_s, base_travel_m,
+    - ``track_columns``: per decoded frame and rigid group, SI column name -> (F*G,) array
+      (:data:`record.TRACK_COLUMNS`): frame, t_s, body, x_m, z_m, heading_rad, markers,
+      residual_m, filled; :attr:`tracks` is the same as a DataFrame;
+    - ``signal_columns``: per capture (:data:`record.SIGNAL_COLUMNS`): t_s, base_travel_m,
       base_velocity_m_s and per plane joint k: joint<k>_rad, joint<k>_change_rad (from the
-      rest value the tracker measured), joint<k>_rate_rad_s;
+      rest value the tracker measured), joint<k>_rate_rad_s; :attr:`signals` as a DataFrame;
     - ``measured``: the characteristics in the ``measured.json`` schema (edge units);
     - ``findings``: what the stage noticed (also in ``measured["findings"]``);
     - ``n_frames``: frames decoded; ``measurement``: the SI Measurement (None when reopened
       from a record); ``frames``: the grey frames the record's pictures show (first, push start,
       separation, stable, last), decoded index -> (H, W)
       uint8 (empty when reopened).
+
+    The tables are columns, not DataFrames, so that tracking and writing the record never
+    load pandas (0.2 s of the command's start-up); the DataFrames are built on first use.
     """
 
-    tracks: pd.DataFrame
-    signals: pd.DataFrame
+    track_columns: dict
+    signal_columns: dict
     measured: dict
     findings: tuple[Finding, ...]
     n_frames: int
@@ -88,6 +93,20 @@ class TrackResult:
     mapping: object = None  # markers.MappingInfo: which image -> table mapping, its accuracy at the arm
     markers: object = None  # markers.MarkerTracks: image corners per decoded frame (for the overlay)
     plane: object = None  # markers.PlanePoints: the mapping per decoded frame (for the overlay)
+
+    @cached_property
+    def tracks(self) -> pd.DataFrame:
+        """``track_columns`` as a DataFrame (columns in :data:`record.TRACK_COLUMNS` order)."""
+        import pandas as pd
+
+        return pd.DataFrame(dict(self.track_columns))
+
+    @cached_property
+    def signals(self) -> pd.DataFrame:
+        """``signal_columns`` as a DataFrame."""
+        import pandas as pd
+
+        return pd.DataFrame(dict(self.signal_columns))
 
 
 def _cores() -> int:
@@ -274,12 +293,12 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
 
     from pipeline.track import record
 
-    tracks_df = record.tracks_frame(t[capture], groups, poses[capture], gp.n_markers, gp.residual, filled[capture])
-    signals_df = record.signals_frame(t, m)
+    track_cols = record.track_columns(t[capture], groups, poses[capture], gp.n_markers, gp.residual, filled[capture])
+    signal_cols = record.signal_columns(t, m)
     measured = record.measured_json(m, clip.fps, n, findings)
     measured["timing"] = {**timing.to_json(), "u_t_r_timing_s": u_timing}
     frames = _pictures(kept.kept, t[capture], measured)
-    return TrackResult(tracks_df, signals_df, measured, tuple(findings), n, m, frames, mapping, tracks, pp)
+    return TrackResult(track_cols, signal_cols, measured, tuple(findings), n, m, frames, mapping, tracks, pp)
 
 
 def _moving_surrounds(kept: dict, tracks, layout, kind: str) -> tuple[frozenset[int], list[Finding]]:

@@ -10,7 +10,8 @@ travel whole: 0.15-0.4 frame of separation instant. Each keyframe while the base
 measures it: its position against the predicted frames around it.
 
 ``coding(path)`` reads which decoded frames are keyframes from the container (packets only,
-nothing decoded; PyAV); ``inter_offset`` measures the offset from them.
+nothing decoded: OpenCV's FFmpeg back-end in raw-stream mode for the codecs it names, PyAV for
+the rest); ``inter_offset`` measures the offset from them.
 """
 
 from __future__ import annotations
@@ -42,10 +43,69 @@ class Coding:
     keyframe: np.ndarray | None
 
 
+#: The codecs OpenCV's FFmpeg back-end names by their FourCC (lower case): FFmpeg's codec name
+#: and whether it is lossy and inter-frame (AV_CODEC_PROP_LOSSY and not INTRA_ONLY, as PyAV
+#: reports them). A FourCC not listed here is looked up through PyAV.
+FOURCCS = {
+    **dict.fromkeys(("fmp4", "mp4v", "xvid", "divx", "dx50", "m4s2"), ("mpeg4", True)),
+    **dict.fromkeys(("h264", "avc1", "x264", "davc"), ("h264", True)),
+    **dict.fromkeys(("hevc", "hvc1", "hev1", "h265"), ("hevc", True)),
+    **dict.fromkeys(("vp08", "vp80"), ("vp8", True)),
+    **dict.fromkeys(("vp09", "vp90"), ("vp9", True)),
+    **dict.fromkeys(("av01",), ("av1", True)),
+    **dict.fromkeys(("mpg1",), ("mpeg1video", True)),
+    **dict.fromkeys(("mpg2", "mp2v"), ("mpeg2video", True)),
+    **dict.fromkeys(("ffv1",), ("ffv1", False)),
+    **dict.fromkeys(("mjpg", "jpeg"), ("mjpeg", False)),
+    **dict.fromkeys(("hfyu", "ffvh"), ("huffyuv", False)),
+    **dict.fromkeys(("png ", "mpng"), ("png", False)),
+}
+
+
 def coding(path: str | Path) -> Coding | None:
-    """The :class:`Coding` of a video file from its container's packets (PyAV), or None
-    where PyAV cannot read it (a frame folder, a camera file, PyAV missing). A codec that is
-    lossless (FFV1, lossless H.264 aside) or codes every frame on its own changes no position."""
+    """The :class:`Coding` of a video file from its container's packets, or None where it
+    cannot be read (a frame folder, a camera file, not a video). A codec that is lossless
+    (FFV1, lossless H.264 aside) or codes every frame on its own changes no position. OpenCV
+    reads the packets of the codecs in :data:`FOURCCS` (cv2 is loaded anyway, PyAV costs 0.1 s
+    to import); PyAV the others."""
+    found = _coding_opencv(path)
+    return found if found is not None else _coding_pyav(path)
+
+
+def _coding_opencv(path: str | Path) -> Coding | None:
+    """:func:`coding` through OpenCV's FFmpeg back-end in raw-stream mode (``CAP_PROP_FORMAT``
+    -1: packets, not pictures): each packet's key flag, put in presentation order by its time
+    stamp (decode order differs where there are B-frames). None where the back-end cannot open
+    the file raw or does not name a codec of :data:`FOURCCS`."""
+    import cv2
+
+    level = cv2.utils.logging.getLogLevel()
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+    try:
+        cap = cv2.VideoCapture(str(path), cv2.CAP_FFMPEG, [cv2.CAP_PROP_FORMAT, -1])
+        try:
+            if not cap.isOpened():
+                return None
+            fourcc = int(cap.get(cv2.CAP_PROP_FOURCC)).to_bytes(4, "little").decode("latin-1").lower()
+            if fourcc not in FOURCCS:
+                return None
+            packets = []
+            while cap.grab():
+                packets.append((cap.get(cv2.CAP_PROP_PTS), cap.get(cv2.CAP_PROP_LRF_HAS_KEY_FRAME) > 0))
+        finally:
+            cap.release()
+    finally:
+        cv2.utils.logging.setLogLevel(level)
+    name, lossy = FOURCCS[fourcc]
+    pts = np.array([p for p, _ in packets], float)
+    order = np.argsort(pts, kind="stable")
+    key = np.array([k for _, k in packets], bool)[order] if packets else None
+    return Coding(name, lossy, key)
+
+
+def _coding_pyav(path: str | Path) -> Coding | None:
+    """:func:`coding` through PyAV (FFmpeg's own codec properties); None where PyAV is missing
+    or cannot read the file."""
     try:
         import av
     except ImportError:

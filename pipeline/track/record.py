@@ -9,25 +9,27 @@ Files (in a record folder, written by :func:`write_record`, reopened by :func:`r
   uncertainty beside each value), the initial attitude, the capture rate, the frames decoded
   and ``findings`` (a list of :class:`~pipeline.common.Finding`).
 
-In memory the same tables carry SI columns (:data:`TRACK_COLUMNS`, :data:`SIGNAL_COLUMNS`):
-the file column is the SI column with its unit suffix replaced, values scaled by the factor.
+In memory the same tables are SI columns (:data:`TRACK_COLUMNS`, :data:`SIGNAL_COLUMNS`),
+column name -> 1-D array: the file column is the SI column with its unit suffix replaced,
+values scaled by the factor. The writer needs no pandas (the track command's start-up would
+carry it); the reader uses it.
 """
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 import re
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 
 from pipeline.common import Finding
 from pipeline.errors import InputError
 
 __all__ = ["MEASURED_FILE", "SIGNAL_COLUMNS", "SIGNAL_FILE", "SIGNALS_FILE", "TRACKS_FILE", "TRACK_COLUMNS",
-           "TRACK_FILE", "measured_json", "read_record", "signals_frame", "tracks_frame", "write_record"]
+           "TRACK_FILE", "measured_json", "read_record", "signal_columns", "track_columns", "write_record"]
 
 TRACKS_FILE, SIGNALS_FILE, MEASURED_FILE = "tracks.csv", "signals.csv", "measured.json"
 
@@ -72,34 +74,34 @@ def _signal_schema(joints) -> tuple:
 # the in-memory tables (SI)
 
 
-def tracks_frame(t: np.ndarray, groups, poses: np.ndarray, n_markers: np.ndarray, residual: np.ndarray,
-                 filled: np.ndarray) -> pd.DataFrame:
-    """Tidy per frame and group table (:data:`TRACK_COLUMNS`, SI) from times (F,) s, group
-    names (G,), poses (F, G, 3) (m, m, rad), markers used (F, G), residuals (F, G) m and the
-    filled flags (F, G)."""
+def track_columns(t: np.ndarray, groups, poses: np.ndarray, n_markers: np.ndarray, residual: np.ndarray,
+                  filled: np.ndarray) -> dict[str, np.ndarray]:
+    """Tidy per frame and group table (:data:`TRACK_COLUMNS`, SI; each column (F*G,)) from
+    times (F,) s, group names (G,), poses (F, G, 3) (m, m, rad), markers used (F, G),
+    residuals (F, G) m and the filled flags (F, G)."""
     n, G = len(t), len(groups)
-    return pd.DataFrame({
+    return {
         "frame": np.repeat(np.arange(n), G),
         "t_s": np.repeat(t, G),
         "body": np.tile(np.array(groups, dtype=object), n),
         "x_m": poses[:, :, 0].ravel(),
         "z_m": poses[:, :, 1].ravel(),
         "heading_rad": poses[:, :, 2].ravel(),
-        "markers": n_markers.ravel(),
-        "residual_m": residual.ravel(),
-        "filled": filled.ravel(),
-    }, columns=TRACK_COLUMNS)
+        "markers": np.asarray(n_markers).ravel(),
+        "residual_m": np.asarray(residual).ravel(),
+        "filled": np.asarray(filled, bool).ravel(),
+    }
 
 
-def signals_frame(t: np.ndarray, m) -> pd.DataFrame:
-    """Per capture signals (SI) from a Measurement: base travel and velocity, each plane
-    joint's angle, change from its measured rest value, and rate."""
+def signal_columns(t: np.ndarray, m) -> dict[str, np.ndarray]:
+    """Per capture signals (SI; each column (K,)) from a Measurement: base travel and
+    velocity, each plane joint's angle, change from its measured rest value, and rate."""
     cols = {"t_s": t, "base_travel_m": m.signals["travel"], "base_velocity_m_s": m.signals["velocity"]}
     for k in m.joints:
         cols[f"joint{k}_rad"] = m.signals[f"joint{k}"]
         cols[f"joint{k}_change_rad"] = m.signals[f"joint{k}_change"]
         cols[f"joint{k}_rate_rad_s"] = m.signals[f"joint{k}_rate"]
-    return pd.DataFrame(cols)
+    return {k: np.asarray(v) for k, v in cols.items()}
 
 
 _NAMES = {"ejection_time_s": ("ejection_time", 1.0), "ejection_velocity_mm_s": ("ejection_velocity", 1e3),
@@ -144,37 +146,55 @@ def measured_json(m, fps: float, n_frames: int, findings=()) -> dict:
 # the files
 
 
-def _to_file(df: pd.DataFrame, schema) -> pd.DataFrame:
-    out = {}
-    for si, col, f, _ in schema:
-        out[col] = df[si] * f if f not in (None, 1.0) else df[si]
-    return pd.DataFrame(out)
+def _to_file(cols, schema) -> dict[str, np.ndarray]:
+    return {col: np.asarray(cols[si]) * f if f not in (None, 1.0) else np.asarray(cols[si]) for si, col, f, _ in schema}
 
 
-def _from_file(df: pd.DataFrame, schema, path: Path) -> pd.DataFrame:
+def _from_file(df, schema, path: Path) -> dict[str, np.ndarray]:
     missing = [col for _, col, _, _ in schema if col not in df.columns]
     if missing:
         raise InputError(path, missing[0], "missing column (this is not a track record of this version)")
-    return pd.DataFrame({si: (df[col] / f if f not in (None, 1.0) else df[col]) for si, col, f, _ in schema})
+    return {si: (df[col] / f if f not in (None, 1.0) else df[col]).to_numpy() for si, col, f, _ in schema}
+
+
+def _text(values: np.ndarray) -> np.ndarray:
+    """A column's cells as the CSV holds them: floats with 6 decimals (the files' units are mm
+    and deg: 1 nm, 1 udeg), NaN empty, flags True/False, the rest as written."""
+    if values.dtype.kind == "f":
+        out = np.char.mod("%.6f", values).astype(object)
+        out[np.isnan(values)] = ""
+        return out
+    if values.dtype.kind == "b":
+        return np.where(values, "True", "False")
+    return values.astype(str)
+
+
+def _write_csv(path: Path, cols: dict[str, np.ndarray]) -> None:
+    with open(path, "w", newline="") as fh:
+        out = csv.writer(fh, lineterminator="\n")
+        out.writerow(list(cols))
+        out.writerows(zip(*(_text(v) for v in cols.values())))
 
 
 def write_record(folder: Path, result) -> None:
     """Write ``result``'s tracks.csv, signals.csv and measured.json into ``folder`` (which the
     caller made; see :func:`pipeline.workflow.atomic.atomic_folder`)."""
     folder = Path(folder)
-    joints = _joints(result.signals)
-    _to_file(result.tracks, TRACK_SCHEMA).to_csv(folder / TRACKS_FILE, index=False, float_format="%.6f")
-    _to_file(result.signals, _signal_schema(joints)).to_csv(folder / SIGNALS_FILE, index=False, float_format="%.6f")
+    joints = _joints(result.signal_columns)
+    _write_csv(folder / TRACKS_FILE, _to_file(result.track_columns, TRACK_SCHEMA))
+    _write_csv(folder / SIGNALS_FILE, _to_file(result.signal_columns, _signal_schema(joints)))
     (folder / MEASURED_FILE).write_text(json.dumps(result.measured, indent=2) + "\n")
 
 
-def _joints(signals: pd.DataFrame) -> list[int]:
-    return [int(m.group(1)) for c in signals.columns if (m := re.fullmatch(r"joint(\d+)_rad", c))]
+def _joints(signal_cols) -> list[int]:
+    return [int(m.group(1)) for c in signal_cols if (m := re.fullmatch(r"joint(\d+)_rad", c))]
 
 
 def read_record(folder: Path):
     """Reopen a record folder written by :func:`write_record`: a TrackResult with the SI
     tables, measured.json and its findings (no Measurement, no frames)."""
+    import pandas as pd
+
     from pipeline.track import TrackResult
 
     folder = Path(folder)

@@ -123,3 +123,31 @@ def test_coding_of_the_sample_and_of_no_video(tmp_path):
     fake = tmp_path / "clip.mp4"
     fake.write_text("not a video")
     assert codec.coding(fake) is None
+
+
+def test_coding_in_presentation_order_with_b_frames(tmp_path):
+    """A clip with B-frames (decode order is not presentation order): OpenCV's packets, put
+    in presentation order, flag the same frames as PyAV's (keyframes at most 12 apart)."""
+    av = pytest.importorskip("av")
+    path = tmp_path / "b.mp4"
+    with av.open(str(path), "w") as box:
+        st = box.add_stream("mpeg4", rate=1000)
+        st.width, st.height, st.pix_fmt = 96, 64, "yuv420p"
+        st.codec_context.options.update({"bf": "2", "g": "12"})
+        rng = np.random.default_rng(1)
+        for i in range(40):
+            img = np.full((64, 96, 3), 40, np.uint8)
+            img[20:40, i:i + 20] = 220
+            img += rng.integers(0, 20, img.shape, dtype=np.uint8)
+            for p in st.encode(av.VideoFrame.from_ndarray(img, format="rgb24")):
+                box.mux(p)
+        for p in st.encode():
+            box.mux(p)
+    with av.open(str(path)) as box:  # the file does hold B-frames: packets out of order
+        pts = [p.pts for p in box.demux(box.streams.video[0]) if p.pts is not None]
+    assert pts != sorted(pts)
+    cv, py = codec._coding_opencv(path), codec._coding_pyav(path)
+    assert cv is not None and py is not None
+    assert (cv.codec, cv.lossy) == (py.codec, py.lossy) == ("mpeg4", True)
+    assert np.array_equal(cv.keyframe, py.keyframe)
+    assert cv.keyframe[0] and len(cv.keyframe) == 40 and np.diff(np.flatnonzero(cv.keyframe)).max() <= 12
