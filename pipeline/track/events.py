@@ -24,7 +24,7 @@ from pipeline.common.lsq import least_squares, parabolic_minimum
 
 __all__ = ["LocalFit", "Start", "Crossing", "START_WINDOW", "MAX_LAG_FRACTION", "KNOT_ITERATIONS", "correlation_factor",
            "noise_level", "local_fit", "smooth", "savgol", "motion_start", "rest_level", "crossing", "rest_value",
-           "held_until", "held_value", "stick_time", "locking", "Locking", "slope"]
+           "held_until", "held_value", "STICK_EVIDENCE", "stick_time", "locking", "Locking", "slope"]
 
 
 @dataclass(frozen=True)
@@ -443,38 +443,95 @@ def held_value(t: np.ndarray, y: np.ndarray, t0: float, t1: float) -> tuple[floa
     return float(c[0]), float(math.sqrt(cov[0, 0])), n
 
 
-def stick_time(t: np.ndarray, y: np.ndarray, t_from: float, rate_floor: float,
-               half: float) -> tuple[float, float] | None:
-    """Last instant after ``t_from`` at which a sliding signal ``y`` comes to rest for good:
-    the last sample whose smoothed rate exceeds ``rate_floor`` (units/s) gives a first guess,
-    then y = c - a (ts - t)_+^2 - b (ts - t)_+^3 is fitted over ts - half .. ts + half with ts
-    scanned finely. Returns (ts, uncertainty) or None if ``y`` never moves after ``t_from``
-    or is still moving at the end (less than ``half`` of rest left)."""
+#: A stick is taken where the hinge model of :func:`stick_time` fits better than a cubic by
+#: this many times its residual variance (about 5 standard deviations of the difference).
+STICK_EVIDENCE = 25.0
+#: ... and where the joint slid by at least this many of its noise levels within the window.
+STICK_TRAVEL = 20.0
+
+
+def _window_fits(t: np.ndarray, y: np.ndarray, centres: np.ndarray, n_half: int,
+                 columns) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Least-squares fits of the design ``columns(tau)`` (C, n, k) (tau (C, n) s from each
+    candidate) to the samples within ``n_half`` samples of each candidate index ``centres``
+    (C,), all at once (NaN samples weigh nothing): (SSE (C,), samples used (C,),
+    coefficients (C, k))."""
+    idx = centres[:, None] + np.arange(-n_half, n_half + 1)[None, :]
+    inside = (idx >= 0) & (idx < len(t))
+    idx = np.clip(idx, 0, len(t) - 1)
+    yy = y[idx]
+    w = (inside & np.isfinite(yy)).astype(float)
+    yy = np.where(w > 0, yy, 0.0)
+    ts = t[centres][:, None]
+    A = columns(t[idx] - ts)
+    Aw = np.swapaxes(A * w[..., None], 1, 2)  # (C, k, n)
+    coef = np.linalg.solve(Aw @ A + 1e-12 * np.eye(A.shape[2]), Aw @ yy[..., None])[..., 0]
+    r = yy - (A @ coef[..., None])[..., 0]
+    return np.sum(w * r * r, axis=1), w.sum(axis=1), coef
+
+
+def stick_time(t: np.ndarray, y: np.ndarray, t_from: float, half: float,
+               evidence: float = STICK_EVIDENCE) -> tuple[float, float] | None:
+    """The instant after ``t_from`` at which a sliding signal ``y`` (F,) comes to rest (a
+    joint's friction stick): (ts, standard uncertainty) s, or None.
+
+    Every other sample instant from ``t_from`` to ``half`` before the last sample is a
+    candidate ts; over the samples within ``half`` of it, the hinge y = c + a m^2 + b m^3,
+    m = (ts - t)_+ (moving before ts, at rest from ts on), is compared with a cubic through the
+    same samples. A cubic follows a joint at rest or moving smoothly at least as well as the
+    hinge, but not the end of a slide. The stick is the candidate where the cubic's residual
+    sum exceeds the hinge's by the most, if by at least ``evidence`` times the hinge's residual
+    variance (or the noise level's square, if larger) and the hinge slides by at least
+    :data:`STICK_TRAVEL` noise levels; it is refined on a sub-sample grid, and its uncertainty
+    is where the hinge's residual sum rises by its residual variance. The hinge's shape is not
+    a constant deceleration's: a hard stop reads up to ~12 ms late at 1 kHz, and the change of
+    ts with the window (:func:`pipeline.track.measure.analyse`) is the better uncertainty."""
     dt = float(t[1] - t[0])
-    hf = max(3, int(round(0.4 * half / dt)))
-    rate = smooth(t, y, hf, deriv=1, degree=2)
-    after = np.flatnonzero((t > t_from) & np.isfinite(rate) & (np.abs(rate) > rate_floor))
-    if len(after) == 0:
+    n_half = max(4, int(round(half / dt)))
+    ok = np.isfinite(y)
+    if ok.sum() < 2 * n_half + 1:
         return None
-    guess = float(t[after[-1]])
-    if guess > t[np.isfinite(y)][-1] - half:
+    last = float(t[ok][-1])
+    # every other sample: the refinement below searches two samples either side
+    centres = np.flatnonzero((t >= t_from) & (t <= last - n_half * dt))[::2]
+    if len(centres) < 3:
         return None
+    scale = n_half * dt
+
+    def hinge(tau):
+        m = np.maximum(-tau, 0.0) / scale
+        return np.stack([np.ones_like(m), m**2, m**3], axis=-1)
+
+    def cubic(tau):
+        x = tau / scale
+        return np.stack([np.ones_like(x), x, x**2, x**3], axis=-1)
+
+    sse_h, n, coef = _window_fits(t, y, centres, n_half, hinge)
+    sse_c, _, _ = _window_fits(t, y, centres, n_half, cubic)
+    noise = noise_level(y)
+    score = (sse_c - sse_h) / np.maximum(np.maximum(sse_h / np.maximum(n - 3, 1), noise**2), 1e-300)
+    # a joint held throughout (its scatter alone) is not a stick: the slide before ts must
+    # cover STICK_TRAVEL noise levels within the window
+    score[np.abs(coef[:, 1:].sum(axis=1)) < STICK_TRAVEL * noise] = -np.inf
+    if not np.any(score >= evidence):
+        return None
+    guess = float(t[centres[int(np.argmax(score))]])
 
     def sse(ts):
         sel = np.isfinite(y) & (np.abs(t - ts) <= half)
-        m = np.maximum(ts - t[sel], 0.0)
+        m = np.maximum(ts - t[sel], 0.0) / scale
         A = np.column_stack([np.ones_like(m), m**2, m**3])
         c, *_ = np.linalg.lstsq(A, y[sel], rcond=None)
         return float(np.sum((y[sel] - A @ c) ** 2)), int(sel.sum())
 
-    # the SSE is smooth between samples: a grid, then a finer one about its parabolic minimum
-    grid = np.arange(guess - 0.5 * half, guess + 0.5 * half, dt / 4)
+    # the hinge's residual sum is smooth between samples: a grid about the candidate, then a
+    # finer one about its parabolic minimum
+    grid = np.arange(guess - 2 * dt, guess + 2 * dt, dt / 4)
     ts = parabolic_minimum(grid, np.array([sse(g)[0] for g in grid]))
     fine = ts + np.linspace(-dt / 4, dt / 4, 21)
     ts = parabolic_minimum(fine, np.array([sse(g)[0] for g in fine]))
-    s_min, n = sse(ts)
-    sigma2 = s_min / max(n - 4, 1)
-    # 1-sigma interval: where the SSE rises by sigma^2 (parabola through nearby points)
+    s_min, n_used = sse(ts)
+    sigma2 = s_min / max(n_used - 4, 1)
     h = 2 * dt
     curv = (sse(ts + h)[0] - 2 * s_min + sse(ts - h)[0]) / h**2
     unc = math.sqrt(2 * sigma2 / curv) if curv > 0 else dt

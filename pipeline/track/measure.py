@@ -337,9 +337,13 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     velocity = ev.smooth(t, travel, hf, deriv=1)
     sticks = {}
     for i, k in enumerate(groups.joints):
-        s = ev.stick_time(t, changes[:, i], t_r, rate_floor[i], max(HALF_STICK, 20 * dt))
+        s = ev.stick_time(t, changes[:, i], t_r - half_sep, max(HALF_STICK, 20 * dt))
         if s is not None:
-            sticks[k] = s
+            # the hinge's shape is not the joint's deceleration: the instant moves with the
+            # window, and that change is part of its uncertainty (as for the local fits)
+            s_wide = ev.stick_time(t, changes[:, i], t_r - half_sep, WIDER * max(HALF_STICK, 20 * dt))
+            shift = abs(s_wide[0] - s[0]) if s_wide is not None else 0.0
+            sticks[k] = (s[0], math.hypot(s[1], shift))
     t_end = float(t[np.isfinite(travel)][-1])
     moving_at_end = [k for i, k in enumerate(groups.joints)
                      if np.nanmax(np.abs(rates[t > t_end - STABLE_CONFIRM, i]), initial=0.0) > rate_floor[i]]

@@ -151,3 +151,36 @@ def test_coding_in_presentation_order_with_b_frames(tmp_path):
     assert (cv.codec, cv.lossy) == (py.codec, py.lossy) == ("mpeg4", True)
     assert np.array_equal(cv.keyframe, py.keyframe)
     assert cv.keyframe[0] and len(cv.keyframe) == 40 and np.diff(np.flatnonzero(cv.keyframe)).max() <= 12
+
+
+def _slide_then_stick(ts, decel, rate0, n=600, sigma=3e-5, seed=0):
+    """A joint angle (n,) rad at 1 kHz: sliding at ``rate0`` rad/s, decelerating at ``decel``
+    rad/s^2 from when it must to stop at ``ts`` s, at rest after; white noise ``sigma``."""
+    t = np.arange(n) / FPS
+    t_dec = ts - rate0 / decel
+    q = rate0 * t
+    late = t > t_dec
+    q[late] = rate0 * t[late] - 0.5 * decel * (t[late] - t_dec) ** 2
+    q[t >= ts] = rate0 * ts - 0.5 * decel * (ts - t_dec) ** 2
+    return t, q + np.random.default_rng(seed).normal(0, sigma, n)
+
+
+@pytest.mark.parametrize("ts, decel", [(0.300, 8.0), (0.3414, 20.0), (0.2607, 3.0), (0.300, 100.0)])
+def test_stick_time_finds_the_end_of_a_slide(ts, decel):
+    """A slide that ends in a stick, from a hard stop (11 ms of deceleration) to a slow
+    landing (30 ms): the instant within 13 ms. The hinge's shape is not a constant
+    deceleration's: without noise it reads a hard stop 7-12 ms late (the bench's joint-2
+    sticks: -8 to +8 ms), which is why measure.analyse adds the change with the window."""
+    t, q = _slide_then_stick(ts, decel, 0.09)
+    got = ev.stick_time(t, q, 0.15, 0.08)
+    assert got is not None
+    assert abs(got[0] - ts) < 13e-3
+
+
+def test_stick_time_none_for_a_held_or_a_moving_joint():
+    """No stick where the joint only scatters about its rest (held throughout) or keeps
+    sliding to the end of the clip."""
+    t = np.arange(600) / FPS
+    noise = np.random.default_rng(2).normal(0, 3e-5, 600)
+    assert ev.stick_time(t, noise, 0.15, 0.08) is None
+    assert ev.stick_time(t, 0.09 * t - 0.05 * t**2 + noise, 0.15, 0.08) is None
