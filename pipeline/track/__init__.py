@@ -358,7 +358,8 @@ def _correction_findings(m, source) -> list[Finding]:
                 f"{own[0]:+.3f} +- {own[1]:.3f} m/s^2")
         if u_v:
             text += (f", {z:+.1f} standard deviations off: something the fit does not model acts near separation "
-                     f"(a joint sticking just before it, a slow error in the positions), so u(v) holds the two fits' "
+                     f"(a joint sticking just before it, a slow error in the positions), so the velocity is read "
+                     f"within +-{m.extra['velocity_window'] * 1e3:.0f} ms of it and u(v) holds the two fits' "
                      f"difference, {u_v * 1e3:.2f} mm/s")
         out.append(Finding("separation_jump", text, "warning" if u_v else "info", value=float(jump[0]), unit="m/s^2"))
     if off is not None:

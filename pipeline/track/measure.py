@@ -31,6 +31,7 @@ __all__ = [
     "HELD_SPAN",
     "JUMP_MODEL_REL",
     "JUMP_TENSION",
+    "TENSION_WINDOW",
     "REST_MARGIN",
     "STABLE_CONFIRM",
     "Measurement",
@@ -74,6 +75,11 @@ JUMP_MODEL_REL = 0.12
 #: Beyond this many standard deviations between the model's jump and the travel's own, the
 #: velocity's u holds the difference between the fits with and without the model.
 JUMP_TENSION = 2.0
+#: ... and the velocity is read from a window this fraction of the usual: what the fit does not
+#: model acts within a few tens of ms of separation (attitude 5: joint 6 sticks 9 ms before
+#: it, joint 2 12 ms after). Noise-free simulated travel there reads +0.25 % over +-0.1 s,
+#: +0.06 % over +-0.06 s (+0.02 % over +-0.05 s, but twice the noise's share).
+TENSION_WINDOW = 0.6
 #: Rest left after the last stick for the clip to count as having reached the stable state (s).
 STABLE_CONFIRM = 0.080
 
@@ -320,6 +326,12 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     # bias where joints stick near separation) shows as a change of the value with the window:
     # each value read from a local fit carries the change when its window is widened by half
     wide = ev.crossing(t, travel, stroke, WIDER * half_sep, s0_unc, jump=jump)
+    v_sep = (sep.rate, sep.rate_unc, wide.rate - sep.rate)  # value, its u, change with the window
+    v_half = TENSION_WINDOW * half_sep if u_tension else half_sep
+    if u_tension:
+        near = ev.crossing(t, travel, stroke, v_half, s0_unc, jump=jump)
+        near_wide = ev.crossing(t, travel, stroke, WIDER * v_half, s0_unc, jump=jump)
+        v_sep = (near.rate, near.rate_unc, near_wide.rate - near.rate)
 
     half = max(HALF_JOINTS, 12 * dt)
     i_sep = int(np.flatnonzero(np.isfinite(travel) & (travel >= stroke))[0])
@@ -388,12 +400,11 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
 
     # the ejection clock: the sidecar's (starts at the push) or the measured push start
     origin, origin_unc = (0.0, 0.0) if push_clock else (t0, start.t0_unc)
-    ch = Characteristics(ejection_time=t_r - origin, ejection_velocity=sep.rate,
+    ch = Characteristics(ejection_time=t_r - origin, ejection_velocity=v_sep[0],
                          joint_change_at_separation=change_sep, stable_time=None if stable_time is None else stable_time - origin,
                          joint_change_at_stable=change_stable, stable_velocity=stable_velocity, angular_velocity=w)
     unc = dict(ejection_time=math.sqrt(sep.t_unc**2 + origin_unc**2 + (wide.t - sep.t) ** 2),
-               ejection_velocity=math.sqrt(sep.rate_unc**2 + rc.codec_rate_unc**2 + (wide.rate - sep.rate) ** 2
-                                           + u_tension**2),
+               ejection_velocity=math.sqrt(v_sep[1] ** 2 + rc.codec_rate_unc**2 + v_sep[2] ** 2 + u_tension**2),
                joint_change_at_separation=change_sep_unc,
                stable_time=None if stable_time is None else math.hypot(stable_unc, origin_unc),
                joint_change_at_stable=change_stable_unc, stable_velocity=stable_velocity_unc, angular_velocity=w_unc)
@@ -406,7 +417,7 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
                  angular_velocity_slope=(w_slope, w_slope_unc), locked_inertia=inertia,
                  push_start=(t0, start.t0_unc), separation=(t_r, sep.t_unc), rest_travel=(s0, s0_unc),
                  push_clock=push_clock, separation_jump=jump, separation_jump_samples=jump_samples,
-                 separation_jump_tension=(tension, u_tension),
+                 separation_jump_tension=(tension, u_tension), velocity_window=v_half,
                  pixel_locking=rc.locking, heading_locking=rc.heading, codec_offset=rc.codec,
                  stick_times={k: v for k, v in sticks.items()}, held_rest=held, attitude_from_frames=q_frames)
     return Measurement(ch, unc, t0, signals, groups.joints,

@@ -57,8 +57,8 @@ def test_held_joint_takes_its_rest_from_the_push(clip, am, monkeypatch):
 def test_travel_against_the_model_jump_widens_u_of_the_velocity(clip, am):
     """The model's jump is used as a prior: the velocity is right to 0.03 % (its u is 0.037 %
     here). A travel whose acceleration after separation is 0.5 m/s^2 off the model's disagrees
-    with it by over 2 standard deviations, and u(v) then holds the difference of the fits and
-    covers the error."""
+    with it by over 2 standard deviations: the velocity is then read from the narrower window,
+    and u(v) holds the difference of the fits and covers the error."""
     t, poses, sim, q0 = clip
     v_true = sim.characteristics.ejection_velocity
     good = ms.analyse(t, _noisy(poses, 2), am, q0, push_clock=True)
@@ -70,4 +70,5 @@ def test_travel_against_the_model_jump_widens_u_of_the_velocity(clip, am):
     m = ms.analyse(t, _noisy(bent, 2), am, q0, push_clock=True)
     z, u_extra = m.extra["separation_jump_tension"]
     assert abs(z) > ms.JUMP_TENSION and u_extra > 0
+    assert m.extra["velocity_window"] == pytest.approx(ms.TENSION_WINDOW * good.extra["velocity_window"])
     assert abs(m.characteristics.ejection_velocity - v_true) < 2 * m.uncertainty["ejection_velocity"]
