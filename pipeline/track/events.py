@@ -24,7 +24,7 @@ from pipeline.common.lsq import least_squares, parabolic_minimum
 
 __all__ = ["LocalFit", "Start", "Crossing", "START_WINDOW", "MAX_LAG_FRACTION", "KNOT_ITERATIONS", "correlation_factor",
            "noise_level", "local_fit", "smooth", "savgol", "motion_start", "rest_level", "crossing", "rest_value",
-           "held_until", "held_value", "STICK_EVIDENCE", "stick_time", "locking", "Locking", "slope"]
+           "held_until", "held_value", "STICK_EVIDENCE", "STICK_TRAVEL", "stick_time", "locking", "Locking", "slope"]
 
 
 @dataclass(frozen=True)
