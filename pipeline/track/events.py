@@ -519,8 +519,7 @@ def stick_time(t: np.ndarray, y: np.ndarray, t_from: float, half: float,
 
     def sse(ts):
         sel = np.isfinite(y) & (np.abs(t - ts) <= half)
-        m = np.maximum(ts - t[sel], 0.0) / scale
-        A = np.column_stack([np.ones_like(m), m**2, m**3])
+        A = hinge(t[sel] - ts)
         c, *_ = np.linalg.lstsq(A, y[sel], rcond=None)
         return float(np.sum((y[sel] - A @ c) ** 2)), int(sel.sum())
 

@@ -326,12 +326,12 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     # bias where joints stick near separation) shows as a change of the value with the window:
     # each value read from a local fit carries the change when its window is widened by half
     wide = ev.crossing(t, travel, stroke, WIDER * half_sep, s0_unc, jump=jump)
-    v_sep = (sep.rate, sep.rate_unc, wide.rate - sep.rate)  # value, its u, change with the window
-    v_half = TENSION_WINDOW * half_sep if u_tension else half_sep
+    # the velocity's fits: the crossing's, or under tension a narrower window's (TENSION_WINDOW)
+    v_half, v_fit, v_wide = half_sep, sep, wide
     if u_tension:
-        near = ev.crossing(t, travel, stroke, v_half, s0_unc, jump=jump)
-        near_wide = ev.crossing(t, travel, stroke, WIDER * v_half, s0_unc, jump=jump)
-        v_sep = (near.rate, near.rate_unc, near_wide.rate - near.rate)
+        v_half = TENSION_WINDOW * half_sep
+        v_fit = ev.crossing(t, travel, stroke, v_half, s0_unc, jump=jump)
+        v_wide = ev.crossing(t, travel, stroke, WIDER * v_half, s0_unc, jump=jump)
 
     half = max(HALF_JOINTS, 12 * dt)
     i_sep = int(np.flatnonzero(np.isfinite(travel) & (travel >= stroke))[0])
@@ -400,11 +400,12 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
 
     # the ejection clock: the sidecar's (starts at the push) or the measured push start
     origin, origin_unc = (0.0, 0.0) if push_clock else (t0, start.t0_unc)
-    ch = Characteristics(ejection_time=t_r - origin, ejection_velocity=v_sep[0],
+    ch = Characteristics(ejection_time=t_r - origin, ejection_velocity=v_fit.rate,
                          joint_change_at_separation=change_sep, stable_time=None if stable_time is None else stable_time - origin,
                          joint_change_at_stable=change_stable, stable_velocity=stable_velocity, angular_velocity=w)
     unc = dict(ejection_time=math.sqrt(sep.t_unc**2 + origin_unc**2 + (wide.t - sep.t) ** 2),
-               ejection_velocity=math.sqrt(v_sep[1] ** 2 + rc.codec_rate_unc**2 + v_sep[2] ** 2 + u_tension**2),
+               ejection_velocity=math.sqrt(v_fit.rate_unc**2 + rc.codec_rate_unc**2 + (v_wide.rate - v_fit.rate) ** 2
+                                           + u_tension**2),
                joint_change_at_separation=change_sep_unc,
                stable_time=None if stable_time is None else math.hypot(stable_unc, origin_unc),
                joint_change_at_stable=change_stable_unc, stable_velocity=stable_velocity_unc, angular_velocity=w_unc)

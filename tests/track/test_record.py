@@ -19,12 +19,13 @@ def _result(rng) -> TrackResult:
     """Tables of 7 frames x 2 groups with a NaN pose and a filled one, signals of joints 2
     and 4 with a NaN rate, and the least measured.json the reader needs."""
     F, groups = 7, np.array(["base", "link2"], dtype=object)
-    tracks = {"frame": np.repeat(np.arange(F), 2), "t_s": np.repeat(np.arange(F) / 1000.0, 2),
+    t = (np.arange(F) + rng.uniform(0, 1, F)) / 1000.0 - 0.03  # not on the files' decimals
+    tracks = {"frame": np.repeat(np.arange(F), 2), "t_s": np.repeat(t, 2),
               "body": np.tile(groups, F), "x_m": rng.normal(0, 1, 2 * F), "z_m": rng.normal(0, 1, 2 * F),
               "heading_rad": rng.normal(0, 1, 2 * F), "markers": rng.integers(0, 4, 2 * F),
               "residual_m": rng.uniform(0, 1e-3, 2 * F), "filled": np.arange(2 * F) == 5}
     tracks["x_m"][3] = np.nan
-    signals = {"t_s": np.arange(F) / 1000.0, "base_travel_m": rng.normal(0, 0.1, F),
+    signals = {"t_s": t, "base_travel_m": rng.normal(0, 0.1, F),
                "base_velocity_m_s": rng.normal(0, 0.5, F)}
     for k in (2, 4):
         signals[f"joint{k}_rad"] = rng.normal(0, 1, F)
@@ -35,9 +36,9 @@ def _result(rng) -> TrackResult:
 
 
 def test_record_round_trip(tmp_path):
-    """Written (mm, deg, 6 decimals) and reopened, every SI value comes back to the files'
-    resolution (1 nm, 1 udeg), names, counts and flags exactly, NaN as NaN; the file columns are
-    the declared ones."""
+    """Written (mm, deg, s, 6 decimals) and reopened, every SI value comes back to within half
+    the files' last decimal (0.5 nm, 0.5 udeg, 0.5 us), names, counts and flags exactly, NaN as
+    NaN; the file columns are the declared ones."""
     res = _result(np.random.default_rng(3))
     write_record(tmp_path, res)
     back = read_record(tmp_path)
@@ -49,7 +50,7 @@ def test_record_round_trip(tmp_path):
         for col, values in want.items():
             g = got[col].to_numpy()
             if values.dtype.kind == "f":
-                tol = 1e-9 if col.endswith("_m") or col.endswith("_m_s") else math.radians(1e-6)
+                tol = (5e-7 if col == "t_s" else 5e-10 if col.endswith(("_m", "_m_s")) else math.radians(5e-7)) * 1.001
                 assert np.array_equal(np.isnan(g), np.isnan(values)), col
                 assert np.nanmax(np.abs(g - values)) <= tol, col
             else:
