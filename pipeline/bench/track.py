@@ -228,17 +228,33 @@ def measure(sidecar: Path, repeats: int = 2) -> dict:
         findings=[f.code for f in result.findings])
 
 
+#: The baseline: the ordinary decode loop of a video in a fresh process, nothing but OpenCV.
+DECODE_LOOP = "import sys, cv2\ncap = cv2.VideoCapture(sys.argv[1])\nwhile cap.read()[0]:\n    pass\n"
+
+
 def measure_startup(video: Path = SAMPLE, repeats: int = 3) -> dict:
     """Wall times (s; min of ``repeats``, alternated) of ``pipeline track VIDEO`` as a fresh
     process (start-up, imports and writing the record included) and of a fresh process that
-    only decodes the same file (:func:`pipeline.track.frames.decode_only`), and their ratio:
-    issue 10's speed target, "measured in one run, start-up included"."""
+    only decodes the same file (OpenCV's ``VideoCapture.read`` loop; a frame folder or camera
+    file: :func:`pipeline.track.frames.decode_only`), and their ratio: issue 10's speed target,
+    "measured in one run, start-up included".
+
+    The package's bytecode is compiled first, as an installed package has it: an editable
+    install under ``PYTHONDONTWRITEBYTECODE`` would otherwise compile every module of the
+    package at every start (about 0.06 s on the sample's command)."""
+    import compileall
     import subprocess
     import sys
 
+    import pipeline
+
+    compileall.compile_dir(Path(pipeline.__file__).parent, quiet=1)
     script = Path(sys.executable).with_name("pipeline")
     command = [str(script)] if script.exists() else [sys.executable, "-m", "pipeline.cli"]
-    decode = [sys.executable, "-c", f"from pipeline.track.frames import decode_only; decode_only({str(video)!r})"]
+    if Path(video).suffix.lower() in (".mp4", ".mkv", ".avi", ".mov"):
+        decode = [sys.executable, "-c", DECODE_LOOP, str(video)]
+    else:
+        decode = [sys.executable, "-c", f"from pipeline.track.frames import decode_only; decode_only({str(video)!r})"]
     t_dec, t_trk = [], []
     with tempfile.TemporaryDirectory() as tmp:
         track = command + ["track", str(video), "--out", str(Path(tmp) / "record"), "--force"]

@@ -78,6 +78,7 @@ class VideoFrames:
     # dataclasses.replace, so the copy the track stage iterates does not find out again
     _claimed: tuple | None = field(default=None, repr=False, compare=False)
     _luma: bool | None = field(default=None, repr=False, compare=False)
+    _first_ok: bool = field(default=True, repr=False, compare=False)
 
     def _open(self, threads: int | None = None):
         import cv2
@@ -94,14 +95,25 @@ class VideoFrames:
         return cap
 
     def claimed(self) -> tuple[float | None, int | None]:
-        import cv2
-
         if self._claimed is None:
             cap = self._open()
-            fps, n = cap.get(cv2.CAP_PROP_FPS), cap.get(cv2.CAP_PROP_FRAME_COUNT)
+            self._claim(cap)
             cap.release()
-            self._claimed = (float(fps) if fps > 0 else None), (int(n) if n > 0 else None)
         return self._claimed
+
+    def _claim(self, cap) -> None:
+        import cv2
+
+        fps, n = cap.get(cv2.CAP_PROP_FPS), cap.get(cv2.CAP_PROP_FRAME_COUNT)
+        self._claimed = (float(fps) if fps > 0 else None), (int(n) if n > 0 else None)
+
+    def first_decodes(self) -> bool:
+        """Whether the first frame decodes (a truncated container often fails there); finds
+        out what the container claims and whether its luma plane is the grey picture on the
+        way (two opens in all, not four)."""
+        if self._luma is None:
+            self._luma = self._luma_ok()
+        return self._first_ok
 
     def timestamps(self) -> SourceTimes | None:
         """None: a video's time stamps are its playback rate's, not the capture's."""
@@ -138,8 +150,13 @@ class VideoFrames:
         cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_ERROR)
         try:
             cap = self._open()
+            if self._claimed is None:
+                self._claim(cap)
             ok, bgr = cap.read()
             cap.release()
+            self._first_ok = bool(ok)
+            if not ok:
+                return False
             cap = self._open()
             cap.set(cv2.CAP_PROP_CONVERT_RGB, 0)
             ok2, raw = cap.read()

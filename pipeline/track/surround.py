@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import math
 
-import cv2
 import numpy as np
 
 __all__ = ["BAND", "CHANGE_RATIO", "EVERY", "MIN_CHANGE_GREY", "band_points", "changing", "surround_change"]
@@ -46,38 +45,63 @@ def band_points(n: int = 24) -> np.ndarray:
     return np.column_stack([X[keep], Y[keep]])
 
 
-_SQUARE = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]], np.float32)
+_SQUARE = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
+
+
+def _homographies(corners: np.ndarray) -> np.ndarray:
+    """Homographies (M, 3, 3) from the normalised square to each marker's corners (M, 4, 2) px
+    (finite corners only): the eight-unknown linear system of four point pairs, solved for
+    all markers at once."""
+    x, y = _SQUARE[:, 0], _SQUARE[:, 1]
+    u, v = corners[..., 0], corners[..., 1]
+    M = len(corners)
+    A = np.zeros((M, 8, 8))
+    A[:, 0::2, 0], A[:, 0::2, 1], A[:, 0::2, 2] = x, y, 1.0
+    A[:, 1::2, 3], A[:, 1::2, 4], A[:, 1::2, 5] = x, y, 1.0
+    A[:, 0::2, 6], A[:, 0::2, 7] = -u * x, -u * y
+    A[:, 1::2, 6], A[:, 1::2, 7] = -v * x, -v * y
+    b = np.stack([u, v], axis=-1).reshape(M, 8)
+    h = np.linalg.solve(A, b[..., None])[..., 0]
+    return np.concatenate([h, np.ones((M, 1))], axis=1).reshape(M, 3, 3)
 
 
 def _sample(gray: np.ndarray, corners: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    """Bilinear samples (P,) of ``gray`` at the band points ``pts`` (P, 2) mapped through the
-    homography of the marker's corners (4, 2) px; NaN where a point falls outside the image."""
-    H = cv2.getPerspectiveTransform(_SQUARE, np.asarray(corners, np.float32))
-    uv = cv2.perspectiveTransform(pts.reshape(-1, 1, 2).astype(np.float64), H).reshape(-1, 2)
+    """Bilinear samples (M, P) of ``gray`` at the band points ``pts`` (P, 2) mapped through the
+    homography of each marker's corners (M, 4, 2) px; NaN where a point falls outside the
+    image or the marker's corners are not all finite."""
+    out = np.full((len(corners), len(pts)), np.nan)
+    ok = np.all(np.isfinite(corners), axis=(1, 2))
+    if not ok.any():
+        return out
+    H = _homographies(corners[ok])
+    p = np.column_stack([pts, np.ones(len(pts))]) @ H.transpose(0, 2, 1)  # (M, P, 3)
+    uv = p[..., :2] / p[..., 2:]
     h, w = gray.shape
-    inside = (uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= h - 1)
-    if not inside.any():
-        return np.full(len(pts), np.nan)
-    # only the marker's neighbourhood is converted and sampled (a whole frame costs 100 times more)
-    x0, y0 = (max(int(np.floor(uv[inside, k].min())) - 1, 0) for k in (0, 1))
-    x1, y1 = min(int(np.ceil(uv[inside, 0].max())) + 2, w), min(int(np.ceil(uv[inside, 1].max())) + 2, h)
-    crop = gray[y0:y1, x0:x1].astype(np.float32)
-    out = cv2.remap(crop, (uv[:, 0] - x0).astype(np.float32).reshape(-1, 1),
-                    (uv[:, 1] - y0).astype(np.float32).reshape(-1, 1), cv2.INTER_LINEAR,
-                    borderMode=cv2.BORDER_REPLICATE).ravel()
-    return np.where(inside, out, np.nan)
+    x, y = uv[..., 0], uv[..., 1]
+    inside = (x >= 0) & (x <= w - 1) & (y >= 0) & (y <= h - 1)
+    x0 = np.clip(np.floor(np.where(inside, x, 0)).astype(int), 0, w - 2)
+    y0 = np.clip(np.floor(np.where(inside, y, 0)).astype(int), 0, h - 2)
+    fx, fy = np.where(inside, x - x0, 0), np.where(inside, y - y0, 0)
+    g = [gray[y0 + dy, x0 + dx].astype(float) for dy in (0, 1) for dx in (0, 1)]  # not the whole frame
+    val = (1 - fy) * ((1 - fx) * g[0] + fx * g[1]) + fy * ((1 - fx) * g[2] + fx * g[3])
+    out[ok] = np.where(inside, val, np.nan)
+    return out
 
 
-def _change(a: np.ndarray, b: np.ndarray) -> float:
-    """Rms (grey levels) of ``b`` less its least-squares gain and offset fit to ``a``."""
+def _change(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Rms (grey levels) of ``b`` less its least-squares gain and offset fit to ``a``, per row
+    of the (M, P) samples (points NaN in either left out; NaN below 16 points)."""
     ok = np.isfinite(a) & np.isfinite(b)
-    if ok.sum() < 16:
-        return math.nan
-    x, y = a[ok] - a[ok].mean(), b[ok] - b[ok].mean()
-    xx = float(x @ x)
-    gain = float(x @ y) / xx if xx > 0 else 0.0
-    r = y - gain * x
-    return math.sqrt(float(r @ r) / len(r))
+    n = ok.sum(axis=-1)
+    a, b = np.where(ok, a, 0.0), np.where(ok, b, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        x = np.where(ok, a - (a.sum(-1) / n)[:, None], 0.0)
+        y = np.where(ok, b - (b.sum(-1) / n)[:, None], 0.0)
+        xx = (x * x).sum(-1)
+        gain = np.where(xx > 0, (x * y).sum(-1) / np.where(xx > 0, xx, 1.0), 0.0)
+        r = y - gain[:, None] * x
+        rms = np.sqrt((r * r).sum(-1) / n)
+    return np.where(n >= 16, rms, np.nan)
 
 
 #: Frames (decoded) at least this far apart are compared (motion beside a fixed marker is slow).
@@ -95,22 +119,21 @@ def surround_change(frames: dict[int, np.ndarray], corners: np.ndarray) -> tuple
     for k in sorted(frames):
         if not keys or k - keys[-1] >= EVERY:
             keys.append(k)
-    step = np.full((max(len(keys) - 1, 0), corners.shape[1]), np.nan)
+    M = corners.shape[1]
+    step = np.full((max(len(keys) - 1, 0), M), np.nan)
     since = step.copy()
-    first, prev = {}, {}
+    first = np.full((M, len(pts)), np.nan)
+    seen = np.zeros(M, bool)  # shown in an earlier frame (its first samples are in ``first``)
+    prev, prev_found = first, seen.copy()
     for j, k in enumerate(keys):
-        now = {}
-        for m in range(corners.shape[1]):
-            c = corners[k, m]
-            if np.all(np.isfinite(c)):
-                now[m] = _sample(frames[k], c, pts)
-                if j and m in prev:
-                    step[j - 1, m] = _change(prev[m], now[m])
-                if m in first:
-                    since[j - 1, m] = _change(first[m], now[m])
-                else:
-                    first[m] = now[m]
-        prev = now
+        now = _sample(frames[k], corners[k], pts)
+        found = np.all(np.isfinite(corners[k]), axis=(1, 2))
+        if j:
+            step[j - 1] = np.where(found & prev_found, _change(prev, now), np.nan)
+            since[j - 1] = np.where(found & seen, _change(first, now), np.nan)
+        first[found & ~seen] = now[found & ~seen]
+        seen |= found
+        prev, prev_found = now, found
     return step, since
 
 

@@ -129,6 +129,10 @@ def make_test(video, *, out: Path, fps=None, model=None, sidecar=None) -> Test:
 
 def _check_opens(source, video: Path) -> None:
     """The footage must open and yield its first frame (a truncated container often does not)."""
+    if hasattr(source, "first_decodes"):  # a video: two opens, not four
+        if not source.first_decodes():
+            raise InputError(video, "", "no frame could be decoded (empty or truncated video)")
+        return
     source.claimed()
     it = iter(source)
     try:

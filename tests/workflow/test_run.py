@@ -198,6 +198,19 @@ def test_truncated_video(tmp_path):
     assert "cut.mp4" in reason and ("cannot open" in reason or "no frame" in reason)
 
 
+def test_video_whose_frames_do_not_decode(tmp_path):
+    """A container that opens (its index is whole) but whose frame data is zeroed: refused in
+    one line before any stage runs."""
+    video = fakes.write_test_inputs(tmp_path, "zeroed", "attitude3", frames=5)
+    data = bytearray(video.read_bytes())
+    at = data.find(b"mdat")
+    size = int.from_bytes(data[at - 4:at], "big")
+    data[at + 4:at - 4 + size] = bytes(size - 8)
+    video.write_bytes(bytes(data))
+    reason = _only_failure([video], tmp_path / "r")
+    assert "zeroed.mp4" in reason and "no frame could be decoded" in reason and "\n" not in reason
+
+
 def test_broken_model_value(tmp_path):
     broken = tmp_path / "broken.toml"
     broken.write_text(load_manipulator().source and Path(load_manipulator().source).read_text()
