@@ -38,8 +38,11 @@ MAX_GAP = 0.020
 #: A push start measured further than this (frames, plus 4 sigma) from the sidecar's clock
 #: origin is reported (the start fit is good to about 1.5 frames on rendered clips).
 PUSH_CLOCK_FRAMES = 3.0
-#: Frames kept in memory while tracking (every k-th), for the report's pictures.
-KEEP_EVERY = 5
+#: Frames kept in memory while tracking (every k-th), for the report's pictures (at most
+#: k/2 frames from the instant they show) and the reference surround watch (which compares
+#: frames 10 apart). Every kept frame is fresh memory: at 1.3 MB, 0.5 ms of page faults,
+#: 0.03 s over the sample's 583 frames for k = 10 against k = 5.
+KEEP_EVERY = 10
 
 
 @dataclass(frozen=True)

@@ -20,8 +20,8 @@ BORDER = SIDE // 6  # one cell of white quiet border
 
 
 def _frames(n=12, plate=True, seed=0):
-    """n grey frames (H, W) uint8 kept as every 5th decoded frame ({0: ..., 5: ..., ...}, as the
-    track stage keeps them) and the corners (5 n, 2, 4, 2) px of two markers in every decoded
+    """n grey frames (H, W) uint8 kept as every 5th decoded frame ({0: ..., 5: ..., ...}; the
+    watch compares those 10 apart) and the corners (5 n, 2, 4, 2) px of two markers in every decoded
     frame; with ``plate`` a dark plate touches the first marker's quiet border at first and
     slides away from it by 6 px per kept frame."""
     rng = np.random.default_rng(seed)
