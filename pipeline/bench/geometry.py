@@ -27,11 +27,13 @@ out), "max" the worst single frame, "rms" over all frames (mm); the ejection vel
 (%) and the uncertainty the tracker states for it; the worst joint-change error at separation
 (deg) and its stated uncertainty; the ejection-time error (frames); the mapping's own
 accuracy statement (:class:`pipeline.track.markers.MappingInfo`). Targets (issue): camera
-model 0.5 mm, 0.2 %, 0.02 deg. The cost of an effect is the ratio of the harder rig's figures
-to ``sparse``'s on the same clips (target at most 1.5) for the figures that measure spread
-(position rms and sys, the stated velocity and joint-change uncertainties): one clip's
-velocity or joint-change error is one draw of the tracker's noise, so a ratio of two such
-draws says little.
+model 0.5 mm, 0.2 %, 0.02 deg. The cost of an effect (target at most x1.5) compares the
+harder rig with ``sparse`` on the same attitude 1 clips, :data:`SEEDS` of them (one clip's
+velocity or joint-change error is one draw of the tracker's noise, so a ratio of two single
+draws says little): the ratio of the rms over the seeds of each error (position sys and rms,
+velocity, every joint's change; the separation instant's is shown beside them) and of the mean
+stated uncertainty of velocity and joint changes. The bench also counts the camera model's
+values within twice their stated uncertainty.
 
 The rig files (declared formats: layout, camera) are written to the cache folder; the render
 stage and the track stage share nothing else.
@@ -50,7 +52,7 @@ import numpy as np
 
 from pipeline.common import DEG, MM
 
-__all__ = ["CACHE", "Case", "HEIGHTS_MM", "SPARSE_REFERENCES_MM", "TARGETS", "bench", "default_cases",
+__all__ = ["CACHE", "Case", "HEIGHTS_MM", "SEEDS", "SPARSE_REFERENCES_MM", "TARGETS", "bench", "default_cases",
            "realism_of", "tilted_camera", "write_layout", "write_rig"]
 
 CACHE = Path(tempfile.gettempdir()) / "pipeline-geometry-bench"
@@ -67,6 +69,8 @@ GLINT_MARKER = 12
 SHAKE_PX = 1.5
 #: The rigs with a single effect on top of ``sparse``.
 SINGLE = ("flicker", "vignetting", "defocus", "glint")
+#: Seeds of the attitude 1 clips an effect's cost is measured on (the first also at attitude 4).
+SEEDS = (41, 51, 52, 53)
 
 
 @dataclass(frozen=True)
@@ -98,15 +102,26 @@ class Row:
     pos_sys: float = math.nan
     v_unc: float = math.nan
     dq_unc: float = math.nan
+    dq_joints: tuple[float, ...] = ()
+    dq_unc_joints: tuple[float, ...] = ()
+    t_unc: float = math.nan
 
 
 def default_cases() -> list[Case]:
-    """sparse, heights and harsh with attitudes 1 and 4 (two arm reaches), each single effect
-    with attitude 1; sparse and each single effect once more written lossless (FFV1), which
-    tells an effect's own cost from what it does to a lossy codec."""
-    return ([Case(r, a, s) for r in ("sparse", "heights", "harsh") for a, s in (("attitude1", 41), ("attitude4", 44))]
-            + [Case(r, "attitude1", 41) for r in SINGLE]
-            + [Case(r, "attitude1", 41, "ffv1") for r in ("sparse",) + SINGLE])
+    """sparse, heights and harsh with attitudes 1 and 4 (two arm reaches); sparse, harsh and
+    each single effect with attitude 1 and every seed of :data:`SEEDS`; sparse and each single
+    effect once more written lossless (FFV1), which tells an effect's own cost from what it
+    does to a lossy codec."""
+    first = [Case(r, a, s) for r in ("sparse", "heights", "harsh") for a, s in (("attitude1", SEEDS[0]), ("attitude4", 44))]
+    seeded = [Case(r, "attitude1", s) for r in ("sparse", "harsh") + SINGLE for s in SEEDS]
+    lossless = [Case(r, "attitude1", s, "ffv1") for r in ("sparse",) + SINGLE for s in SEEDS]
+    return list(dict.fromkeys(first + seeded + lossless))
+
+
+def _mappings(case: Case) -> tuple[str, ...]:
+    """The camera model for every clip; the one-plane homography beside it for the MPEG-4
+    clips of the first seed and attitude 4 (what the camera model saves)."""
+    return ("camera model", "homography") if case.writer == "mp4v" and case.seed in (SEEDS[0], 44) else ("camera model",)
 
 
 def realism_of(rig_: str):
@@ -201,15 +216,18 @@ def _measure(case: Case, video: Path, mapping: str) -> Row:
     truth = json.loads(video.with_suffix(".truth.json").read_text())
     m = r.measured
     v_rel = m["ejection_velocity_mm_s"] / truth["ejection_velocity_mm_s"] - 1
-    dq = max(abs(m["joint_change_at_separation_deg"][k] - truth["joint_change_at_separation_deg"][k])
-             for k in truth["joint_change_at_separation_deg"]) * DEG
+    dq_joints = tuple((m["joint_change_at_separation_deg"][k] - truth["joint_change_at_separation_deg"][k]) * DEG
+                      for k in truth["joint_change_at_separation_deg"])
+    dq = max(abs(e) for e in dq_joints)
     t_frames = (m["ejection_time_s"] - truth["ejection_time_s"]) * sc.capture_fps
     seen = {m for m, c in zip(r.markers.ids, np.moveaxis(r.markers.corners, 1, 0)) if np.isfinite(c).any()}
     err, sys_ = _position_errors(r.tracks, pd.read_csv(video.with_suffix(".truth.csv")), layout, seen)
     v_unc = m["ejection_velocity_mm_s_unc"] / m["ejection_velocity_mm_s"]
-    dq_unc = max(m["joint_change_at_separation_deg_unc"].values()) * DEG
+    dq_unc_joints = tuple(m["joint_change_at_separation_deg_unc"][k] * DEG for k in truth["joint_change_at_separation_deg"])
+    dq_unc = max(dq_unc_joints)
+    t_unc = m["ejection_time_s_unc"] * sc.capture_fps
     return Row(case, mapping, float(np.max(err)), float(np.sqrt(np.mean(err**2))), v_rel, dq, t_frames, r.mapping,
-               sys_, float(v_unc), float(dq_unc))
+               sys_, float(v_unc), float(dq_unc), dq_joints, dq_unc_joints, float(t_unc))
 
 
 def _position_errors(tracks, truth, layout, seen: set[int], window: int = 21) -> tuple[np.ndarray, float]:
@@ -250,7 +268,7 @@ def bench(cases: list[Case] | None = None, folder: str | Path | None = None) -> 
     t0 = time.perf_counter()
     for case in cases or default_cases():
         video = _render(case, files, root)
-        for mapping in ("camera model", "homography") if case.writer == "mp4v" else ("camera model",):
+        for mapping in _mappings(case):
             rows.append(_measure(case, video, mapping))
     print(table(["clip", "mapping", "pos sys mm", "max", "rms", "v err %", "(unc)", "dq err deg", "(unc)",
                  "t err frames", "mapping says"],
@@ -271,10 +289,8 @@ def _worst(rows: list[Row], rig_: str, mapping: str, writer: str = "mp4v") -> di
     sel = [r for r in rows if r.case.rig == rig_ and r.mapping == mapping and r.case.writer == writer]
     if not sel:
         return {}
-    return dict(position_mm=max(r.pos_sys for r in sel) / MM, v_pct=max(abs(r.v_rel) for r in sel) * 100,
-                dq_deg=max(r.dq for r in sel) / DEG, position_max_mm=max(r.pos_max for r in sel) / MM,
-                position_rms_mm=max(r.pos_rms for r in sel) / MM, v_unc_pct=max(r.v_unc for r in sel) * 100,
-                dq_unc_deg=max(r.dq_unc for r in sel) / DEG)
+    return {"position_mm": max(r.pos_sys for r in sel) / MM, "v_pct": max(abs(r.v_rel) for r in sel) * 100,
+            "dq_deg": max(r.dq for r in sel) / DEG, "position_max_mm": max(r.pos_max for r in sel) / MM}
 
 
 def _verdicts(rows: list[Row]) -> list[str]:
@@ -293,16 +309,53 @@ def _verdicts(rows: list[Row]) -> list[str]:
                    f"{hom['position_mm']:.2f} mm, {hom['v_pct']:.2f} %, {hom['dq_deg']:.4f} deg")
     for writer in ("mp4v", "ffv1"):
         for rig_ in ("harsh",) + SINGLE:
-            same = [r for r in rows if r.case.rig == rig_ and r.case.writer == writer]
-            attitudes = {r.case.attitude for r in same}
-            base = _worst([r for r in rows if r.case.attitude in attitudes], "sparse", "camera model", writer)
-            worse = _worst(rows, rig_, "camera model", writer)
-            if not (base and worse):
-                continue
-            keys = ("position_mm", "position_rms_mm", "v_unc_pct", "dq_unc_deg")
-            ratios = {k: worse[k] / base[k] if base[k] > 0 else math.inf for k in keys}
-            within = all(v <= TARGETS["realism_factor"] for v in ratios.values())
-            out.append(f"{rig_} / sparse (camera model, same clips, {writer}): "
-                       + ", ".join(f"{k} x{v:.2f}" for k, v in ratios.items())
-                       + f" (target x{TARGETS['realism_factor']}: " + ("ok" if within else "MISSED") + ")")
+            line = _cost(rows, rig_, writer)
+            if line:
+                out.append(line)
+    out.append(_coverage([r for r in rows if r.mapping == "camera model"]))
     return out
+
+
+def _coverage(rows: list[Row]) -> str:
+    """How many of the camera model's values lie within twice their stated uncertainty."""
+    pairs = {"velocity": [(r.v_rel, r.v_unc) for r in rows],
+             "joint changes": [(e, u) for r in rows for e, u in zip(r.dq_joints, r.dq_unc_joints)],
+             "separation instant": [(r.t_frames, r.t_unc) for r in rows]}
+    parts = [f"{k} {sum(abs(e) < 2 * u for e, u in v)}/{len(v)}" for k, v in pairs.items()]
+    return "camera model, |error| < 2u (target 95 %): " + ", ".join(parts)
+
+
+def _rms(values) -> float:
+    v = np.asarray(list(values), float)
+    return float(np.sqrt(np.mean(v**2))) if len(v) else math.nan
+
+
+def _cost(rows: list[Row], rig_: str, writer: str) -> str | None:
+    """The verdict line of one effect's cost: its rig against ``sparse`` on the clips both
+    have (attitude, seed; camera model): the ratios of the rms errors and of the mean stated
+    uncertainties."""
+    def clips(r_):
+        return {(r.case.attitude, r.case.seed): r for r in rows
+                if r.case.rig == r_ and r.case.writer == writer and r.mapping == "camera model"}
+
+    worse, base = clips(rig_), clips("sparse")
+    both = sorted(set(worse) & set(base))
+    if not both:
+        return None
+    figures = {"position sys": lambda r: [r.pos_sys], "position rms": lambda r: [r.pos_rms],
+               "velocity": lambda r: [r.v_rel], "joint changes": lambda r: list(r.dq_joints),
+               "separation instant": lambda r: [r.t_frames]}
+    ratios = {k: _rms(x for c in both for x in f(worse[c])) / _rms(x for c in both for x in f(base[c]))
+              for k, f in figures.items()}
+    stated = {"u(v)": lambda r: r.v_unc, "u(joint changes)": lambda r: r.dq_unc}
+    ratios.update({k: float(np.mean([f(worse[c]) for c in both]) / np.mean([f(base[c]) for c in both]))
+                   for k, f in stated.items()})
+    # the issue's values are position, velocity and joint changes; the separation instant is
+    # issue 10's, shown beside them
+    within = all(v <= TARGETS["realism_factor"] for k, v in ratios.items() if k != "separation instant")
+    shown = [k for k in ratios if not k.startswith("u(") and k != "separation instant"]
+    return (f"{rig_} / sparse ({writer}, {len(both)} clips, camera model): errors (rms) "
+            + ", ".join(f"{k} x{ratios[k]:.2f}" for k in shown)
+            + "; stated (mean) " + ", ".join(f"{k} x{v:.2f}" for k, v in ratios.items() if k.startswith("u("))
+            + f" (target x{TARGETS['realism_factor']}: " + ("ok" if within else "MISSED")
+            + f"); separation instant x{ratios['separation instant']:.2f} (shown)")

@@ -348,11 +348,13 @@ def _correction_findings(m, source) -> list[Finding]:
                            f"{-math.degrees(head.at_zero) * 1e3:+.1f} mdeg for the tracker's pixel locking "
                            f"(periodic error of amplitude {lock.amplitude * 1e3:.3f} mm, fitted over the push)",
                            "info", value=float(-lock.at_zero), unit="m"))
-    for k, (shift, unc) in sorted(m.extra.get("held_rest", {}).items()):
+    for k, (shift, unc, scatter) in sorted(m.extra.get("held_rest", {}).items()):
         out.append(Finding("held_rest", f"joint {k} stays held by friction into the push: its rest angle is taken "
                            f"from those frames, where its links move across the pixels ({math.degrees(shift) * 1e3:+.1f} "
                            f"+- {math.degrees(unc) * 1e3:.1f} mdeg from the frames at rest, which share one draw of the "
-                           "tracker's and the codec's error)", "info", value=float(math.degrees(shift)), unit="deg"))
+                           "tracker's and the codec's error); its readings while held scatter by "
+                           f"{math.degrees(scatter) * 1e3:.1f} mdeg rms, which its change's uncertainty holds", "info",
+                           value=float(math.degrees(shift)), unit="deg"))
     jump, own = m.extra.get("separation_jump"), m.extra.get("separation_jump_samples")
     if jump is not None:
         z, u_v = m.extra.get("separation_jump_tension", (0.0, 0.0))

@@ -24,7 +24,7 @@ from pipeline.common.lsq import least_squares, parabolic_minimum
 
 __all__ = ["LocalFit", "Start", "Crossing", "START_WINDOW", "MAX_LAG_FRACTION", "KNOT_ITERATIONS", "correlation_factor",
            "noise_level", "local_fit", "smooth", "savgol", "motion_start", "rest_level", "crossing", "rest_value",
-           "held_until", "held_value", "STICK_EVIDENCE", "STICK_TRAVEL", "stick_time", "locking", "Locking", "slope"]
+           "held_scatter", "held_until", "held_value", "STICK_EVIDENCE", "STICK_TRAVEL", "stick_time", "locking", "Locking", "slope"]
 
 
 @dataclass(frozen=True)
@@ -426,6 +426,22 @@ def held_until(t: np.ndarray, y: np.ndarray, t_from: float, span: float, half_fr
         return -math.inf
     away = np.abs(s[after] - s[after[0]]) > span
     return float(t[after[np.argmax(away)]]) if away.any() else math.inf
+
+
+def held_scatter(t: np.ndarray, y: np.ndarray, value: float, t0: float, t1: float, half: float,
+                 step: int = 5) -> float:
+    """Rms about ``value`` (signal units) of what a local cubic over +-``half`` (s) reads of
+    ``y`` (F,) at instants every ``step`` frames from ``t0`` to ``t1 - half`` (s), where ``y`` is
+    held at ``value``: the tracker's slow error that such a fit cannot average out (markers
+    crossing the pixel grid slowly, a codec's drift), which a held signal shows and a moving
+    one hides in its motion. NaN without a reading."""
+    readings = []
+    for tc in t[(t >= t0) & (t <= t1 - half)][::step]:
+        try:
+            readings.append(local_fit(t, y, float(tc), half, 3).at(float(tc))[0] - value)
+        except ValueError:
+            continue
+    return float(np.sqrt(np.mean(np.square(readings)))) if readings else math.nan
 
 
 def held_value(t: np.ndarray, y: np.ndarray, t0: float, t1: float) -> tuple[float, float, int]:

@@ -170,7 +170,9 @@ def rest_corrections(t: np.ndarray, z: np.ndarray, heading: np.ndarray, s0: floa
 def held_rests(t: np.ndarray, changes: np.ndarray, joints: tuple[int, ...], t0: float, hf: int) -> dict:
     """Joints that friction holds from the push start ``t0`` (s) for at least
     :data:`HELD_REST`, from their changes (F, G-1) rad (smoothed over ``hf`` frames to tell):
-    joint -> (its change while held, rad: the rest value's correction; standard uncertainty).
+    joint -> (its change while held, rad: the rest value's correction; standard uncertainty;
+    the scatter of a joint-change fit's readings over the held stretch, rad: see
+    :func:`pipeline.track.events.held_scatter`).
 
     Such a joint keeps its rest angle while its links already move across the pixels; there
     the tracker's error (pixel locking, a codec's) averages out, where every frame at rest
@@ -185,7 +187,8 @@ def held_rests(t: np.ndarray, changes: np.ndarray, joints: tuple[int, ...], t0: 
         if t_move - t0 >= HELD_REST:
             value, unc, _ = ev.held_value(t, changes[:, i], t_from, t0 + min(0.5 * (t_move - t0), HELD_MAX))
             if math.isfinite(value):
-                out[k] = (value, unc)
+                scatter = ev.held_scatter(t, changes[:, i], value, t_from, min(t_move, float(t[-1])), HALF_JOINTS)
+                out[k] = (value, unc, scatter if math.isfinite(scatter) else 0.0)
     return out
 
 
@@ -342,8 +345,12 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
         rate, _ = f.at(t_r, 1)
         change_sep[k] = value
         window = ev.local_fit(t, changes[:, i], t[i_sep], WIDER * half, 3, kink=True).at(t_r)[0] - value
-        # the rest heading's pixel-locking error, as for the travel (see above)
-        change_sep_unc[k] = math.sqrt(unc**2 + rest[i, 1] ** 2 + f.sigma**2 + (rate * sep.t_unc) ** 2 + window**2)
+        # the rest heading's pixel-locking error, as for the travel (see above); a held joint
+        # also shows the tracker's slow error that the fit cannot average (its readings' scatter
+        # while held), which a moving joint hides in its motion
+        slow = held[k][2] if k in held else 0.0
+        change_sep_unc[k] = math.sqrt(unc**2 + rest[i, 1] ** 2 + f.sigma**2 + (rate * sep.t_unc) ** 2 + window**2
+                                      + slow**2)
 
     # stick instants
     velocity = ev.smooth(t, travel, hf, deriv=1)

@@ -93,3 +93,18 @@ def test_held_until_and_held_value():
     value, unc, n = ev.held_value(t, y + noise, 0.0, 0.5 * t_move)
     assert n > 100 and abs(value - 0.3) < 3 * unc and unc < 1e-4
     assert ev.held_until(t, 0.3 + noise, 0.0, math.radians(0.05), 15) == math.inf
+
+
+def test_held_scatter_sees_a_slow_error_and_averages_white_noise():
+    """A held signal with a slow error (0.2 s period, amplitude 0.01 deg) and white noise of
+    0.01 deg per frame: the local cubic's readings scatter by the slow error's rms (A / sqrt 2,
+    within 25 %; a cubic over +-50 ms passes it); with the white noise alone, by well under a
+    third of the per-frame noise."""
+    rng = np.random.default_rng(3)
+    t = np.arange(0.0, 0.6, 1e-3)
+    amp, noise = math.radians(0.01), rng.normal(0, math.radians(0.01), len(t))
+    slow = amp * np.sin(2 * math.pi * t / 0.2)
+    s = ev.held_scatter(t, 0.2 + slow + noise, 0.2, 0.05, 0.55, 0.05)
+    assert abs(s / (amp / math.sqrt(2)) - 1) < 0.25
+    assert ev.held_scatter(t, 0.2 + noise, 0.2, 0.05, 0.55, 0.05) < math.radians(0.01) / 3
+    assert math.isnan(ev.held_scatter(t, 0.2 + noise, 0.2, 0.5, 0.52, 0.05))
