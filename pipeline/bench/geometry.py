@@ -271,10 +271,10 @@ def bench(cases: list[Case] | None = None, folder: str | Path | None = None) -> 
         for mapping in _mappings(case):
             rows.append(_measure(case, video, mapping))
     print(table(["clip", "mapping", "pos sys mm", "max", "rms", "v err %", "(unc)", "dq err deg", "(unc)",
-                 "t err frames", "mapping says"],
+                 "t err frames", "(unc)", "mapping says"],
                 [[r.case.name(), r.mapping, f"{r.pos_sys / MM:.2f}", f"{r.pos_max / MM:.2f}", f"{r.pos_rms / MM:.2f}",
                   f"{100 * r.v_rel:+.3f}", f"{100 * r.v_unc:.3f}", f"{r.dq / DEG:.4f}", f"{r.dq_unc / DEG:.4f}",
-                  f"{r.t_frames:+.2f}", f"+/-{r.info.position_unc / MM:.2f} mm"
+                  f"{r.t_frames:+.2f}", f"{r.t_unc:.2f}", f"+/-{r.info.position_unc / MM:.2f} mm"
                   + ("" if not r.info.one_plane_error else f", one plane {100 * r.info.one_plane_error:.1f} %")]
                  for r in rows],
                 title="geometry: tilted camera with distortion, sparse references, marker heights, harsh light"))
