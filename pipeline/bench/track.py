@@ -298,7 +298,7 @@ def bench(cases: list[Case] | None = None, sample: Path | None = SAMPLE, repeats
     for name, path, degraded in clips:
         r = measure(path, repeats if name.startswith("sample") else 1)
         if name.startswith("sample"):
-            r["startup"] = measure_startup(_video_of(path), max(repeats, 3))
+            r["startup"] = measure_startup(_video_of(path), max(repeats, 5))
         r["degraded"] = degraded
         out[name] = r
         k = 1 if degraded else 0

@@ -24,6 +24,8 @@ import math
 
 import numpy as np
 
+from pipeline.track.detect import _homographies
+
 __all__ = ["BAND", "CHANGE_RATIO", "EVERY", "MIN_CHANGE_GREY", "band_points", "changing", "surround_change"]
 
 #: The watched band in the marker's normalised square (black square at +-1, quiet border to
@@ -45,26 +47,6 @@ def band_points(n: int = 24) -> np.ndarray:
     return np.column_stack([X[keep], Y[keep]])
 
 
-_SQUARE = np.array([[-1.0, -1.0], [1.0, -1.0], [1.0, 1.0], [-1.0, 1.0]])
-
-
-def _homographies(corners: np.ndarray) -> np.ndarray:
-    """Homographies (M, 3, 3) from the normalised square to each marker's corners (M, 4, 2) px
-    (finite corners only): the eight-unknown linear system of four point pairs, solved for
-    all markers at once."""
-    x, y = _SQUARE[:, 0], _SQUARE[:, 1]
-    u, v = corners[..., 0], corners[..., 1]
-    M = len(corners)
-    A = np.zeros((M, 8, 8))
-    A[:, 0::2, 0], A[:, 0::2, 1], A[:, 0::2, 2] = x, y, 1.0
-    A[:, 1::2, 3], A[:, 1::2, 4], A[:, 1::2, 5] = x, y, 1.0
-    A[:, 0::2, 6], A[:, 0::2, 7] = -u * x, -u * y
-    A[:, 1::2, 6], A[:, 1::2, 7] = -v * x, -v * y
-    b = np.stack([u, v], axis=-1).reshape(M, 8)
-    h = np.linalg.solve(A, b[..., None])[..., 0]
-    return np.concatenate([h, np.ones((M, 1))], axis=1).reshape(M, 3, 3)
-
-
 def _sample(gray: np.ndarray, corners: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """Bilinear samples (M, P) of ``gray`` at the band points ``pts`` (P, 2) mapped through the
     homography of each marker's corners (M, 4, 2) px; NaN where a point falls outside the
@@ -73,7 +55,7 @@ def _sample(gray: np.ndarray, corners: np.ndarray, pts: np.ndarray) -> np.ndarra
     ok = np.all(np.isfinite(corners), axis=(1, 2))
     if not ok.any():
         return out
-    H = _homographies(corners[ok])
+    H = _homographies(corners[ok])  # from the normalised square (the template fit's)
     p = np.column_stack([pts, np.ones(len(pts))]) @ H.transpose(0, 2, 1)  # (M, P, 3)
     uv = p[..., :2] / p[..., 2:]
     h, w = gray.shape
