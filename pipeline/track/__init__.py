@@ -238,9 +238,9 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
     if gp.left_out:
         shown = ", ".join(f"{m} in {k} frame(s)" for m, k in sorted(gp.left_out.items()))
         findings.append(Finding("marker_outliers", f"markers left out of their group's fit where they lay off the "
-                                f"others' rigid pose by over {mk.OUTLIER_RATIO:g} times the typical residual (a glint, "
-                                f"a partial occlusion): {shown}", "info", value=float(sum(gp.left_out.values())),
-                                unit="frames"))
+                                f"others' rigid pose by over {mk.OUTLIER_RATIO:g} times the typical distance, in the "
+                                f"frame or steadily over {2 * mk.OUTLIER_HALF + 1} frames (a glint, a partial "
+                                f"occlusion): {shown}", "info", value=float(sum(gp.left_out.values())), unit="frames"))
     timing, timing_findings = tm.decide(n, clip.fps, gp.poses[:, 0, 1], tracks.change,
                                         source_times=getattr(source, "timestamps", lambda: None)(),
                                         frame_times=clip.frame_times, source=Path(name).name)

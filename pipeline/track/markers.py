@@ -21,7 +21,7 @@ from pipeline.rig import Camera, Layout, square_corners
 from pipeline.track import detect as dt
 from pipeline.track import plane as pl
 
-__all__ = ["GroupPoses", "MAPPINGS", "MappingInfo", "MarkerTracks", "OUTLIER_RATIO", "PlanePoints", "choose_mapping", "fit_groups",
+__all__ = ["GroupPoses", "MAPPINGS", "MappingInfo", "MarkerTracks", "OUTLIER_HALF", "OUTLIER_RATIO", "PlanePoints", "choose_mapping", "fit_groups",
            "mapping_info", "to_plane", "track_markers"]
 
 
@@ -467,10 +467,14 @@ class GroupPoses:
     left_out: dict = field(default_factory=dict)  # marker id -> frames it was left out of its group's fit
 
 
-#: A marker whose corners lie off its group's fitted rigid pose by more than this many times
-#: the group's typical marker residual (and is the worst of at least three) is left out of that
-#: frame's fit: a glint across it, a partial occlusion the template fit did not reject.
+#: A marker whose corners lie off the rigid pose of its group's other markers by more than this
+#: many times the group's typical such distance (and is the worst of at least three) is left
+#: out of that frame's fit: a glint across it, a partial occlusion the template fit did not
+#: reject (see :func:`_outliers`).
 OUTLIER_RATIO = 4.0
+#: Frames either side over which a marker's offset from the others' pose is averaged for the
+#: steady outlier test (a glint that crosses a marker over tens of frames).
+OUTLIER_HALF = 5
 
 
 def _fit_seen(local: np.ndarray, Q: np.ndarray, seen: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -491,20 +495,82 @@ def _fit_seen(local: np.ndarray, Q: np.ndarray, seen: np.ndarray) -> tuple[np.nd
     return poses, res, used
 
 
-def _marker_residuals(local: np.ndarray, Q: np.ndarray, poses: np.ndarray) -> np.ndarray:
-    """Rms distance (F, K) m of each marker's plane corners ``Q`` (F, K, 4, 2) from its layout
-    corners ``local`` (K, 4, 2) placed by the group's poses (F, 3)."""
+def _offsets(local: np.ndarray, Q: np.ndarray, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Where markers lie against their group's poses (F, 3): the rms distance (F, K) m of
+    each one's plane corners ``Q`` (F, K, 4, 2) from its layout corners ``local`` (K, 4, 2)
+    placed by the pose, and the offset (F, K, 2) m of its centre."""
     c, s = np.cos(poses[:, 2]), np.sin(poses[:, 2])
     R = np.stack([np.stack([c, s], -1), np.stack([-s, c], -1)], -2)  # (F, 2, 2): plane.rot per frame
-    placed = np.einsum("fij,kcj->fkci", R, local) + poses[:, None, None, :2]
-    return np.sqrt(np.mean(np.sum((Q - placed) ** 2, axis=-1), axis=-1))
+    d = Q - (np.einsum("fij,kcj->fkci", R, local) + poses[:, None, None, :2])
+    return np.sqrt(np.mean(np.sum(d**2, axis=-1), axis=-1)), d.mean(axis=2)
+
+
+def _left_out_offsets(local: np.ndarray, Q: np.ndarray, seen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_offsets` of each marker against the rigid pose fitted to the other markers of
+    its group seen in the frame (NaN where it is not seen or fewer than two others are). An
+    outlier cannot pull that pose towards itself, as it does the fit it is part of (with four
+    markers, that fit takes up about a quarter of its shift)."""
+    F, K = seen.shape
+    rms, offset = np.full((F, K), np.nan), np.full((F, K, 2), np.nan)
+    for k in range(K):
+        others = seen.copy()
+        others[:, k] = False
+        rows = np.flatnonzero(seen[:, k] & (others.sum(axis=1) >= 2))
+        if len(rows):
+            p, _, _ = _fit_seen(local, Q[rows], others[rows])
+            r_, o_ = _offsets(local[k:k + 1], Q[rows][:, k:k + 1], p)
+            rms[rows, k], offset[rows, k] = r_[:, 0], o_[:, 0]
+    return rms, offset
+
+
+def _running_mean(x: np.ndarray, half: int) -> np.ndarray:
+    """Mean over the frames within ``half`` of each frame of ``x`` (F, ...) (NaN left out;
+    NaN where a frame's value is NaN)."""
+    ok = np.isfinite(x)
+    c = np.cumsum(np.concatenate([np.zeros((1,) + x.shape[1:]), np.where(ok, x, 0.0)]), axis=0)
+    n = np.cumsum(np.concatenate([np.zeros((1,) + x.shape[1:]), ok.astype(float)]), axis=0)
+    F = len(x)
+    lo, hi = np.clip(np.arange(F) - half, 0, F), np.clip(np.arange(F) + half + 1, 0, F)
+    with np.errstate(invalid="ignore"):
+        out = (c[hi] - c[lo]) / (n[hi] - n[lo])
+    return np.where(ok, out, np.nan)
+
+
+def _outliers(inside: tuple[np.ndarray, np.ndarray], alone: tuple[np.ndarray, np.ndarray],
+              seen: np.ndarray) -> np.ndarray:
+    """(F, K) bool: in each frame that sees three or more markers, the one marker to leave out
+    of its group's fit, if any. Two tests, each on (rms, offset) pairs from :func:`_offsets`:
+    in that frame (a brief fault) and on the centre's offset averaged over
+    :data:`OUTLIER_HALF` frames either side (a glint crossing a marker for tens of frames,
+    which the noise of single frames hides). The candidate is the marker that lies furthest off
+    the fit it is part of (``inside``: a marker beside a faulty one lies off the pose of the
+    others, fault included, too); it is left out if it lies off the pose of the others
+    (``alone``) by over :data:`OUTLIER_RATIO` times the group's typical such distance."""
+    F = len(seen)
+    bad = np.zeros_like(seen)
+
+    def steady(offset):
+        m = _running_mean(offset, OUTLIER_HALF)
+        return np.hypot(m[..., 0], m[..., 1])
+
+    # the steady test first: it names the marker a glint is on
+    for pick, test in ((steady(inside[1]), steady(alone[1])), (inside[0], alone[0])):
+        if not np.isfinite(test).any():
+            continue
+        typical = float(np.nanmedian(test))
+        worst = np.argmax(np.where(np.isfinite(pick), pick, -np.inf), axis=1)
+        value = test[np.arange(F), worst]
+        rows = np.flatnonzero((seen.sum(axis=1) >= 3) & (value > OUTLIER_RATIO * typical) & ~bad.any(axis=1))
+        bad[rows, worst[rows]] = True
+    return bad & seen
 
 
 def fit_groups(pp: PlanePoints, layout: Layout, names: tuple[str, ...]) -> GroupPoses:
     """Least-squares rigid fit of each group's layout corners to its measured plane corners,
     every frame (all four corners of each marker seen); frames that see the same markers of
     a group are fitted together. In a frame where one of three or more markers lies off the
-    others' rigid pose (:data:`OUTLIER_RATIO`), the group is fitted again without it
+    others' rigid pose (:data:`OUTLIER_RATIO`; its distance from the pose fitted to the others
+    alone), the group is fitted again without it
     (``left_out`` counts those frames per marker id)."""
     F = len(pp.points)
     poses = np.full((F, len(names), 3), np.nan)
@@ -523,14 +589,8 @@ def fit_groups(pp: PlanePoints, layout: Layout, names: tuple[str, ...]) -> Group
         poses[:, g], res[:, g], used[:, g] = _fit_seen(local, Q, seen)
         if len(cols) < 3:
             continue
-        r = _marker_residuals(local, Q, poses[:, g])
-        if not np.isfinite(r).any():
-            continue
-        r = np.where(np.isfinite(r), r, -np.inf)
-        worst = np.argmax(r, axis=1)
-        rows = np.flatnonzero((seen.sum(axis=1) >= 3) & (r[np.arange(F), worst] > OUTLIER_RATIO * np.median(r[seen])))
-        bad = np.zeros_like(seen)
-        bad[rows, worst[rows]] = True
+        bad = _outliers(_offsets(local, Q, poses[:, g]), _left_out_offsets(local, Q, seen), seen)
+        rows = np.flatnonzero(bad.any(axis=1))
         if rows.size:
             p2, r2, u2 = _fit_seen(local, Q[rows], seen[rows] & ~bad[rows])
             poses[rows, g], res[rows, g], used[rows, g] = p2, r2, u2

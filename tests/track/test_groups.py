@@ -4,6 +4,7 @@ poses, and a marker that lies off the others (a glint) left out of its group's f
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from pipeline.rig import load_layout, square_corners
 from pipeline.track import markers as mk
@@ -40,3 +41,31 @@ def test_a_marker_off_its_group_is_left_out(monkeypatch):
     pulled = mk.fit_groups(pp, layout, ("base",))
     assert pulled.left_out == {}
     assert np.max(np.hypot(*(pulled.poses[10:20, 0, :2] - pose[:2]).T)) > 1e-4
+
+
+def test_a_steady_small_offset_is_left_out_where_single_frames_hide_it():
+    """Corner noise of 0.1 mm and one base marker 0.15 mm off for 40 of 300 frames (a glint
+    crossing it): too small to stand out in a single frame, but its offset from the others'
+    pose averaged over 11 frames does; it is left out there (and at most a window's half
+    beyond), and the pose error in those frames falls to under half of the pull."""
+    layout = load_layout()
+    rng = np.random.default_rng(8)
+    pose = np.array([0.01, 0.05, 0.02])
+    pp, ids = _plane(layout, pose, 300, rng)
+    pp.points[...] += rng.normal(0, 1e-4, pp.points.shape)
+    pp.points[100:140, 2] += [1.2e-4, 0.9e-4]
+    out = mk.fit_groups(pp, layout, ("base",))
+    frames = np.flatnonzero(out.n_markers[:, 0] < len(ids))
+    assert set(out.left_out) == {ids[2]}
+    assert 30 <= len(frames) <= 40 + 2 * mk.OUTLIER_HALF and frames.min() >= 100 - mk.OUTLIER_HALF
+    assert frames.max() < 140 + mk.OUTLIER_HALF
+    monkeypatch = pytest.MonkeyPatch()
+    monkeypatch.setattr(mk, "OUTLIER_HALF", 0)  # single frames only: the offset stays in
+    single = mk.fit_groups(pp, layout, ("base",))
+    monkeypatch.undo()
+    assert len(np.flatnonzero(single.n_markers[100:140, 0] < len(ids))) < 10
+
+    def err(g):
+        return np.mean(g.poses[100:140, 0, :2], axis=0) - pose[:2]
+
+    assert np.hypot(*err(out)) < 0.5 * np.hypot(*err(single))
