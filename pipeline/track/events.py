@@ -434,14 +434,18 @@ def held_scatter(t: np.ndarray, y: np.ndarray, value: float, t0: float, t1: floa
     ``y`` (F,) at instants every ``step`` frames from ``t0`` to ``t1 - half`` (s), where ``y`` is
     held at ``value``: the tracker's slow error that such a fit cannot average out (markers
     crossing the pixel grid slowly, a codec's drift), which a held signal shows and a moving
-    one hides in its motion. NaN without a reading."""
-    readings = []
-    for tc in t[(t >= t0) & (t <= t1 - half)][::step]:
-        try:
-            readings.append(local_fit(t, y, float(tc), half, 3).at(float(tc))[0] - value)
-        except ValueError:
-            continue
-    return float(np.sqrt(np.mean(np.square(readings)))) if readings else math.nan
+    one hides in its motion. Readings whose window holds a NaN are left out; NaN without a
+    reading. On uniform samples a local cubic's value at its centre is a Savitzky-Golay
+    filter's (:func:`savgol`), which reads them all at once."""
+    dt = float(t[1] - t[0]) if len(t) > 1 else math.nan
+    hf = int(math.floor(half / dt + 1e-9)) if math.isfinite(dt) and dt > 0 else 0
+    at = np.flatnonzero((t >= t0) & (t <= t1 - half))[::step]
+    at = at[(at >= hf) & (at < len(y) - hf)]
+    if hf < 2 or not len(at):
+        return math.nan
+    readings = savgol(np.asarray(y, float), hf, 3)[at] - value
+    readings = readings[np.isfinite(readings)]
+    return float(np.sqrt(np.mean(readings**2))) if len(readings) else math.nan
 
 
 def held_value(t: np.ndarray, y: np.ndarray, t0: float, t1: float) -> tuple[float, float, int]:
