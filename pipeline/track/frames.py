@@ -141,9 +141,11 @@ class VideoFrames:
             cap.release()
 
     def _luma_ok(self) -> bool:
-        """True if the decoder hands out its luma plane unconverted (CAP_PROP_CONVERT_RGB off)
-        and it matches the grey of the converted first frame (up to gain and offset, which
-        the tracker ignores): it saves two whole-frame colour conversions per frame."""
+        """True if the decoder hands out its luma plane unconverted (CAP_PROP_CONVERT_RGB off):
+        it saves two whole-frame colour conversions per frame. Known where the codec's pixel
+        format is an 8-bit planar YUV or grey one (:data:`LUMA_FORMATS`); otherwise the raw
+        first frame must match the grey of the converted one (up to gain and offset, which the
+        tracker ignores)."""
         import cv2
 
         level = cv2.utils.logging.getLogLevel()
@@ -152,18 +154,21 @@ class VideoFrames:
             cap = self._open()
             if self._claimed is None:
                 self._claim(cap)
-            ok, bgr = cap.read()
+            fmt = int(cap.get(cv2.CAP_PROP_CODEC_PIXEL_FORMAT)) if hasattr(cv2, "CAP_PROP_CODEC_PIXEL_FORMAT") else 0
+            cap.set(cv2.CAP_PROP_CONVERT_RGB, 0)
+            ok, raw = cap.read()
             cap.release()
             self._first_ok = bool(ok)
-            if not ok:
+            if not ok or raw.ndim != 2:
                 return False
+            if fmt.to_bytes(4, "little") in LUMA_FORMATS:
+                return True
             cap = self._open()
-            cap.set(cv2.CAP_PROP_CONVERT_RGB, 0)
-            ok2, raw = cap.read()
+            ok2, bgr = cap.read()
             cap.release()
         finally:
             cv2.utils.logging.setLogLevel(level)
-        if not (ok and ok2) or raw.ndim != 2 or raw.shape != bgr.shape[:2]:
+        if not ok2 or raw.shape != bgr.shape[:2]:
             return False
         grey = bgr if bgr.ndim == 2 else cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
         # every other pixel of every other row: a quarter of the work, the same verdict
@@ -171,6 +176,13 @@ class VideoFrames:
         if a.std() == 0 or b.std() == 0:
             return False
         return float(np.corrcoef(a, b)[0, 1]) > 0.999
+
+
+#: Codec pixel formats (OpenCV's CAP_PROP_CODEC_PIXEL_FORMAT FourCCs) whose first plane, as the
+#: FFmpeg back-end hands it out with CAP_PROP_CONVERT_RGB off, is the 8-bit grey picture:
+#: planar YUV 4:2:0, 4:2:2, 4:4:4, and grey.
+LUMA_FORMATS = frozenset({b"I420", b"IYUV", b"YV12", b"NV12", b"NV21", b"Y42B", b"422P", b"444P", b"Y800",
+                          b"GREY"})
 
 
 @dataclass(frozen=True)

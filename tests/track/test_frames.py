@@ -106,3 +106,29 @@ def test_decoding_alone_imports_no_table_library():
             "print(sorted(m for m in ('pandas', 'pinocchio', 'av') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert "pandas" not in out and "pinocchio" not in out
+
+
+@pytest.mark.parametrize("known", [True, False])
+def test_a_video_is_read_as_its_luma_plane_where_that_is_the_grey_picture(tmp_path, monkeypatch, known):
+    """A tinted grey MPEG-4 video written here by OpenCV (yuv420p; markers on a table are
+    grey): its frames come out as the raw luma plane, the grey of the colour frames up to gain
+    and offset, whether the pixel format vouches for it (I420) or the first frame is compared
+    (the format not known)."""
+    if not known:
+        monkeypatch.setattr(fr, "LUMA_FORMATS", frozenset())
+    path = tmp_path / "colour.mp4"
+    w = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"mp4v"), 100.0, (64, 48))
+    rng = np.random.default_rng(1)
+    for _ in range(3):
+        g = cv2.GaussianBlur(rng.integers(0, 255, (48, 64)).astype(np.float32), (0, 0), 2.0)
+        w.write(np.clip(g[..., None] * np.array([0.9, 1.0, 1.05]), 0, 255).astype(np.uint8))
+    w.release()
+    src = fr.open_frames(path)
+    assert src.first_decodes()
+    grey = list(src)
+    cap = cv2.VideoCapture(str(path))
+    for g in grey:
+        _, bgr = cap.read()
+        ref = cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY)
+        assert g.shape == ref.shape and np.corrcoef(g.ravel().astype(float), ref.ravel().astype(float))[0, 1] > 0.999
+    assert src._luma
