@@ -89,22 +89,31 @@ class Case:
 
 @dataclass(frozen=True)
 class Row:
-    """Errors of one clip through one mapping (SI: m, relative, rad, frames)."""
+    """Errors of one clip through one mapping (SI: m, relative, rad, frames), with the
+    tracker's stated uncertainties; ``dq_joints``/``dq_unc_joints`` per plane joint."""
 
     case: Case
     mapping: str
     pos_max: float
     pos_rms: float
     v_rel: float
-    dq: float
+    dq_joints: tuple[float, ...]
     t_frames: float
     info: object = field(default=None, compare=False)
     pos_sys: float = math.nan
     v_unc: float = math.nan
-    dq_unc: float = math.nan
-    dq_joints: tuple[float, ...] = ()
     dq_unc_joints: tuple[float, ...] = ()
     t_unc: float = math.nan
+
+    @property
+    def dq(self) -> float:
+        """The worst joint's change error (rad)."""
+        return max(abs(e) for e in self.dq_joints)
+
+    @property
+    def dq_unc(self) -> float:
+        """The largest stated joint-change uncertainty (rad)."""
+        return max(self.dq_unc_joints, default=math.nan)
 
 
 def default_cases() -> list[Case]:
@@ -218,16 +227,14 @@ def _measure(case: Case, video: Path, mapping: str) -> Row:
     v_rel = m["ejection_velocity_mm_s"] / truth["ejection_velocity_mm_s"] - 1
     dq_joints = tuple((m["joint_change_at_separation_deg"][k] - truth["joint_change_at_separation_deg"][k]) * DEG
                       for k in truth["joint_change_at_separation_deg"])
-    dq = max(abs(e) for e in dq_joints)
     t_frames = (m["ejection_time_s"] - truth["ejection_time_s"]) * sc.capture_fps
     seen = {m for m, c in zip(r.markers.ids, np.moveaxis(r.markers.corners, 1, 0)) if np.isfinite(c).any()}
     err, sys_ = _position_errors(r.tracks, pd.read_csv(video.with_suffix(".truth.csv")), layout, seen)
     v_unc = m["ejection_velocity_mm_s_unc"] / m["ejection_velocity_mm_s"]
     dq_unc_joints = tuple(m["joint_change_at_separation_deg_unc"][k] * DEG for k in truth["joint_change_at_separation_deg"])
-    dq_unc = max(dq_unc_joints)
     t_unc = m["ejection_time_s_unc"] * sc.capture_fps
-    return Row(case, mapping, float(np.max(err)), float(np.sqrt(np.mean(err**2))), v_rel, dq, t_frames, r.mapping,
-               sys_, float(v_unc), float(dq_unc), dq_joints, dq_unc_joints, float(t_unc))
+    return Row(case, mapping, float(np.max(err)), float(np.sqrt(np.mean(err**2))), v_rel, dq_joints, t_frames,
+               r.mapping, sys_, float(v_unc), dq_unc_joints, float(t_unc))
 
 
 def _position_errors(tracks, truth, layout, seen: set[int], window: int = 21) -> tuple[np.ndarray, float]:

@@ -167,12 +167,13 @@ def rest_corrections(t: np.ndarray, z: np.ndarray, heading: np.ndarray, s0: floa
                            float(u_d_rate[i_sep]))
 
 
-def held_rests(t: np.ndarray, changes: np.ndarray, joints: tuple[int, ...], t0: float, hf: int) -> dict:
+def held_rests(t: np.ndarray, changes: np.ndarray, joints: tuple[int, ...], t0: float, hf: int,
+               half: float = HALF_JOINTS) -> dict:
     """Joints that friction holds from the push start ``t0`` (s) for at least
     :data:`HELD_REST`, from their changes (F, G-1) rad (smoothed over ``hf`` frames to tell):
     joint -> (its change while held, rad: the rest value's correction; standard uncertainty;
-    the scatter of a joint-change fit's readings over the held stretch, rad: see
-    :func:`pipeline.track.events.held_scatter`).
+    the scatter over the held stretch of what the joint-change fit over +-``half`` (s) reads,
+    rad: see :func:`pipeline.track.events.held_scatter`).
 
     Such a joint keeps its rest angle while its links already move across the pixels; there
     the tracker's error (pixel locking, a codec's) averages out, where every frame at rest
@@ -187,7 +188,7 @@ def held_rests(t: np.ndarray, changes: np.ndarray, joints: tuple[int, ...], t0: 
         if t_move - t0 >= HELD_REST:
             value, unc, _ = ev.held_value(t, changes[:, i], t_from, t0 + min(0.5 * (t_move - t0), HELD_MAX))
             if math.isfinite(value):
-                scatter = ev.held_scatter(t, changes[:, i], value, t_from, min(t_move, float(t[-1])), HALF_JOINTS)
+                scatter = ev.held_scatter(t, changes[:, i], value, t_from, min(t_move, float(t[-1])), half)
                 out[k] = (value, unc, scatter if math.isfinite(scatter) else 0.0)
     return out
 
@@ -299,7 +300,8 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     rate_noise = sigma * math.sqrt(3.0 / (hf * (hf + 1) * (2 * hf + 1))) / dt
     rate_floor = np.maximum(6 * rate_noise, math.radians(0.02))
 
-    held = held_rests(t, changes, groups.joints, t0, hf)
+    half = max(HALF_JOINTS, 12 * dt)  # the joint-change fits' half window (s)
+    held = held_rests(t, changes, groups.joints, t0, hf, half)
     for i, k in enumerate(groups.joints):
         if k in held:
             rest[i] = (rest[i, 0] + groups.signs[i] * held[k][0], held[k][1])
@@ -336,7 +338,6 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
         v_fit = ev.crossing(t, travel, stroke, v_half, s0_unc, jump=jump)
         v_wide = ev.crossing(t, travel, stroke, WIDER * v_half, s0_unc, jump=jump)
 
-    half = max(HALF_JOINTS, 12 * dt)
     i_sep = int(np.flatnonzero(np.isfinite(travel) & (travel >= stroke))[0])
     change_sep, change_sep_unc = {}, {}
     for i, k in enumerate(groups.joints):
