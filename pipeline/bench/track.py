@@ -225,6 +225,7 @@ def measure(sidecar: Path, repeats: int = 2) -> dict:
         stable=m["stable_time_s"], stable_truth=truth["stable_time_s"],
         decode_s=min(t_dec), track_s=min(t_trk), ratio=min(t_trk) / min(t_dec),
         frames=result.n_frames, timing=timing, timing_ok=_timing_ok(sidecar, result),
+        timing_misses=_timing_misses(sidecar, result),
         findings=[f.code for f in result.findings])
 
 
@@ -280,6 +281,42 @@ def _timing_ok(sidecar: Path, result) -> str:
     return "ok" if wrong == 0 else f"{wrong} off"
 
 
+def _timing_misses(sidecar: Path, result) -> list[str]:
+    """Where the tracker's time base steps differently from the truth's (decoded frames), each
+    with what the decision saw there: the truth's fault, the step the motion showed (frames,
+    with its standard uncertainty) and whether it was decided; and the uncertainty a decision
+    would have needed (the evidence-limited misses are those whose step uncertainty exceeds
+    it)."""
+    import pandas as pd
+
+    from pipeline.track import timing as tmg
+
+    truth = pd.read_csv(sidecar.with_suffix(".truth.csv"), usecols=["capture_index"])["capture_index"].to_numpy()
+    got = result.tracks.drop_duplicates("frame")["t_s"].to_numpy()
+    idx = np.rint((got - got[0]) * result.measured["capture_rate_hz"]).astype(int)
+    if len(idx) != len(truth):
+        return []
+    events = {e["frame"]: e for e in result.measured.get("timing", {}).get("events", [])}
+    # a step to a repeated picture is its original's: compare the steps between shown frames
+    shown = np.flatnonzero(np.r_[True, np.diff(truth) != 0])
+    d_truth, d_got = np.diff(truth[shown]), np.diff(idx[shown])
+    out = []
+    for k in np.flatnonzero(d_truth != d_got):
+        a, f = int(shown[k]), int(shown[k + 1])
+        ev = events.get(f - 1 if f - a > 1 else f)  # the repeat before f, or the gap to it
+        if ev is None or ev["step_frames"] is None:
+            seen = "not examined" if ev is None else "no motion to judge"
+        else:
+            seen = f"step {ev['step_frames']:+.2f} +- {ev['step_unc']:.2f} ({'decided' if ev['decided'] else 'undecided'})"
+        out.append(f"frames {a}->{f} {d_truth[k]} capture(s) apart, taken as {d_got[k]}: {seen}")
+    if out:
+        need_lost = 1 / math.sqrt(2 * math.log((1 - tmg.PRIOR_LOST) / tmg.PRIOR_LOST))
+        need_rep = 1 / math.sqrt(2 * math.log(tmg.REPEAT_ODDS))
+        out.append(f"(a lost capture is taken at step uncertainty < {need_lost:.2f} frame, an inserted repeat "
+                   f"at < {need_rep:.2f})")
+    return out
+
+
 def bench(cases: list[Case] | None = None, sample: Path | None = SAMPLE, repeats: int = 2) -> dict:
     """Print the accuracy and speed table, the fraction of clips whose error lies within twice
     the stated uncertainty per value, and the worst errors; returns {clip name: figures}."""
@@ -318,6 +355,11 @@ def bench(cases: list[Case] | None = None, sample: Path | None = SAMPLE, repeats
     print(table(["clip", "t_r err fr (unc)", "v err % (unc)", "dq 2/4/6 err deg", "w err (unc)", "timing",
                  "schedule", "decode s", "track s", "ratio", "|err|/u t v dq w", "targets"], rows,
                 title="track stage against truth (errors: measured - truth; unc: the tracker's standard uncertainty)"))
+    misses = {name: r["timing_misses"] for name, r in out.items() if r["timing_misses"]}
+    if misses:
+        print("\ntime base steps the decision got wrong (truth's fault, what the motion showed there):")
+        for name, lines in misses.items():
+            print(f"  {name}: " + "; ".join(lines))
     _summary(out)
     return out
 

@@ -241,9 +241,11 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
                                 f"others' rigid pose by over {mk.OUTLIER_RATIO:g} times the typical distance, in the "
                                 f"frame or steadily over {2 * mk.OUTLIER_HALF + 1} frames (a glint, a partial "
                                 f"occlusion): {shown}", "info", value=float(sum(gp.left_out.values())), unit="frames"))
+    coding = _coding(source)
     timing, timing_findings = tm.decide(n, clip.fps, gp.poses[:, 0, 1], tracks.change,
                                         source_times=getattr(source, "timestamps", lambda: None)(),
-                                        frame_times=clip.frame_times, source=Path(name).name)
+                                        frame_times=clip.frame_times, source=Path(name).name,
+                                        lossy=coding is not None and (coding.coding is None or coding.coding.lossy))
     findings += timing_findings
     missing = getattr(source, "missing", lambda: [])()
     if missing:
@@ -270,7 +272,7 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
                                     (int(a), int(b)), (b - a + 1) / clip.fps, "s"))
     _check_reaches_stroke(t, poses[:, 0, 1], am, clip.q0, name)
     rail_px = ms.rail_pixels(tracks.corners[:, base_cols].mean(axis=2), gp.poses[:, 0, 1], am.arm.esd.compression)
-    keyframe_z = _keyframe_values(source, n, capture, timing.repeated, gp.poses[:, 0, 1], K)
+    keyframe_z = _keyframe_values(coding, n, capture, timing.repeated, gp.poses[:, 0, 1], K)
     try:
         # a sidecar start time puts the clock's zero at the push (a trigger): times count from
         # it; without one the push start is measured and times count from that
@@ -381,21 +383,38 @@ def _correction_findings(m, source) -> list[Finding]:
     return out
 
 
-def _keyframe_values(source, n: int, capture: np.ndarray, repeated: np.ndarray, y: np.ndarray,
-                     K: int) -> np.ndarray | None:
-    """The values ``y`` (n,) per decoded frame at the keyframes of a lossy inter-frame video
-    ``source``, on the capture grid (K,), NaN elsewhere (a keyframe's position stands apart
-    from its neighbours', which is what measures the codec's offset, so it is kept here even
-    where the frame-time decision left it out as a spike). None for footage whose every frame
-    stands on its own (image sequences, camera files, lossless or intra-only video). A video
-    whose coding cannot be read (or whose packets do not match its decoded frames) is taken as
-    lossy with no keyframe known: all NaN, so that its offset is allowed for, not ignored."""
+@dataclass(frozen=True)
+class _VideoCoding:
+    """How a video source was coded: its :class:`~pipeline.track.codec.Coding`, or None where
+    the container cannot say (then taken as lossy with no keyframe known)."""
+
+    coding: object
+
+
+def _coding(source) -> _VideoCoding | None:
+    """The coding of a video ``source``; None for footage whose every frame stands on its own
+    (image sequences, camera files)."""
     from pipeline.track import codec
     from pipeline.track.frames import AVFrames
 
     if not isinstance(source, (VideoFrames, AVFrames)):
         return None
-    c = codec.coding(source.path)
+    return _VideoCoding(codec.coding(source.path))
+
+
+def _keyframe_values(coding: _VideoCoding | None, n: int, capture: np.ndarray, repeated: np.ndarray,
+                     y: np.ndarray, K: int) -> np.ndarray | None:
+    """The values ``y`` (n,) per decoded frame at the keyframes of a lossy inter-frame video
+    (its ``coding``, see :func:`_coding`), on the capture grid (K,), NaN elsewhere (a
+    keyframe's position stands apart from its neighbours', which is what measures the codec's
+    offset, so it is kept here even where the frame-time decision left it out as a spike).
+    None for footage whose every frame stands on its own (image sequences, camera files,
+    lossless or intra-only video). A video whose coding cannot be read (or whose packets do not
+    match its decoded frames) is taken as lossy with no keyframe known: all NaN, so that its
+    offset is allowed for, not ignored."""
+    if coding is None:
+        return None
+    c = coding.coding
     if c is not None and not c.lossy:
         return None
     out = np.full(K, np.nan)

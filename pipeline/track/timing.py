@@ -544,12 +544,14 @@ def _as_they_come(F: int, fps: float, repeated: np.ndarray, why: str, held=None)
 
 def decide(n_frames: int, fps: float, s: np.ndarray, change: np.ndarray | None, *,
            source_times=None, frame_times: str | Path | None = None,
-           source: str | Path = "") -> tuple[FrameTiming, tuple[Finding, ...]]:
+           source: str | Path = "", lossy: bool = False) -> tuple[FrameTiming, tuple[Finding, ...]]:
     """The frame-time decision for a clip of ``n_frames`` decoded frames at capture rate ``fps``
     (1/s), with its findings. ``s`` (F,) base travel (m) and ``change`` (F,) picture change
     (for the inference and for stale pictures in a record); ``source_times``: the source's
     :class:`~pipeline.track.frames.SourceTimes` or None; ``frame_times``: the sidecar's CSV
-    (wins over the source's record). InputError on a record that does not fit the clip."""
+    (wins over the source's record); ``lossy``: the footage is a lossy inter-frame video (or
+    its coding unknown), whose codec may itself repeat a picture (see :func:`_findings`).
+    InputError on a record that does not fit the clip."""
     if frame_times is not None:
         ci, t = read_frame_times(frame_times)
         timing = from_records(ci, t, fps, n_frames, frame_times, "frame_times",
@@ -570,7 +572,7 @@ def decide(n_frames: int, fps: float, s: np.ndarray, change: np.ndarray | None, 
         if source_times is not None and source_times.rate and abs(source_times.rate / fps - 1) > 1e-3:
             findings.append(Finding("rate_mismatch", f"the file records {source_times.rate:g} frames/s, "
                                     f"the capture rate used is {fps:g} Hz", "warning", None, source_times.rate, "1/s"))
-    findings += _findings(timing)
+    findings += _findings(timing, lossy)
     return timing, tuple(findings)
 
 
@@ -578,7 +580,14 @@ def _span(frames: list[int]) -> tuple[int, int] | None:
     return (min(frames), max(frames)) if frames else None
 
 
-def _findings(timing: FrameTiming) -> list[Finding]:
+def _findings(timing: FrameTiming, lossy: bool = False) -> list[Finding]:
+    """The decision's findings. A picture repeated exactly is a recorder's fault (a warning)
+    where the footage vouches for that: recorded times, lossless frames, or a repeat that moves
+    the time base (inserted) or leaves it in doubt. Else, in a lossy inter-frame video, the
+    codec itself may have repeated it (a frame coded as all skipped blocks: rendered H.264 and
+    MPEG-4 footage shows a few per clip at rest and in slow motion), which the pictures cannot
+    tell from a recorder's repeat in place of a capture; the time base is the same either way,
+    so it is recorded as information, not as a fault of the recorder."""
     out = [Finding("frame_times", f"frame times {timing.method}: {timing.evidence}", "info")]
     steps = [int(i) + 1 for i in np.flatnonzero(np.diff(timing.capture) > 1)]
     if timing.lost:
@@ -587,9 +596,16 @@ def _findings(timing: FrameTiming) -> list[Finding]:
     rep = np.flatnonzero(timing.repeated).tolist()
     if rep:
         inserted = [e.frame for e in timing.events if e.decision == "inserted"]
-        out.append(Finding("repeated_frames", f"the recorder repeated {len(rep)} frame(s) (left out) at {rep[:8]}"
-                           + (f" ({len(inserted)} inserted as extra frames: later times moved back)" if inserted else ""),
-                           "warning", _span(rep), float(len(rep)), "frames"))
+        at_stake = [e.frame for e in timing.events if e.kind == "repeat" and (e.shift or not e.decided)]
+        if timing.method == "inferred" and lossy and not at_stake:
+            out.append(Finding("repeated_frames", f"{len(rep)} picture(s) the same as the one before (left out) at "
+                               f"{rep[:8]}: a recorder's repeat in place of a capture or the codec's skipped frame, "
+                               "which lossy video cannot tell apart; the time base is the same either way", "info",
+                               _span(rep), float(len(rep)), "frames"))
+        else:
+            out.append(Finding("repeated_frames", f"the recorder repeated {len(rep)} frame(s) (left out) at {rep[:8]}"
+                               + (f" ({len(inserted)} inserted as extra frames: later times moved back)" if inserted
+                                  else ""), "warning", _span(rep), float(len(rep)), "frames"))
     if timing.held is not None and timing.held.any():
         held = np.flatnonzero(timing.held).tolist()
         out.append(Finding("held_pictures", f"{len(held)} picture(s) the codec held unchanged in slow motion "

@@ -76,6 +76,26 @@ def test_inserted_and_replaced_repeats_are_told_apart():
         assert np.array_equal(timing.capture[shown], expect[shown])
 
 
+def test_a_repeat_in_lossy_video_is_a_recorder_fault_only_where_the_time_base_is_at_stake():
+    """A picture the same as the one before, in place of a capture: from lossless frames the
+    recorder's fault (a warning); from a lossy video possibly the codec's skipped frame, the
+    time base the same either way (information). An inserted one moves the time base: a
+    warning whatever the coding."""
+    replaced = np.arange(450)
+    replaced[300] = 299
+    inserted = np.insert(np.arange(450), 201, 200)
+    severity = {}
+    for name, captures in (("replaced", replaced), ("inserted", inserted)):
+        s, change = clip(captures, seed=3)
+        for lossy in (False, True):
+            _, findings = tm.decide(len(captures), FPS, s, change, source="clip.mp4", lossy=lossy)
+            rep = [f for f in findings if f.code == "repeated_frames"]
+            assert len(rep) == 1 and rep[0].value == 1.0
+            severity[name, lossy] = rep[0].severity
+    assert severity == {("replaced", False): "warning", ("replaced", True): "info",
+                        ("inserted", False): "warning", ("inserted", True): "warning"}
+
+
 def test_a_repeat_at_rest_cannot_be_decided_and_widens_the_uncertainty():
     captures = np.insert(np.arange(450), 11, 10)  # before the push: nothing moves
     s, change = clip(captures, seed=5)
