@@ -261,12 +261,16 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
     t = (clip.start_time or 0.0) + np.arange(K) / clip.fps
     max_gap = max(1, int(round(MAX_GAP * clip.fps)))
     filled = np.zeros((K, len(groups)), bool)
+    # a stale picture opening or ending the clip leaves its capture empty: nothing was lost there
+    stale_end = set(capture[repeated].tolist()) - set(capture[~repeated].tolist())
     for g, group in enumerate(groups):
         vals = poses[:, g].copy()
         ok = np.isfinite(vals[:, 2])
         vals[ok, 2] = np.unwrap(vals[ok, 2])
         poses[:, g], filled[:, g], long_gaps = fill_gaps(vals, max_gap)
         for a, b in long_gaps:
+            if (a == 0 or b == K - 1) and stale_end.issuperset(range(a, b + 1)):
+                continue
             findings.append(Finding("group_gap", f"group {group} not seen at captures {a}..{b} "
                                     f"({(b - a + 1) / clip.fps * 1e3:.0f} ms; left empty)", "degraded",
                                     (int(a), int(b)), (b - a + 1) / clip.fps, "s"))

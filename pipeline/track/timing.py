@@ -399,7 +399,8 @@ def infer(s: np.ndarray, change: np.ndarray | None, fps: float) -> FrameTiming:
     shift, decisions = _decide_events(s, use, found, onset, key)
     found = _relocate(shift, decisions, found, s, use, repeat | held, onset, key)
     big = dev * np.sign(ref) > np.maximum(0.5 * np.abs(ref), 3 * scatter)
-    events, outlier = _events(found, decisions, spike, big)
+    shown = np.flatnonzero(np.isfinite(s) & ~repeat & ~held)
+    events, outlier = _events(found, decisions, spike, big, int(shown[-1]) if len(shown) else -1)
     capture = np.arange(F) + np.cumsum(shift)
     u_extra = math.sqrt(sum(ev.u_frames**2 for ev in events)) / fps
     lost = int(capture[-1] + 1 - len(np.unique(capture)))
@@ -452,13 +453,17 @@ def _relocate(shift, decisions, found, s, use, stale, onset, key=None) -> list[t
     return sorted(found)
 
 
-def _events(found, decisions, spike, big) -> tuple[list[TimingEvent], np.ndarray]:
+def _events(found, decisions, spike, big, last: int) -> tuple[list[TimingEvent], np.ndarray]:
     """The examined places as TimingEvents, and the outliers (F,): one-frame spikes, and
-    decided non-gaps whose step stood out (``big``)."""
+    decided non-gaps whose step stood out (``big``). A place after the ``last`` frame whose
+    position is used (a stale picture ending the clip) moves no time that is used: nothing to
+    decide there."""
     outlier = spike.copy()
     events = []
     for e, kind in found:
         applied, step, unc, u, p_wrong = decisions[e]
+        if e > last:
+            u, p_wrong = 0.0, 0.0
         decided = p_wrong <= 1.0 / (1.0 + DECISIVE_ODDS)
         if kind == "gap":
             outlier[e] = (outlier[e] or (decided and bool(big[e]))) and not applied

@@ -109,6 +109,18 @@ def test_a_repeat_at_rest_cannot_be_decided_and_widens_the_uncertainty():
     assert js["method"] == "inferred" and js["repeated"] == 1 and 11 in js["frames_affected"]
 
 
+def test_a_repeat_ending_the_clip_moves_no_time():
+    """A stale picture as the clip's last frame: whether it was inserted or replaced a capture
+    moves no frame that is used, so it is decided (nothing at stake) and widens nothing."""
+    captures = np.r_[np.arange(450), 449]
+    s, change = clip(captures, seed=7)
+    timing, findings = tm.decide(len(captures), FPS, s, change, source="clip.mp4")
+    assert timing.repeated[-1] and timing.u_t_extra_s * FPS < 0.1
+    ev = [e for e in timing.events if e.frame == 450][0]
+    assert ev.decided and ev.u_frames == 0.0
+    assert "timing_ambiguous" not in {f.code for f in findings}
+
+
 def test_a_static_clip_is_taken_as_it_comes():
     s = np.full(100, 0.1)
     timing = tm.infer(s, np.ones(100), FPS)

@@ -396,6 +396,23 @@ def test_synthetic_clip_measured(synthetic, tmp_path, attitudes):
     assert m["initial_joints_sidecar_deg"] is None
 
 
+@pytest.mark.slow
+def test_a_stale_last_picture_loses_nothing(synthetic, tmp_path):
+    """The clip ends on a picture the same as the one before (a codec's or recorder's repeat):
+    it is left out, and no group is reported unseen at the clip's end for it."""
+    import shutil
+
+    folder, truth = synthetic
+    copy = tmp_path / "clip"
+    shutil.copytree(folder, copy)
+    last = sorted(copy.glob("frame_*.png"))[-1]
+    shutil.copy(last, copy / f"frame_{truth['n']:05d}.png")  # the next capture shows the same picture
+    r = track_file(copy, fps=truth["fps"], out_dir=tmp_path / "out", progress=False)
+    assert r.n_frames == truth["n"] + 1 and r.measured["timing"]["repeated"] == 1
+    assert [f.code for f in r.findings if f.severity == "degraded"] == []
+    assert abs(r.measured["ejection_time_s"] - truth["ejection_time"]) < 0.5 / truth["fps"]
+
+
 def _tracked(*args, **kwargs):
     """The track stage's result and its findings' messages."""
     r = track_file(*args, progress=False, **kwargs)
