@@ -297,6 +297,7 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
         unc = dict(m.uncertainty)
         unc["ejection_time"] = float(np.hypot(unc["ejection_time"], u_timing))
         m = replace(m, uncertainty=unc)
+    findings += _blind_finding(timing, -1.0 if clip.start_time is not None else t0 - t[0], t_r - t[0])
     if clip.start_time is None:  # put the tables on the push clock too
         t = t - t0
 
@@ -339,6 +340,32 @@ def _moving_surrounds(kept: dict, tracks, layout, kind: str) -> tuple[frozenset[
                                      "fix references away from the arm's path", "warning", value=worst, unit="grey")]
     return frozenset(ids), [Finding("reference_surround", text + "; left out of the mapping", "info",
                                     value=worst, unit="grey")]
+
+
+#: Lost captures per frame that a recorder which loses frames at all may lose ("a few in a
+#: thousand"), for the chance of one where the motion could not have shown it.
+RECORDER_LOSS = 3e-3
+
+
+def _blind_finding(timing, t_a: float, t_b: float) -> list[Finding]:
+    """Where a plain video's time base rests on the recorder losing nothing: the frames
+    between times ``t_a`` and ``t_b`` (s, on the decision's clock: the clock's origin or the
+    push start, and the separation instant) where the motion could not have shown a lost
+    capture (:attr:`~pipeline.track.timing.FrameTiming.blind`), with the chance of one there at
+    :data:`RECORDER_LOSS` per frame (each would make the separation instant a frame late)."""
+    if timing.blind is None:
+        return []
+    inside = (timing.time > t_a) & (timing.time <= t_b) & timing.blind & ~timing.left_out
+    n = int(inside.sum())
+    if not n:
+        return []
+    frames = np.flatnonzero(inside)
+    chance = 1.0 - (1.0 - RECORDER_LOSS) ** n
+    return [Finding("timing_unconfirmed", f"the motion could not have shown a lost capture in {n} frame(s) before "
+                    f"separation (frames {frames[0]}..{frames[-1]}: at rest or too slow against the tracking noise); "
+                    f"the separation instant takes none lost there (at {RECORDER_LOSS * 1e3:g} per thousand frames, "
+                    f"a {100 * chance:.0f} % chance of one, which would make it 1 frame late)", "info",
+                    (int(frames[0]), int(frames[-1])), float(n), "frames")]
 
 
 def _correction_findings(m, source) -> list[Finding]:

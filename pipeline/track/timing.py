@@ -70,6 +70,17 @@ LOCATE_FRAMES = 4
 MAX_GAP = 3
 #: A time off the capture grid by more than this (frames) is an error in the file.
 GRID_TOLERANCE = 0.25
+#: Frames between the step tests that map where the motion could show a lost capture.
+BLIND_EVERY = 4
+#: Consecutive tests able to show a lost capture after which the map stops (the base only
+#: speeds up in the push and keeps its speed in flight).
+BLIND_SEEN = 5
+
+
+def lost_shown_below() -> float:
+    """The step uncertainty (frames) under which a lost capture is taken: a step of one frame
+    measured exactly then has posterior odds above one against the prior PRIOR_LOST."""
+    return 1.0 / math.sqrt(2.0 * math.log((1.0 - PRIOR_LOST) / PRIOR_LOST))
 
 
 @dataclass(frozen=True)
@@ -107,7 +118,10 @@ class FrameTiming:
     motion, stale; None: none); ``fps`` (1/s); ``method`` ("frame_times",
     "source" or "inferred"); ``evidence`` one line; ``events`` the places examined;
     ``u_t_extra_s``: the extra timing standard uncertainty (s) of the latest frame (all
-    undecided events together; :meth:`u_between` for an interval)."""
+    undecided events together; :meth:`u_between` for an interval); ``blind`` (F,) bool or
+    None: frames where the motion could not have shown a lost capture (at rest, or the step
+    test's uncertainty there above :func:`lost_shown_below`; inferred timing only), where
+    the time base rests on the recorder losing none."""
 
     capture: np.ndarray
     time: np.ndarray
@@ -119,6 +133,7 @@ class FrameTiming:
     events: tuple[TimingEvent, ...] = ()
     u_t_extra_s: float = 0.0
     held: np.ndarray | None = None
+    blind: np.ndarray | None = None
 
     @property
     def left_out(self) -> np.ndarray:
@@ -403,6 +418,7 @@ def infer(s: np.ndarray, change: np.ndarray | None, fps: float) -> FrameTiming:
     events, outlier = _events(found, decisions, spike, big, int(shown[-1]) if len(shown) else -1)
     capture = np.arange(F) + np.cumsum(shift)
     u_extra = math.sqrt(sum(ev.u_frames**2 for ev in events)) / fps
+    blind = _blind(s, use, shift, moving, onset, key)
     lost = int(capture[-1] + 1 - len(np.unique(capture)))
     undecided = sum(1 for ev in events if not ev.decided)
     evidence = (f"base travel examined at {len(events)} place(s): {lost} lost capture(s), "
@@ -411,7 +427,28 @@ def infer(s: np.ndarray, change: np.ndarray | None, fps: float) -> FrameTiming:
     if held.any():
         evidence += f"; {int(held.sum())} held picture(s) (codec) left out"
     return FrameTiming(capture, capture / fps, repeat, outlier, float(fps), "inferred", evidence, tuple(events),
-                       u_extra, held)
+                       u_extra, held, blind)
+
+
+def _blind(s, use, shift, moving, onset, key=None) -> np.ndarray:
+    """Frames (F,) where the motion could not have shown a lost capture: before the base
+    moves, up to where the step tests can start (``onset``), and from there every
+    :data:`BLIND_EVERY` frames while the step test's uncertainty (on the decided time base
+    ``shift``) is above :func:`lost_shown_below` or unknown, until :data:`BLIND_SEEN` tests
+    in a row could show one."""
+    F = len(s)
+    blind = np.ones(F, bool)
+    x = np.arange(F) + np.cumsum(shift)
+    limit, seen = lost_shown_below(), 0
+    for e in range(onset, F, BLIND_EVERY):
+        _, unc = _step_test(x, s, use, e, max(onset, e - STEP_WINDOW), min(F, e + STEP_WINDOW + 1), key)
+        shown = bool(unc < limit)  # NaN: not shown
+        blind[e:e + BLIND_EVERY] = not shown
+        seen = seen + 1 if shown else 0
+        if seen >= BLIND_SEEN:
+            blind[e:] = False
+            break
+    return blind
 
 
 def _decide_events(s, use, found, onset, key=None) -> tuple[np.ndarray, dict]:

@@ -121,6 +121,42 @@ def test_a_repeat_ending_the_clip_moves_no_time():
     assert "timing_ambiguous" not in {f.code for f in findings}
 
 
+def test_where_the_motion_could_not_show_a_lost_capture():
+    """Frames at rest and early in the push, where the base moves too little against the
+    tracking noise for a lost capture to show, are mapped as blind; with ten times the noise
+    the blind stretch runs far further into the push."""
+    captures = np.arange(450)
+    reach = {}
+    for noise in (20e-6, 200e-6):
+        s, change = clip(captures, noise=noise, seed=11)
+        timing = tm.infer(s, change, FPS)
+        blind = timing.blind
+        assert blind[:30].all()  # at rest (the push starts at frame 30)
+        reach[noise] = int(np.flatnonzero(blind)[-1])
+    assert 30 < reach[20e-6] < 80 and reach[200e-6] > reach[20e-6] + 40
+
+
+def test_the_record_says_where_the_time_base_is_unconfirmed():
+    """The track stage's finding counts the blind frames between the clock's origin and the
+    separation instant only, repeats left out, with the chance of a lost capture there."""
+    from pipeline.track import _blind_finding
+
+    F = 200
+    blind = np.zeros(F, bool)
+    blind[:60] = True
+    blind[150:] = True  # after separation: not counted
+    repeated = np.zeros(F, bool)
+    repeated[40] = True
+    idx = np.arange(F)
+    timing = tm.FrameTiming(idx, idx / FPS, repeated, np.zeros(F, bool), FPS, "inferred", "", blind=blind)
+    (f,) = _blind_finding(timing, -1.0, 0.120)
+    assert f.code == "timing_unconfirmed" and f.value == 59 and f.frames == (0, 59)
+    assert f"{100 * (1 - (1 - 3e-3) ** 59):.0f} %" in f.message
+    assert _blind_finding(timing, 0.070, 0.120) == []  # from the push start on, nothing blind
+    recorded = tm.FrameTiming(idx, idx / FPS, repeated, np.zeros(F, bool), FPS, "frame_times", "")
+    assert _blind_finding(recorded, -1.0, 0.120) == []
+
+
 def test_a_static_clip_is_taken_as_it_comes():
     s = np.full(100, 0.1)
     timing = tm.infer(s, np.ones(100), FPS)
