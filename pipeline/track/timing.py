@@ -418,7 +418,7 @@ def infer(s: np.ndarray, change: np.ndarray | None, fps: float) -> FrameTiming:
     events, outlier = _events(found, decisions, spike, big, int(shown[-1]) if len(shown) else -1)
     capture = np.arange(F) + np.cumsum(shift)
     u_extra = math.sqrt(sum(ev.u_frames**2 for ev in events)) / fps
-    blind = _blind(s, use, shift, moving, onset, key)
+    blind = _blind(s, use, shift, onset, key)
     lost = int(capture[-1] + 1 - len(np.unique(capture)))
     undecided = sum(1 for ev in events if not ev.decided)
     evidence = (f"base travel examined at {len(events)} place(s): {lost} lost capture(s), "
@@ -430,7 +430,7 @@ def infer(s: np.ndarray, change: np.ndarray | None, fps: float) -> FrameTiming:
                        u_extra, held, blind)
 
 
-def _blind(s, use, shift, moving, onset, key=None) -> np.ndarray:
+def _blind(s, use, shift, onset, key=None) -> np.ndarray:
     """Frames (F,) where the motion could not have shown a lost capture: before the base
     moves, up to where the step tests can start (``onset``), and from there every
     :data:`BLIND_EVERY` frames while the step test's uncertainty (on the decided time base
@@ -576,8 +576,10 @@ def _keyframes(change: np.ndarray | None) -> np.ndarray:
 
 
 def _as_they_come(F: int, fps: float, repeated: np.ndarray, why: str, held=None) -> FrameTiming:
+    """Frames as they come, the motion having confirmed nothing (every frame blind)."""
     idx = np.arange(F)
-    return FrameTiming(idx, idx / fps, repeated, np.zeros(F, bool), float(fps), "inferred", why, (), 0.0, held)
+    return FrameTiming(idx, idx / fps, repeated, np.zeros(F, bool), float(fps), "inferred", why, (), 0.0, held,
+                       np.ones(F, bool))
 
 
 # --------------------------------------------------------------------------------------------
