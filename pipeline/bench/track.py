@@ -1,5 +1,5 @@
 """Track-stage benchmark: accuracy against the render stage's truth, and speed against
-decoding alone, on the committed sample and on 26 freshly rendered clips (cached in CACHE;
+decoding alone, on the committed sample and on 27 freshly rendered clips (cached in CACHE;
 delete it after renderer changes).
 
 The clips cover every writer of :mod:`pipeline.render.writer` (mp4v, H.264 and mpeg4 at
@@ -75,6 +75,8 @@ class Case:
             [o.get("writer", "mp4v")]
         if "keyframe_interval" in o:
             parts.append(f"k{o['keyframe_interval']}")
+        if "quality" in o:
+            parts.append(f"q{o['quality']:g}")
         for k in ("lost", "replaced", "inserted", "drop_frames"):
             if o.get(k):
                 parts.append(f"{k[:3]}{o[k]}")
@@ -86,11 +88,11 @@ class Case:
 
 
 def default_cases() -> list[Case]:
-    """26 clips: every writer (mp4v, h264 and mpeg4 at keyframe intervals 12 and 250, lossless
+    """27 clips: every writer (mp4v, h264 and mpeg4 at keyframe intervals 12 and 250, lossless
     ffv1, PNG and TIFF sequences, cine, mraw) clean; lost captures, replaced and inserted
-    repeats with and without time stamps; degraded clips with faults; attitudes 1-5; and four
-    clips through another camera (turned 25 deg about its axis: the rail diagonal in the
-    image)."""
+    repeats with and without time stamps; degraded clips with faults (one of them twice, at
+    H.264's default quality and at crf 18); attitudes 1-5; and four clips through another
+    camera (turned 25 deg about its axis: the rail diagonal in the image)."""
     c = Case
     return [c("attitude2", 12, dict(writer="mp4v", keyframe_interval=250)),
             c("attitude3", 13, dict(writer="h264", keyframe_interval=12)),
@@ -111,6 +113,8 @@ def default_cases() -> list[Case]:
             c("attitude4", 28, dict(writer="cine", lost=2, inserted=1)),
             c("attitude5", 29, dict(writer="mp4v", keyframe_interval=12, inserted=1, frame_times=True)),
             c("attitude1", 30, dict(writer="h264", keyframe_interval=12, drop_frames=2, **DEGRADED)),
+            # the same at crf 18: no codec repeats, whose undecided timing widened u(t_r) above
+            c("attitude1", 30, dict(writer="h264", keyframe_interval=12, quality=18, drop_frames=2, **DEGRADED)),
             c("attitude3", 31, dict(writer="mp4v", keyframe_interval=250, **DEGRADED)),
             c("attitude4", 32, dict(writer="h264", keyframe_interval=12, lost=1, inserted=1, **DEGRADED)),
             c("attitude5", 33, dict(writer="ffv1", replaced=1, **DEGRADED)),

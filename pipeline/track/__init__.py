@@ -290,14 +290,17 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
         findings.append(Finding("push_clock", f"the push starts {t0 * 1e3:+.1f} ms on the sidecar's clock, which "
                                 f"should start at it (start_time_s {clip.start_time:g}); the times reported are on "
                                 "that clock", "warning", value=float(t0), unit="s"))
-    # the timing decision's own uncertainty: undecided events between the clock's origin and t_r
+    # the timing decision's own uncertainty between the clock's origin and t_r: its undecided
+    # events, and the frames where the motion could not have shown a lost capture
     t_r = m.extra["separation"][0]
-    u_timing = timing.u_between(-1.0 if clip.start_time is not None else t0 - t[0], t_r - t[0])
-    if u_timing > 0:
+    t_a = -1.0 if clip.start_time is not None else t0 - t[0]
+    u_timing = timing.u_between(t_a, t_r - t[0])
+    blind, u_blind = _blind_finding(timing, t_a, t_r - t[0])
+    findings += blind
+    if u_timing > 0 or u_blind > 0:
         unc = dict(m.uncertainty)
-        unc["ejection_time"] = float(np.hypot(unc["ejection_time"], u_timing))
+        unc["ejection_time"] = float(np.sqrt(unc["ejection_time"] ** 2 + u_timing**2 + u_blind**2))
         m = replace(m, uncertainty=unc)
-    findings += _blind_finding(timing, -1.0 if clip.start_time is not None else t0 - t[0], t_r - t[0])
     if clip.start_time is None:  # put the tables on the push clock too
         t = t - t0
 
@@ -306,7 +309,7 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
     track_cols = record.track_columns(t[capture], groups, poses[capture], gp.n_markers, gp.residual, filled[capture])
     signal_cols = record.signal_columns(t, m)
     measured = record.measured_json(m, clip.fps, n, findings)
-    measured["timing"] = {**timing.to_json(), "u_t_r_timing_s": u_timing}
+    measured["timing"] = {**timing.to_json(), "u_t_r_timing_s": u_timing, "u_t_r_unconfirmed_s": u_blind}
     frames = _pictures(kept.kept, t[capture], measured)
     return TrackResult(track_cols, signal_cols, measured, tuple(findings), n, m, frames, mapping, tracks, pp)
 
@@ -342,30 +345,35 @@ def _moving_surrounds(kept: dict, tracks, layout, kind: str) -> tuple[frozenset[
                                     value=worst, unit="grey")]
 
 
-#: Lost captures per frame that a recorder which loses frames at all may lose ("a few in a
-#: thousand"), for the chance of one where the motion could not have shown it.
-RECORDER_LOSS = 3e-3
+#: Lost captures per frame allowed for where the motion could not have shown one: recorders
+#: that lose frames lose a few in a thousand at most, most lose none (the timing decision takes
+#: one only where the motion shows it clearly, at a prior ten times lower: timing.PRIOR_LOST).
+RECORDER_LOSS = 1e-3
 
 
-def _blind_finding(timing, t_a: float, t_b: float) -> list[Finding]:
+def _blind_finding(timing, t_a: float, t_b: float) -> tuple[list[Finding], float]:
     """Where a plain video's time base rests on the recorder losing nothing: the frames
     between times ``t_a`` and ``t_b`` (s, on the decision's clock: the clock's origin or the
     push start, and the separation instant) where the motion could not have shown a lost
-    capture (:attr:`~pipeline.track.timing.FrameTiming.blind`), with the chance of one there at
-    :data:`RECORDER_LOSS` per frame (each would make the separation instant a frame late)."""
+    capture (:attr:`~pipeline.track.timing.FrameTiming.blind`), as a finding, and the standard
+    uncertainty (s) that allows for them: each lost capture there makes the separation instant
+    a frame late, so with n such frames at :data:`RECORDER_LOSS` per frame (a Poisson count of
+    mean lam = n RECORDER_LOSS) the rms error about none lost is sqrt(lam + lam^2) frames."""
     if timing.blind is None:
-        return []
+        return [], 0.0
     inside = (timing.time > t_a) & (timing.time <= t_b) & timing.blind & ~timing.left_out
     n = int(inside.sum())
     if not n:
-        return []
+        return [], 0.0
     frames = np.flatnonzero(inside)
-    chance = 1.0 - (1.0 - RECORDER_LOSS) ** n
+    lam = n * RECORDER_LOSS
+    u = math.sqrt(lam + lam * lam) / timing.fps
+    chance = 1.0 - math.exp(-lam)
     return [Finding("timing_unconfirmed", f"the motion could not have shown a lost capture in {n} frame(s) before "
                     f"separation (frames {frames[0]}..{frames[-1]}: at rest or too slow against the tracking noise); "
-                    f"the separation instant takes none lost there (at {RECORDER_LOSS * 1e3:g} per thousand frames, "
-                    f"a {100 * chance:.0f} % chance of one, which would make it 1 frame late)", "info",
-                    (int(frames[0]), int(frames[-1])), float(n), "frames")]
+                    f"at {RECORDER_LOSS * 1e3:g} lost per thousand frames there is a {100 * chance:.0f} % chance of "
+                    f"one, which would make the separation instant 1 frame late: its uncertainty allows for that "
+                    f"({u * 1e3:.2f} ms)", "info", (int(frames[0]), int(frames[-1])), float(n), "frames")], u
 
 
 def _correction_findings(m, source) -> list[Finding]:
