@@ -295,7 +295,7 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
     t_r = m.extra["separation"][0]
     t_a = -1.0 if clip.start_time is not None else t0 - t[0]
     u_timing = timing.u_between(t_a, t_r - t[0])
-    blind, u_blind = _blind_finding(timing, t_a, t_r - t[0])
+    blind, u_blind = tm.unconfirmed(timing, t_a, t_r - t[0])
     findings += blind
     if u_timing > 0 or u_blind > 0:
         unc = dict(m.uncertainty)
@@ -343,37 +343,6 @@ def _moving_surrounds(kept: dict, tracks, layout, kind: str) -> tuple[frozenset[
                                      "fix references away from the arm's path", "warning", value=worst, unit="grey")]
     return frozenset(ids), [Finding("reference_surround", text + "; left out of the mapping", "info",
                                     value=worst, unit="grey")]
-
-
-#: Lost captures per frame allowed for where the motion could not have shown one: recorders
-#: that lose frames lose a few in a thousand at most, most lose none (the timing decision takes
-#: one only where the motion shows it clearly, at a prior ten times lower: timing.PRIOR_LOST).
-RECORDER_LOSS = 1e-3
-
-
-def _blind_finding(timing, t_a: float, t_b: float) -> tuple[list[Finding], float]:
-    """Where a plain video's time base rests on the recorder losing nothing: the frames
-    between times ``t_a`` and ``t_b`` (s, on the decision's clock: the clock's origin or the
-    push start, and the separation instant) where the motion could not have shown a lost
-    capture (:attr:`~pipeline.track.timing.FrameTiming.blind`), as a finding, and the standard
-    uncertainty (s) that allows for them: each lost capture there makes the separation instant
-    a frame late, so with n such frames at :data:`RECORDER_LOSS` per frame (a Poisson count of
-    mean lam = n RECORDER_LOSS) the rms error about none lost is sqrt(lam + lam^2) frames."""
-    if timing.blind is None:
-        return [], 0.0
-    inside = (timing.time > t_a) & (timing.time <= t_b) & timing.blind & ~timing.left_out
-    n = int(inside.sum())
-    if not n:
-        return [], 0.0
-    frames = np.flatnonzero(inside)
-    lam = n * RECORDER_LOSS
-    u = math.sqrt(lam + lam * lam) / timing.fps
-    chance = 1.0 - math.exp(-lam)
-    return [Finding("timing_unconfirmed", f"the motion could not have shown a lost capture in {n} frame(s) before "
-                    f"separation (frames {frames[0]}..{frames[-1]}: at rest or too slow against the tracking noise); "
-                    f"at {RECORDER_LOSS * 1e3:g} lost per thousand frames there is a {100 * chance:.0f} % chance of "
-                    f"one, which would make the separation instant 1 frame late: its uncertainty allows for that "
-                    f"({u * 1e3:.2f} ms)", "info", (int(frames[0]), int(frames[-1])), float(n), "frames")], u
 
 
 def _correction_findings(m, source) -> list[Finding]:

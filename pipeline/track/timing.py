@@ -18,7 +18,9 @@ Three ways, in this order of trust:
    motion cannot decide (at rest, or too slow against the tracking noise), the prior wins
    (frames as they come) and the decision carries an extra timing standard uncertainty of
    |step| sqrt(p (1 - p)) (p: the posterior of the choice not taken; half a frame for a
-   repeat at rest).
+   repeat at rest). Where the motion could not have shown a lost capture at all (at rest, or
+   too slow against the tracking noise: :attr:`FrameTiming.blind`), :func:`unconfirmed` says
+   so and allows for captures lost unseen there (:data:`RECORDER_LOSS` per frame).
 
 Frame-times CSV schema (``# ...`` comment lines allowed, header row required):
 
@@ -44,7 +46,7 @@ import numpy as np
 from pipeline.common import Finding
 from pipeline.errors import InputError
 
-__all__ = ["TimingEvent", "FrameTiming", "decide", "infer", "from_records", "read_frame_times",
+__all__ = ["TimingEvent", "FrameTiming", "decide", "infer", "from_records", "read_frame_times", "unconfirmed",
            "FRAME_TIMES_COLUMNS"]
 
 FRAME_TIMES_COLUMNS = ("frame", "capture_index", "time_s")
@@ -70,6 +72,10 @@ LOCATE_FRAMES = 4
 MAX_GAP = 3
 #: A time off the capture grid by more than this (frames) is an error in the file.
 GRID_TOLERANCE = 0.25
+#: Lost captures per frame allowed for where the motion could not have shown one: recorders
+#: that lose frames lose a few in a thousand at most, most lose none (the timing decision takes
+#: one only where the motion shows it clearly, at a prior ten times lower: PRIOR_LOST).
+RECORDER_LOSS = 1e-3
 #: Frames between the step tests that map where the motion could show a lost capture.
 BLIND_EVERY = 4
 #: Consecutive tests able to show a lost capture after which the map stops (the base only
@@ -618,6 +624,31 @@ def decide(n_frames: int, fps: float, s: np.ndarray, change: np.ndarray | None, 
                                     f"the capture rate used is {fps:g} Hz", "warning", None, source_times.rate, "1/s"))
     findings += _findings(timing, lossy)
     return timing, tuple(findings)
+
+
+def unconfirmed(timing: FrameTiming, t_a: float, t_b: float) -> tuple[list[Finding], float]:
+    """Where a plain video's time base rests on the recorder losing nothing: the frames
+    between times ``t_a`` and ``t_b`` (s, on the decision's clock: the clock's origin or the
+    push start, and the separation instant) where the motion could not have shown a lost
+    capture (:attr:`FrameTiming.blind`), as a finding, and the standard
+    uncertainty (s) that allows for them: each lost capture there makes the separation instant
+    a frame late, so with n such frames at :data:`RECORDER_LOSS` per frame (a Poisson count of
+    mean lam = n RECORDER_LOSS) the rms error about none lost is sqrt(lam + lam^2) frames."""
+    if timing.blind is None:
+        return [], 0.0
+    inside = (timing.time > t_a) & (timing.time <= t_b) & timing.blind & ~timing.left_out
+    n = int(inside.sum())
+    if not n:
+        return [], 0.0
+    frames = np.flatnonzero(inside)
+    lam = n * RECORDER_LOSS
+    u = math.sqrt(lam + lam * lam) / timing.fps
+    chance = 1.0 - math.exp(-lam)
+    return [Finding("timing_unconfirmed", f"the motion could not have shown a lost capture in {n} frame(s) before "
+                    f"separation (frames {frames[0]}..{frames[-1]}: at rest or too slow against the tracking noise); "
+                    f"at {RECORDER_LOSS * 1e3:g} lost per thousand frames there is a {100 * chance:.0f} % chance of "
+                    f"one, which would make the separation instant 1 frame late: its uncertainty allows for that "
+                    f"({u * 1e3:.2f} ms)", "info", (int(frames[0]), int(frames[-1])), float(n), "frames")], u
 
 
 def _span(frames: list[int]) -> tuple[int, int] | None:

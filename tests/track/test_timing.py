@@ -140,8 +140,6 @@ def test_the_record_says_where_the_time_base_is_unconfirmed():
     """The track stage's finding counts the blind frames between the clock's origin and the
     separation instant only, repeats left out, with the chance of a lost capture there and the
     uncertainty that allows for it."""
-    from pipeline.track import _blind_finding
-
     F = 200
     blind = np.zeros(F, bool)
     blind[:60] = True
@@ -150,14 +148,14 @@ def test_the_record_says_where_the_time_base_is_unconfirmed():
     repeated[40] = True
     idx = np.arange(F)
     timing = tm.FrameTiming(idx, idx / FPS, repeated, np.zeros(F, bool), FPS, "inferred", "", blind=blind)
-    (f,), u = _blind_finding(timing, -1.0, 0.120)
+    (f,), u = tm.unconfirmed(timing, -1.0, 0.120)
     assert f.code == "timing_unconfirmed" and f.value == 59 and f.frames == (0, 59)
     lam = 59 * 1e-3  # a Poisson count of lost captures, each a frame
     assert f"{100 * (1 - math.exp(-lam)):.0f} %" in f.message
     assert u == pytest.approx(math.sqrt(lam + lam**2) / FPS)
-    assert _blind_finding(timing, 0.070, 0.120) == ([], 0.0)  # from the push start on, nothing blind
+    assert tm.unconfirmed(timing, 0.070, 0.120) == ([], 0.0)  # from the push start on, nothing blind
     recorded = tm.FrameTiming(idx, idx / FPS, repeated, np.zeros(F, bool), FPS, "frame_times", "")
-    assert _blind_finding(recorded, -1.0, 0.120) == ([], 0.0)
+    assert tm.unconfirmed(recorded, -1.0, 0.120) == ([], 0.0)
 
 
 def test_a_static_clip_is_taken_as_it_comes():
