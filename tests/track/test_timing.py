@@ -137,8 +137,8 @@ def test_where_the_motion_could_not_show_a_lost_capture():
 
 
 def test_the_record_says_where_the_time_base_is_unconfirmed():
-    """The track stage's finding counts the blind frames between the clock's origin and the
-    separation instant only, repeats left out, with the chance of a lost capture there and the
+    """The finding counts the blind frames between the clock's origin and the separation
+    instant only, repeats left out, with the chance of a lost capture there and the
     uncertainty that allows for it."""
     F = 200
     blind = np.zeros(F, bool)
@@ -263,6 +263,14 @@ def test_rendered_h264_clip_timing_with_and_without_frame_times(tmp_path):
             ev = [e for e in timing["events"] if abs(e["frame"] - lost_at) <= 4 and e["kind"] == "gap"]
             assert ev and max(e["u_frames"] for e in ev) > 0.3
         assert timing["repeated"] >= 1
+        # recorded times confirm every frame; inferred ones leave at least the rest unconfirmed,
+        # which the separation instant's uncertainty allows for
+        unconfirmed = [f for f in r.findings if f.code == "timing_unconfirmed"]
+        if how == "frame_times":
+            assert not unconfirmed and timing["u_t_r_unconfirmed_s"] == 0.0
+        else:
+            assert unconfirmed and unconfirmed[0].value >= 30 and timing["u_t_r_unconfirmed_s"] > 0
+            assert r.measured["ejection_time_s_unc"] >= timing["u_t_r_unconfirmed_s"]
         results[how] = r.measured
     tr = pd.read_json(out.with_suffix(".truth.json"), typ="series")
     for m in results.values():
