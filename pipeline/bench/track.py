@@ -314,9 +314,8 @@ def _timing_misses(sidecar: Path, result) -> list[str]:
             seen = f"step {ev['step_frames']:+.2f} +- {ev['step_unc']:.2f} ({'decided' if ev['decided'] else 'undecided'})"
         out.append(f"frames {a}->{f} {d_truth[k]} capture(s) apart, taken as {d_got[k]}: {seen}")
     if out:
-        need_rep = 1 / math.sqrt(2 * math.log(tmg.REPEAT_ODDS))  # a step of -1 measured exactly: odds REPEAT_ODDS
         out.append(f"(a lost capture is taken at step uncertainty < {tmg.lost_shown_below():.2f} frame, "
-                   f"an inserted repeat at < {need_rep:.2f})")
+                   f"an inserted repeat at < {tmg.inserted_shown_below():.2f})")
     return out
 
 

@@ -245,7 +245,7 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
     timing, timing_findings = tm.decide(n, clip.fps, gp.poses[:, 0, 1], tracks.change,
                                         source_times=getattr(source, "timestamps", lambda: None)(),
                                         frame_times=clip.frame_times, source=Path(name).name,
-                                        lossy=coding is not None and (coding.coding is None or coding.coding.lossy))
+                                        lossy=coding is not None and coding.lossy)
     findings += timing_findings
     missing = getattr(source, "missing", lambda: [])()
     if missing:
@@ -391,44 +391,34 @@ def _correction_findings(m, source) -> list[Finding]:
     return out
 
 
-@dataclass(frozen=True)
-class _VideoCoding:
-    """How a video source was coded: its :class:`~pipeline.track.codec.Coding`, or None where
-    the container cannot say (then taken as lossy with no keyframe known)."""
-
-    coding: object
-
-
-def _coding(source) -> _VideoCoding | None:
-    """The coding of a video ``source``; None for footage whose every frame stands on its own
-    (image sequences, camera files)."""
+def _coding(source):
+    """The :class:`~pipeline.track.codec.Coding` of a video ``source``, one whose coding
+    cannot be read taken as lossy with no keyframe known (so that a codec's offset is allowed
+    for, not ignored); None for footage whose every frame stands on its own (image sequences,
+    camera files)."""
     from pipeline.track import codec
     from pipeline.track.frames import AVFrames
 
     if not isinstance(source, (VideoFrames, AVFrames)):
         return None
-    return _VideoCoding(codec.coding(source.path))
+    return codec.coding(source.path) or codec.Coding("unknown", True, None)
 
 
-def _keyframe_values(coding: _VideoCoding | None, n: int, capture: np.ndarray, repeated: np.ndarray,
-                     y: np.ndarray, K: int) -> np.ndarray | None:
+def _keyframe_values(coding, n: int, capture: np.ndarray, repeated: np.ndarray, y: np.ndarray,
+                     K: int) -> np.ndarray | None:
     """The values ``y`` (n,) per decoded frame at the keyframes of a lossy inter-frame video
     (its ``coding``, see :func:`_coding`), on the capture grid (K,), NaN elsewhere (a
     keyframe's position stands apart from its neighbours', which is what measures the codec's
     offset, so it is kept here even where the frame-time decision left it out as a spike).
     None for footage whose every frame stands on its own (image sequences, camera files,
-    lossless or intra-only video). A video whose coding cannot be read (or whose packets do not
-    match its decoded frames) is taken as lossy with no keyframe known: all NaN, so that its
-    offset is allowed for, not ignored."""
-    if coding is None:
-        return None
-    c = coding.coding
-    if c is not None and not c.lossy:
+    lossless or intra-only video). Where no keyframe is known (or the packets do not match
+    the decoded frames): all NaN, so that its offset is allowed for, not ignored."""
+    if coding is None or not coding.lossy:
         return None
     out = np.full(K, np.nan)
-    if c is None or c.keyframe is None or len(c.keyframe) != n:
+    if coding.keyframe is None or len(coding.keyframe) != n:
         return out
-    key = c.keyframe & ~repeated
+    key = coding.keyframe & ~repeated
     out[capture[key]] = y[key]
     return out
 

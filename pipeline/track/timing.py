@@ -89,6 +89,13 @@ def lost_shown_below() -> float:
     return 1.0 / math.sqrt(2.0 * math.log((1.0 - PRIOR_LOST) / PRIOR_LOST))
 
 
+def inserted_shown_below() -> float:
+    """The step uncertainty (frames) under which an inserted repeat is taken: a step of minus
+    one frame measured exactly then has posterior odds of REPEAT_ODDS (PRIOR_INSERTED even)."""
+    prior_odds = PRIOR_INSERTED / (1.0 - PRIOR_INSERTED)
+    return 1.0 / math.sqrt(2.0 * math.log(REPEAT_ODDS / prior_odds))
+
+
 @dataclass(frozen=True)
 class TimingEvent:
     """One place the time base may step: decoded ``frame``; ``kind`` "gap" (the step to it is
