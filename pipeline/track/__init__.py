@@ -297,10 +297,18 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
     u_timing = timing.u_between(t_a, t_r - t[0])
     blind, u_blind = tm.unconfirmed(timing, t_a, t_r - t[0])
     findings += blind
-    if u_timing > 0 or u_blind > 0:
-        unc = dict(m.uncertainty)
-        unc["ejection_time"] = float(np.sqrt(unc["ejection_time"] ** 2 + u_timing**2 + u_blind**2))
-        m = replace(m, uncertainty=unc)
+    # ... and those inside the velocity's fit window, which would bend the travel it fits
+    half = m.extra["velocity_window"]
+    late = tm.blind_frames(timing, t_r - t[0] - half, t_r - t[0] + half)
+    effects = ms.lost_capture_rates(t, m.signals["travel"], am.arm.esd.compression, half, capture[late],
+                                    m.extra["separation_jump"])
+    blind_v, u_blind_v = tm.unconfirmed_velocity(late, effects, m.characteristics.ejection_velocity)
+    findings += blind_v
+    unc = dict(m.uncertainty)
+    unc["ejection_time"] = float(np.sqrt(unc["ejection_time"] ** 2 + u_timing**2 + u_blind**2))
+    unc["ejection_velocity"] = float(np.hypot(unc["ejection_velocity"], u_blind_v))
+    budget = {**m.extra["velocity_budget"], "unconfirmed": u_blind_v}
+    m = replace(m, uncertainty=unc, extra={**m.extra, "velocity_budget": budget})
     if clip.start_time is None:  # put the tables on the push clock too
         t = t - t0
 
@@ -309,7 +317,8 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
     track_cols = record.track_columns(t[capture], groups, poses[capture], gp.n_markers, gp.residual, filled[capture])
     signal_cols = record.signal_columns(t, m)
     measured = record.measured_json(m, clip.fps, n, findings)
-    measured["timing"] = {**timing.to_json(), "u_t_r_timing_s": u_timing, "u_t_r_unconfirmed_s": u_blind}
+    measured["timing"] = {**timing.to_json(), "u_t_r_timing_s": u_timing, "u_t_r_unconfirmed_s": u_blind,
+                          "u_v_unconfirmed_m_s": u_blind_v}
     frames = _pictures(kept.kept, t[capture], measured)
     return TrackResult(track_cols, signal_cols, measured, tuple(findings), n, m, frames, mapping, tracks, pp)
 

@@ -38,6 +38,7 @@ __all__ = [
     "RestCorrections",
     "analyse",
     "held_rests",
+    "lost_capture_rates",
     "rail_pixels",
     "rest_corrections",
     "separation_jump",
@@ -411,9 +412,12 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     ch = Characteristics(ejection_time=t_r - origin, ejection_velocity=v_fit.rate,
                          joint_change_at_separation=change_sep, stable_time=None if stable_time is None else stable_time - origin,
                          joint_change_at_stable=change_stable, stable_velocity=stable_velocity, angular_velocity=w)
+    # the velocity's uncertainty budget (m/s): the fit's noise, the codec's offset, the change
+    # with the window, the tension with the model's jump
+    budget_v = dict(fit=v_fit.rate_unc, codec=rc.codec_rate_unc, window=abs(v_wide.rate - v_fit.rate),
+                    tension=u_tension)
     unc = dict(ejection_time=math.sqrt(sep.t_unc**2 + origin_unc**2 + (wide.t - sep.t) ** 2),
-               ejection_velocity=math.sqrt(v_fit.rate_unc**2 + rc.codec_rate_unc**2 + (v_wide.rate - v_fit.rate) ** 2
-                                           + u_tension**2),
+               ejection_velocity=math.sqrt(sum(u**2 for u in budget_v.values())),
                joint_change_at_separation=change_sep_unc,
                stable_time=None if stable_time is None else math.hypot(stable_unc, origin_unc),
                joint_change_at_stable=change_stable_unc, stable_velocity=stable_velocity_unc, angular_velocity=w_unc)
@@ -427,9 +431,29 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
                  push_start=(t0, start.t0_unc), separation=(t_r, sep.t_unc), rest_travel=(s0, s0_unc),
                  push_clock=push_clock, separation_jump=jump, separation_jump_samples=jump_samples,
                  separation_jump_tension=(tension, u_tension), velocity_window=v_half,
+                 velocity_budget=budget_v,
                  pixel_locking=rc.locking, heading_locking=rc.heading, codec_offset=rc.codec,
                  stick_times={k: v for k, v in sticks.items()}, held_rest=held, attitude_from_frames=q_frames)
     return Measurement(ch, unc, t0, signals, groups.joints,
                        None if q0 is None else np.asarray(q0, float)[[k - 1 for k in groups.joints]],
                        measured_plane, rest[:, 1], extra)
 
+
+
+def lost_capture_rates(t: np.ndarray, travel: np.ndarray, stroke: float, half: float, after: np.ndarray,
+                       jump: tuple[float, float] | None = None) -> np.ndarray:
+    """How far (m/s) the ejection velocity read from ``travel`` (F,) m at times ``t`` (F,) s
+    (the crossing of the spring ``stroke`` m, fitted over +-``half`` s with the ``jump`` prior,
+    as in :func:`analyse`) would be off were one capture lost unseen just before each of the
+    indices ``after`` (n,): the frames from there on were then taken a frame later than ``t``
+    says, so the fit is redone on the times so moved, and the change is the value read minus
+    that one (n,). Zero for a place outside the window (a capture lost before it moves every
+    sample alike)."""
+    dt = float(t[1] - t[0])
+    read = ev.crossing(t, travel, stroke, half, jump=jump)
+    out = np.zeros(len(after))
+    for i, b in enumerate(np.asarray(after, int)):
+        if abs(t[b] - read.t) < half:
+            moved = t + dt * (np.arange(len(t)) >= b)
+            out[i] = read.rate - ev.crossing(moved, travel, stroke, half, jump=jump).rate
+    return out

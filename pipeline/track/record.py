@@ -123,6 +123,8 @@ def measured_json(m, fps: float, n_frames: int, findings=()) -> dict:
             out[key + "_unc"] = {str(j): math.degrees(v) for j, v in sorted(unc.items())}
         else:
             out[key + "_unc"] = None if unc is None else unc * _NAMES[key][1]
+    # what the velocity's uncertainty is made of (standard uncertainties, root-sum-squared)
+    out["ejection_velocity_mm_s_budget"] = {k: 1e3 * v for k, v in m.extra["velocity_budget"].items()}
     wm, wm_u = m.extra["angular_velocity_momentum"]
     ws, ws_u = m.extra["angular_velocity_slope"]
     out["angular_velocity_momentum_deg_s"] = math.degrees(wm)

@@ -47,6 +47,7 @@ from pipeline.common import Finding
 from pipeline.errors import InputError
 
 __all__ = ["TimingEvent", "FrameTiming", "decide", "infer", "from_records", "read_frame_times", "unconfirmed",
+           "blind_frames", "loss_rms", "unconfirmed_velocity",
            "FRAME_TIMES_COLUMNS"]
 
 FRAME_TIMES_COLUMNS = ("frame", "capture_index", "time_s")
@@ -639,23 +640,56 @@ def unconfirmed(timing: FrameTiming, t_a: float, t_b: float) -> tuple[list[Findi
     push start, and the separation instant) where the motion could not have shown a lost
     capture (:attr:`FrameTiming.blind`), as a finding, and the standard
     uncertainty (s) that allows for them: each lost capture there makes the separation instant
-    a frame late, so with n such frames at :data:`RECORDER_LOSS` per frame (a Poisson count of
-    mean lam = n RECORDER_LOSS) the rms error about none lost is sqrt(lam + lam^2) frames."""
-    if timing.blind is None:
-        return [], 0.0
-    inside = (timing.time > t_a) & (timing.time <= t_b) & timing.blind & ~timing.left_out
-    n = int(inside.sum())
+    a frame late (:func:`loss_rms` of one frame per such frame)."""
+    frames = blind_frames(timing, t_a, t_b)
+    n = len(frames)
     if not n:
         return [], 0.0
-    frames = np.flatnonzero(inside)
     lam = n * RECORDER_LOSS
-    u = math.sqrt(lam + lam * lam) / timing.fps
+    u = loss_rms(np.ones(n)) / timing.fps
     chance = 1.0 - math.exp(-lam)
     return [Finding("timing_unconfirmed", f"the motion could not have shown a lost capture in {n} frame(s) before "
                     f"separation (frames {frames[0]}..{frames[-1]}: at rest or too slow against the tracking noise); "
                     f"at {RECORDER_LOSS * 1e3:g} lost per thousand frames there is a {100 * chance:.0f} % chance of "
                     f"one, which would make the separation instant 1 frame late: its uncertainty allows for that "
                     f"({u * 1e3:.2f} ms)", "info", (int(frames[0]), int(frames[-1])), float(n), "frames")], u
+
+
+def blind_frames(timing: FrameTiming, t_a: float, t_b: float) -> np.ndarray:
+    """The decoded frames (n,) with times in (``t_a``, ``t_b``] s where the motion could not
+    have shown a capture lost just before them (:attr:`FrameTiming.blind`; none with
+    recorded frame times)."""
+    if timing.blind is None:
+        return np.zeros(0, int)
+    return np.flatnonzero((timing.time > t_a) & (timing.time <= t_b) & timing.blind & ~timing.left_out)
+
+
+def loss_rms(effects: np.ndarray) -> float:
+    """RMS error, about nothing lost, of a value that a capture lost unseen before frame b
+    would move by ``effects[b]`` (n,), each place losing one independently at
+    :data:`RECORDER_LOSS` (Poisson counts, effects adding): sqrt(p sum e^2 + (p sum e)^2).
+    For the separation instant (one frame per place, n places, lam = n p) sqrt(lam + lam^2)."""
+    e = np.asarray(effects, float)
+    return math.sqrt(RECORDER_LOSS * float(e @ e) + (RECORDER_LOSS * float(e.sum())) ** 2)
+
+
+def unconfirmed_velocity(frames: np.ndarray, effects: np.ndarray, v: float) -> tuple[list[Finding], float]:
+    """The finding and standard uncertainty (m/s) for captures lost unseen inside the
+    velocity fit's window: ``effects`` (n,) m/s the change of the velocity ``v`` (m/s) were
+    one lost just before each of the decoded ``frames`` (n,) (the blind ones in the window;
+    effects of 0 are places outside it)."""
+    inside = np.flatnonzero(np.asarray(effects) != 0)
+    if not len(inside):
+        return [], 0.0
+    u = loss_rms(effects)
+    worst = float(np.max(np.abs(effects)))
+    shown = frames[inside]
+    return [Finding("velocity_unconfirmed", f"the motion could not have shown a lost capture in {len(inside)} "
+                    f"frame(s) of the ejection velocity's fit window (frames {shown[0]}..{shown[-1]}); one lost "
+                    f"there unseen would move the velocity by up to {100 * worst / abs(v):.2f} %: at "
+                    f"{RECORDER_LOSS * 1e3:g} lost per thousand frames its uncertainty allows for that "
+                    f"({u * 1e3:.2f} mm/s)", "info", (int(shown[0]), int(shown[-1])), float(len(inside)),
+                    "frames")], u
 
 
 def _span(frames: list[int]) -> tuple[int, int] | None:

@@ -136,6 +136,53 @@ def test_where_the_motion_could_not_show_a_lost_capture():
     assert 30 < reach[20e-6] < 80 and reach[200e-6] > reach[20e-6] + 40
 
 
+def test_a_capture_lost_unseen_moves_the_velocity_as_predicted():
+    """The velocity's account of a capture lost unseen: with one really lost before frame b
+    (the frames from b on taken a frame later than the time base says), the velocity read
+    off the frames is off from the truth by what ``lost_capture_rates`` predicts from those
+    same frames; a capture lost before the fit's window moves every sample alike and
+    changes nothing."""
+    from pipeline.track.events import crossing
+    from pipeline.track.measure import lost_capture_rates
+
+    idx = np.arange(500)
+    t = idx / FPS
+    v_true = STROKE * OMEGA
+    t_r = T0 + math.pi / 2 / OMEGA  # 0.30 s: frame 300
+    for b, least in ((290, 0.003), (330, 0.001), (250, 0.0005)):
+        s = travel((idx + (idx >= b)) / FPS)
+        actual = crossing(t, s, STROKE, 0.1).rate - v_true
+        (predicted,) = lost_capture_rates(t, s, STROKE, 0.1, np.array([b]))
+        assert abs(actual) > least * v_true  # the account has something to predict
+        assert predicted == pytest.approx(actual, rel=0.1)
+    s = travel((idx + (idx >= 150)) / FPS)
+    assert abs(t[150] - t_r) > 0.1
+    assert lost_capture_rates(t, s, STROKE, 0.1, np.array([150]))[0] == 0.0
+    assert abs(crossing(t, s, STROKE, 0.1).rate - v_true) < 5e-4 * v_true  # the fit's own model bias
+
+
+def test_the_loss_account_is_a_poisson_mixture():
+    """loss_rms is the rms, about nothing lost, of sum_b N_b e_b with independent Poisson counts
+    N_b of mean RECORDER_LOSS (a Monte-Carlo draw agrees within its own scatter), and for one
+    frame per place the separation instant's sqrt(lam + lam^2)."""
+    rng = np.random.default_rng(3)
+    effects = rng.uniform(-1.0, 2.0, 60)
+    draws = rng.poisson(tm.RECORDER_LOSS, size=(400_000, 60)) @ effects
+    assert tm.loss_rms(effects) == pytest.approx(math.sqrt(np.mean(draws**2)), rel=0.03)
+    lam = 60 * tm.RECORDER_LOSS
+    assert tm.loss_rms(np.ones(60)) == pytest.approx(math.sqrt(lam + lam**2))
+    assert tm.loss_rms(np.zeros(0)) == 0.0
+
+
+def test_the_record_says_where_the_velocity_is_unconfirmed():
+    frames = np.arange(180, 240)
+    effects = np.where(frames >= 200, 0.002 * np.cos((frames - 200) / 40.0), 0.0)  # m/s
+    (f,), u = tm.unconfirmed_velocity(frames, effects, 0.5)
+    assert f.code == "velocity_unconfirmed" and f.frames == (200, 239) and f.value == 40
+    assert "0.40 %" in f.message and u == pytest.approx(tm.loss_rms(effects))
+    assert tm.unconfirmed_velocity(frames, np.zeros(len(frames)), 0.5) == ([], 0.0)
+
+
 def test_the_record_says_where_the_time_base_is_unconfirmed():
     """The finding counts the blind frames between the clock's origin and the separation
     instant only, repeats left out, with the chance of a lost capture there and the
@@ -268,9 +315,11 @@ def test_rendered_h264_clip_timing_with_and_without_frame_times(tmp_path):
         unconfirmed = [f for f in r.findings if f.code == "timing_unconfirmed"]
         if how == "frame_times":
             assert not unconfirmed and timing["u_t_r_unconfirmed_s"] == 0.0
+            assert timing["u_v_unconfirmed_m_s"] == 0.0
         else:
             assert unconfirmed and unconfirmed[0].value >= 30 and timing["u_t_r_unconfirmed_s"] > 0
             assert r.measured["ejection_time_s_unc"] >= timing["u_t_r_unconfirmed_s"]
+            assert r.measured["ejection_velocity_mm_s_unc"] >= 1e3 * timing["u_v_unconfirmed_m_s"]
         results[how] = r.measured
     tr = pd.read_json(out.with_suffix(".truth.json"), typ="series")
     for m in results.values():
