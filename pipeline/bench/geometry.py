@@ -104,6 +104,7 @@ class Row:
     v_unc: float = math.nan
     dq_unc_joints: tuple[float, ...] = ()
     t_unc: float = math.nan
+    v_unc_fit: float = math.nan
 
     @property
     def dq(self) -> float:
@@ -233,8 +234,9 @@ def _measure(case: Case, video: Path, mapping: str) -> Row:
     v_unc = m["ejection_velocity_mm_s_unc"] / m["ejection_velocity_mm_s"]
     dq_unc_joints = tuple(m["joint_change_at_separation_deg_unc"][k] * DEG for k in truth["joint_change_at_separation_deg"])
     t_unc = m["ejection_time_s_unc"] * sc.capture_fps
+    v_unc_fit = m["ejection_velocity_mm_s_budget"]["fit"] / m["ejection_velocity_mm_s"]
     return Row(case, mapping, float(np.max(err)), float(np.sqrt(np.mean(err**2))), v_rel, dq_joints, t_frames,
-               r.mapping, sys_, float(v_unc), dq_unc_joints, float(t_unc))
+               r.mapping, sys_, float(v_unc), dq_unc_joints, float(t_unc), float(v_unc_fit))
 
 
 def _position_errors(tracks, truth, layout, seen: set[int], window: int = 21) -> tuple[np.ndarray, float]:
@@ -354,15 +356,21 @@ def _cost(rows: list[Row], rig_: str, writer: str) -> str | None:
                "separation instant": lambda r: [r.t_frames]}
     ratios = {k: _rms(x for c in both for x in f(worse[c])) / _rms(x for c in both for x in f(base[c]))
               for k, f in figures.items()}
+    # the errors of a few clips are a few draws: the velocity fit's noise (its residuals'
+    # scatter over ~200 frames per clip) says what the effect costs the velocity in the mean;
+    # the stated totals (shown) also hold the change with the window, itself one noisy draw
+    # per clip (under noise alone about 0.8 of the fit's noise)
+    ratios["velocity fit noise"] = float(np.mean([worse[c].v_unc_fit for c in both])
+                                         / np.mean([base[c].v_unc_fit for c in both]))
     stated = {"u(v)": lambda r: r.v_unc, "u(joint changes)": lambda r: r.dq_unc}
-    ratios.update({k: float(np.mean([f(worse[c]) for c in both]) / np.mean([f(base[c]) for c in both]))
-                   for k, f in stated.items()})
+    shown_only = {k: float(np.mean([f(worse[c]) for c in both]) / np.mean([f(base[c]) for c in both]))
+                  for k, f in stated.items()}
     # the issue's values are position, velocity and joint changes; the separation instant is
     # issue 10's, shown beside them
     within = all(v <= TARGETS["realism_factor"] for k, v in ratios.items() if k != "separation instant")
-    shown = [k for k in ratios if not k.startswith("u(") and k != "separation instant"]
+    shown = [k for k in ratios if k != "separation instant"]
     return (f"{rig_} / sparse ({writer}, {len(both)} clips, camera model): errors (rms) "
             + ", ".join(f"{k} x{ratios[k]:.2f}" for k in shown)
-            + "; stated (mean) " + ", ".join(f"{k} x{v:.2f}" for k, v in ratios.items() if k.startswith("u("))
             + f" (target x{TARGETS['realism_factor']}: " + ("ok" if within else "MISSED")
-            + f"); separation instant x{ratios['separation instant']:.2f} (shown)")
+            + "); stated (mean, shown) " + ", ".join(f"{k} x{v:.2f}" for k, v in shown_only.items())
+            + f"; separation instant x{ratios['separation instant']:.2f} (shown)")

@@ -1,5 +1,5 @@
 """Track-stage benchmark: accuracy against the render stage's truth, and speed against
-decoding alone, on the committed sample and on 27 freshly rendered clips (cached in CACHE;
+decoding alone, on the committed sample and on 29 freshly rendered clips (cached in CACHE;
 delete it after renderer changes).
 
 The clips cover every writer of :mod:`pipeline.render.writer` (mp4v, H.264 and mpeg4 at
@@ -72,7 +72,7 @@ class Case:
     def name(self) -> str:
         o = self.options
         parts = [self.attitude, f"s{self.seed}"] + ([f"cam{o['turned_deg']:g}"] if "turned_deg" in o else []) + \
-            [o.get("writer", "mp4v")]
+            ([o["rig"]] if "rig" in o else []) + [o.get("writer", "mp4v")]
         if "keyframe_interval" in o:
             parts.append(f"k{o['keyframe_interval']}")
         if "quality" in o:
@@ -88,11 +88,12 @@ class Case:
 
 
 def default_cases() -> list[Case]:
-    """27 clips: every writer (mp4v, h264 and mpeg4 at keyframe intervals 12 and 250, lossless
+    """29 clips: every writer (mp4v, h264 and mpeg4 at keyframe intervals 12 and 250, lossless
     ffv1, PNG and TIFF sequences, cine, mraw) clean; lost captures, replaced and inserted
     repeats with and without time stamps; degraded clips with faults (one of them twice, at
     H.264's default quality and at crf 18); attitudes 1-5; and four clips through another
-    camera (turned 25 deg about its axis: the rail diagonal in the image)."""
+    camera (turned 25 deg about its axis: the rail diagonal in the image); two on the geometry
+    bench's harsh rig."""
     c = Case
     return [c("attitude2", 12, dict(writer="mp4v", keyframe_interval=250)),
             c("attitude3", 13, dict(writer="h264", keyframe_interval=12)),
@@ -123,7 +124,11 @@ def default_cases() -> list[Case]:
             c("attitude1", 51, dict(turned_deg=25.0, writer="ffv1")),
             c("attitude4", 52, dict(turned_deg=25.0, writer="h264", keyframe_interval=12)),
             c("attitude5", 53, dict(turned_deg=25.0, writer="mp4v")),
-            c("attitude2", 54, dict(turned_deg=25.0, writer="mpeg4", keyframe_interval=12))]
+            c("attitude2", 54, dict(turned_deg=25.0, writer="mpeg4", keyframe_interval=12)),
+            # a real rig's harder geometry (issue 14): the geometry bench's tilted camera, four
+            # references of which two are clustered, flicker, vignetting, defocus and a glint
+            c("attitude3", 34, dict(rig="harsh", writer="mpeg4", keyframe_interval=12)),
+            c("attitude5", 35, dict(rig="harsh", writer="h264", keyframe_interval=250))]
 
 
 def render_case(case: Case, folder: Path = CACHE) -> Path:
@@ -136,6 +141,12 @@ def render_case(case: Case, folder: Path = CACHE) -> Path:
         options = dict(case.options)
         if "turned_deg" in options:
             options["camera_path"] = turned_camera(options.pop("turned_deg"), folder)
+        if "rig" in options:
+            from pipeline.bench import geometry
+
+            files = geometry.write_rig(folder)
+            options.update(realism=geometry.realism_of(options.pop("rig")), layout_path=files["sparse"],
+                           camera_path=files["camera"])
         render.render(case.attitude, out_path=out, seed=case.seed, progress=False, **options)
     return out.with_suffix(".toml")
 
@@ -315,7 +326,8 @@ def _timing_misses(sidecar: Path, result) -> list[str]:
         out.append(f"frames {a}->{f} {d_truth[k]} capture(s) apart, taken as {d_got[k]}: {seen}")
     if out:
         out.append(f"(a lost capture is taken at step uncertainty < {tmg.lost_shown_below():.2f} frame, "
-                   f"an inserted repeat at < {tmg.inserted_shown_below():.2f})")
+                   f"an inserted repeat at < {tmg.inserted_shown_below():.2f}, in lossy video "
+                   f"{tmg.inserted_shown_below(lossy=True):.2f})")
     return out
 
 

@@ -14,7 +14,9 @@ Three ways, in this order of trust:
    or was inserted as an extra frame is decided the same way (inserted: the frames after it
    sit one frame of motion *behind*). Each place is judged by the posterior probability of
    its step from a local fit (the frame itself left out) and a prior (a lost capture is
-   rare: PRIOR_LOST per frame; inserted and replaced repeats are equally likely). Where the
+   rare: PRIOR_LOST per frame; inserted and replaced repeats are equally likely, but in a
+   lossy video, whose codec makes still pictures of its own, one in ten is inserted:
+   PRIOR_INSERTED_LOSSY). Where the
    motion cannot decide (at rest, or too slow against the tracking noise), the prior wins
    (frames as they come) and the decision carries an extra timing standard uncertainty of
    |step| sqrt(p (1 - p)) (p: the posterior of the choice not taken; half a frame for a
@@ -47,7 +49,7 @@ from pipeline.common import Finding
 from pipeline.errors import InputError
 
 __all__ = ["TimingEvent", "FrameTiming", "decide", "infer", "from_records", "read_frame_times", "unconfirmed",
-           "blind_frames", "loss_rms", "unconfirmed_velocity",
+           "prior_inserted", "inserted_shown_below", "lost_shown_below", "blind_frames", "loss_rms", "unconfirmed_velocity",
            "FRAME_TIMES_COLUMNS"]
 
 FRAME_TIMES_COLUMNS = ("frame", "capture_index", "time_s")
@@ -67,6 +69,13 @@ PRIOR_LOST = 1e-4
 #: neither model well must not).
 PRIOR_INSERTED = 0.5
 REPEAT_ODDS = 9.0
+#: ... in a lossy inter-frame video, whose codec makes still pictures of its own (a frame coded
+#: as a copy of the last where little changed: at rest, in slow motion, at a light's flicker
+#: extremum) that hold their capture's slot like a replacing repeat: the plain bench clips show
+#: 1-8 per clip; over 18 lossy bench clips 51 repeats were examined, about 11 of them the
+#: recorder faults the bench puts in at a rate far above a real recorder's, half of those
+#: inserted. So a still picture in lossy video is an inserted repeat at most one time in ten.
+PRIOR_INSERTED_LOSSY = 0.1
 #: How far (frames) a confirmed lost capture may be moved to where the frames fit it best.
 LOCATE_FRAMES = 4
 #: Largest number of captures one gap may lose.
@@ -90,10 +99,16 @@ def lost_shown_below() -> float:
     return 1.0 / math.sqrt(2.0 * math.log((1.0 - PRIOR_LOST) / PRIOR_LOST))
 
 
-def inserted_shown_below() -> float:
+def prior_inserted(lossy: bool) -> float:
+    """Prior probability that a repeated frame was inserted (else it replaced a capture)."""
+    return PRIOR_INSERTED_LOSSY if lossy else PRIOR_INSERTED
+
+
+def inserted_shown_below(lossy: bool = False) -> float:
     """The step uncertainty (frames) under which an inserted repeat is taken: a step of minus
-    one frame measured exactly then has posterior odds of REPEAT_ODDS (PRIOR_INSERTED even)."""
-    prior_odds = PRIOR_INSERTED / (1.0 - PRIOR_INSERTED)
+    one frame measured exactly then has posterior odds of REPEAT_ODDS against its prior
+    (:func:`prior_inserted`)."""
+    prior_odds = prior_inserted(lossy) / (1.0 - prior_inserted(lossy))
     return 1.0 / math.sqrt(2.0 * math.log(REPEAT_ODDS / prior_odds))
 
 
@@ -387,10 +402,12 @@ def _judge(step: float, unc: float, options: tuple[int, ...], prior: tuple[float
     return int(h[k]), float(math.sqrt(float(p @ (h - h[k]) ** 2))), float(1.0 - p[k])
 
 
-def infer(s: np.ndarray, change: np.ndarray | None, fps: float) -> FrameTiming:
+def infer(s: np.ndarray, change: np.ndarray | None, fps: float, lossy: bool = False) -> FrameTiming:
     """The decision for a plain video from the base travel ``s`` (F,) m (NaN: not seen) and the
     frame-to-frame picture ``change`` (F,) (mean absolute grey difference to the previous
-    frame; NaN for the first), at capture rate ``fps`` (1/s). See the module docstring."""
+    frame; NaN for the first), at capture rate ``fps`` (1/s); ``lossy``: an inter-frame
+    codec's video, whose still pictures are its own more often than a recorder's
+    (:func:`prior_inserted`). See the module docstring."""
     F = len(s)
     s = np.asarray(s, float)
     repeat, held = _still_frames(s, change)
@@ -425,7 +442,7 @@ def infer(s: np.ndarray, change: np.ndarray | None, fps: float) -> FrameTiming:
         key = np.zeros(F, bool)
         key[1:] = np.diff(segment) > 0
         use |= key & np.isfinite(s) & ~repeat & ~held  # a keyframe's spike is its offset, fitted
-    shift, decisions = _decide_events(s, use, found, onset, key)
+    shift, decisions = _decide_events(s, use, found, onset, key, prior_inserted(lossy))
     found = _relocate(shift, decisions, found, s, use, repeat | held, onset, key)
     big = dev * np.sign(ref) > np.maximum(0.5 * np.abs(ref), 3 * scatter)
     shown = np.flatnonzero(np.isfinite(s) & ~repeat & ~held)
@@ -465,7 +482,7 @@ def _blind(s, use, shift, onset, key=None) -> np.ndarray:
     return blind
 
 
-def _decide_events(s, use, found, onset, key=None) -> tuple[np.ndarray, dict]:
+def _decide_events(s, use, found, onset, key=None, p_inserted=PRIOR_INSERTED) -> tuple[np.ndarray, dict]:
     """The shift (F,) of the time base at each examined place and each place's decision
     {frame: (shift, step, step_unc, u_frames, p_wrong)}: two passes (the second sees every
     other place's decision)."""
@@ -484,7 +501,7 @@ def _decide_events(s, use, found, onset, key=None) -> tuple[np.ndarray, dict]:
             if kind == "gap":
                 applied, u, p_wrong = _judge(step, unc, gap_options, gap_prior)
             else:
-                applied, u, p_wrong = _judge(step, unc, (0, -1), (1.0 - PRIOR_INSERTED, PRIOR_INSERTED), REPEAT_ODDS)
+                applied, u, p_wrong = _judge(step, unc, (0, -1), (1.0 - p_inserted, p_inserted), REPEAT_ODDS)
             shift[e] += applied
             decisions[e] = (applied, step, unc, u, p_wrong)
     return shift, decisions
@@ -618,7 +635,7 @@ def decide(n_frames: int, fps: float, s: np.ndarray, change: np.ndarray | None, 
         timing = from_records(source_times.capture, source_times.time, fps, n_frames, source, "source",
                               source_times.what, equal_times_repeat=True)
     else:
-        timing = infer(s, change, fps)
+        timing = infer(s, change, fps, lossy)
     findings = []
     if timing.method != "inferred":
         rep, held = _still_frames(np.asarray(s, float), change, moving_only=True)

@@ -36,7 +36,7 @@ def test_a_missed_lost_capture_and_a_missed_inserted_repeat(tmp_path):
     lines = _timing_misses(sidecar, result)
     assert lines[0] == "frames 49->50 2 capture(s) apart, taken as 1: step +0.90 +- 0.80 (decided)"
     assert lines[1] == "frames 78->80 1 capture(s) apart, taken as 2: step -1.10 +- 0.60 (undecided)"
-    assert "< 0.23 frame" in lines[2] and "< 0.48" in lines[2] and len(lines) == 3
+    assert "< 0.23 frame" in lines[2] and "< 0.48, in lossy video 0.34" in lines[2] and len(lines) == 3
 
 
 def test_the_right_schedule_has_no_misses(tmp_path):

@@ -109,6 +109,22 @@ def test_a_repeat_at_rest_cannot_be_decided_and_widens_the_uncertainty():
     assert js["method"] == "inferred" and js["repeated"] == 1 and 11 in js["frames_affected"]
 
 
+def test_in_lossy_video_an_undecided_repeat_is_less_likely_inserted():
+    """A lossy codec's own still pictures hold their capture's slot, so in lossy video a repeat
+    the motion cannot decide is taken as replacing one with a tenth's doubt (sqrt(0.1) frame
+    about that choice, not sqrt(0.5)); one the motion shows inserted is still taken so."""
+    at_rest = np.insert(np.arange(450), 11, 10)
+    s, change = clip(at_rest, seed=5)
+    u = {lossy: tm.infer(s, change, FPS, lossy).u_t_extra_s * FPS for lossy in (False, True)}
+    assert u[False] >= 0.6 and 0.25 < u[True] < 0.45
+    inserted = np.insert(np.arange(450), 201, 200)
+    s, change = clip(inserted, seed=3)
+    timing = tm.infer(s, change, FPS, lossy=True)
+    (ev,) = [e for e in timing.events if e.frame == 201]
+    assert ev.decision == "inserted" and ev.decided
+    assert tm.inserted_shown_below(lossy=True) < tm.inserted_shown_below() == pytest.approx(0.48, abs=0.01)
+
+
 def test_a_repeat_ending_the_clip_moves_no_time():
     """A stale picture as the clip's last frame: whether it was inserted or replaced a capture
     moves no frame that is used, so it is decided (nothing at stake) and widens nothing."""

@@ -1,0 +1,32 @@
+"""The geometry bench's verdict on an effect's cost (pipeline.bench.geometry._cost): the
+ratios of the errors and of the velocity fit's noise against the sparse rig on the same clips
+are judged; the stated totals are shown beside them."""
+
+from __future__ import annotations
+
+import re
+
+from pipeline.bench.geometry import Case, Row, _cost
+
+
+def _row(rig, seed, v_rel, v_unc, v_unc_fit, scale=1.0):
+    return Row(Case(rig, "attitude1", seed, "ffv1"), "camera model", 1e-4 * scale, 1e-4 * scale, v_rel, (1e-5 * scale,),
+               0.1, pos_sys=1e-4 * scale, v_unc=v_unc, dq_unc_joints=(1e-5,), t_unc=0.3, v_unc_fit=v_unc_fit)
+
+
+def _figure(line, name):
+    return float(re.search(rf"{name} x([0-9.]+)", line).group(1))
+
+
+def test_the_cost_is_judged_on_errors_and_the_fit_noise():
+    base = [_row("sparse", s, 1e-3, 6e-4, 5e-4) for s in (1, 2)]
+    # the stated total rises x1.6 with a noisy window term, the fit's noise and the errors x1.3
+    worse = [_row("defocus", s, 1.3e-3, 9.6e-4, 6.5e-4) for s in (1, 2)]
+    line = _cost(base + worse, "defocus", "ffv1")
+    assert "target x1.5: ok" in line
+    assert _figure(line, "velocity fit noise") == 1.3 and _figure(line, "u\\(v\\)") == 1.6
+    noisy = [_row("defocus", s, 1.3e-3, 9.6e-4, 8e-4) for s in (1, 2)]  # the fit's noise x1.6
+    assert "target x1.5: MISSED" in _cost(base + noisy, "defocus", "ffv1")
+    wrong = [_row("defocus", s, 1.6e-3, 6e-4, 5e-4) for s in (1, 2)]  # the velocity error x1.6
+    assert "target x1.5: MISSED" in _cost(base + wrong, "defocus", "ffv1")
+    assert _cost(base, "glint", "ffv1") is None  # no clips of the effect
