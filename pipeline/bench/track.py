@@ -52,6 +52,9 @@ TARGETS = dict(t_frames=1.0, v_pct=0.5, dq_deg=0.05, w_deg_s=0.1)
 #: Accuracy targets of issue 10 for clean clips; clips with drops, repeats or degradation
 #: get the second figure (the bench's "targets" column).
 ISSUE_TARGETS = dict(t_frames=(0.5, 1.0), v_pct=(0.2, 0.4), dq_deg=(0.02, 0.04), w_deg_s=(0.1, 0.2))
+#: What flicker, vignetting and defocus may cost in each error (issue 14): the harsh-rig
+#: clips' targets are the others' times this.
+RIG_FACTOR = 1.5
 #: Options that make a clip "degraded" for the targets.
 _DEGRADING = ("noise", "occlusions", "shake_px", "lost", "replaced", "inserted", "drop_frames")
 
@@ -68,6 +71,11 @@ class Case:
     @property
     def degraded(self) -> bool:
         return any(k in self.options for k in _DEGRADING)
+
+    @property
+    def allowance(self) -> float:
+        """The factor on the targets: a harder rig's effects may cost up to RIG_FACTOR (issue 14)."""
+        return RIG_FACTOR if "rig" in self.options else 1.0
 
     def name(self) -> str:
         o = self.options
@@ -336,17 +344,17 @@ def bench(cases: list[Case] | None = None, sample: Path | None = SAMPLE, repeats
     the stated uncertainty per value, and the worst errors; returns {clip name: figures}."""
     from pipeline.common.console import table
 
-    clips: list[tuple[str, Path, bool]] = []
+    clips: list[tuple[str, Path, bool, float]] = []
     if sample is not None:
         if not Path(sample).exists():
             print(f"(no committed sample at {sample}; rendering attitude1 seed 0 instead)")
-            clips.append(("sample attitude1 (rendered)", render_case(Case("attitude1", 0, {})), False))
+            clips.append(("sample attitude1 (rendered)", render_case(Case("attitude1", 0, {})), False, 1.0))
         else:
-            clips.append(("sample " + Path(sample).stem, Path(sample).with_suffix(".toml"), False))
+            clips.append(("sample " + Path(sample).stem, Path(sample).with_suffix(".toml"), False, 1.0))
     for case in cases if cases is not None else default_cases():
-        clips.append((case.name(), render_case(case), case.degraded))
+        clips.append((case.name(), render_case(case), case.degraded, case.allowance))
     rows, out = [], {}
-    for name, path, degraded in clips:
+    for name, path, degraded, allowance in clips:
         r = measure(path, repeats if name.startswith("sample") else 1)
         if name.startswith("sample"):
             r["startup"] = measure_startup(_video_of(path), max(repeats, 5))
@@ -355,8 +363,9 @@ def bench(cases: list[Case] | None = None, sample: Path | None = SAMPLE, repeats
         k = 1 if degraded else 0
         worst_dq = max(abs(v) for v in r["dq_err"].values())
         t = ISSUE_TARGETS
-        ok = (abs(r["t_err_frames"]) <= t["t_frames"][k] and abs(r["v_err_pct"]) <= t["v_pct"][k]
-              and worst_dq <= t["dq_deg"][k] and abs(r["w_err"]) <= t["w_deg_s"][k])
+        a = allowance
+        ok = (abs(r["t_err_frames"]) <= a * t["t_frames"][k] and abs(r["v_err_pct"]) <= a * t["v_pct"][k]
+              and worst_dq <= a * t["dq_deg"][k] and abs(r["w_err"]) <= a * t["w_deg_s"][k])
         tm = r["timing"]
         rows.append([name, f"{r['t_err_frames']:+.2f} ({r['t_unc_frames']:.2f})",
                      f"{r['v_err_pct']:+.3f} ({r['v_unc_pct']:.3f})",
@@ -365,7 +374,8 @@ def bench(cases: list[Case] | None = None, sample: Path | None = SAMPLE, repeats
                      f"{tm.get('method', '?')} L{tm.get('lost', '?')} R{tm.get('repeated', '?')} "
                      f"u{1e3 * tm.get('u_t_extra_s', 0.0):.2f}ms", r["timing_ok"],
                      f"{r['decode_s']:.2f}", f"{r['track_s']:.2f}", f"{r['ratio']:.2f}",
-                     _z_cell(r), ("ok" if ok else "MISS") + (" (deg)" if degraded else "")])
+                     _z_cell(r), ("ok" if ok else "MISS") + (" (deg)" if degraded else "")
+                     + (f" (x{allowance:g})" if allowance != 1.0 else "")])
     print(table(["clip", "t_r err fr (unc)", "v err % (unc)", "dq 2/4/6 err deg", "w err (unc)", "timing",
                  "schedule", "decode s", "track s", "ratio", "|err|/u t v dq w", "targets"], rows,
                 title="track stage against truth (errors: measured - truth; unc: the tracker's standard uncertainty)"))
@@ -402,7 +412,8 @@ def _summary(out: dict) -> None:
     t = ISSUE_TARGETS
     print(f"\ntargets: clean t_r {t['t_frames'][0]:g} frame, v {t['v_pct'][0]:g} %, joint changes {t['dq_deg'][0]:g} "
           f"deg; with drops, repeats or degradation ({DEGRADED}) t_r {t['t_frames'][1]:g} frame, v {t['v_pct'][1]:g} %, "
-          f"{t['dq_deg'][1]:g} deg; track / decode-only time at most 1.5 on the sample")
+          f"{t['dq_deg'][1]:g} deg; on the harsh rig x{RIG_FACTOR:g} (issue 14); track / decode-only time at most 1.5 "
+          "on the sample")
     sample = [r for n, r in out.items() if n.startswith("sample")]
     if sample:
         r = sample[0]
