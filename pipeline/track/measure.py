@@ -439,7 +439,6 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
                        measured_plane, rest[:, 1], extra)
 
 
-
 def lost_capture_rates(t: np.ndarray, travel: np.ndarray, stroke: float, half: float, after: np.ndarray,
                        jump: tuple[float, float] | None = None) -> np.ndarray:
     """How far (m/s) the ejection velocity read from ``travel`` (F,) m at times ``t`` (F,) s

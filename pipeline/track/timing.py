@@ -18,11 +18,12 @@ Three ways, in this order of trust:
    lossy video, whose codec makes still pictures of its own, one in ten is inserted:
    PRIOR_INSERTED_LOSSY). Where the
    motion cannot decide (at rest, or too slow against the tracking noise), the prior wins
-   (frames as they come) and the decision carries an extra timing standard uncertainty of
-   |step| sqrt(p (1 - p)) (p: the posterior of the choice not taken; half a frame for a
-   repeat at rest). Where the motion could not have shown a lost capture at all (at rest, or
-   too slow against the tracking noise: :attr:`FrameTiming.blind`), :func:`unconfirmed` says
-   so and allows for captures lost unseen there (:data:`RECORDER_LOSS` per frame).
+   (frames as they come) and the decision carries an extra timing uncertainty, the rms about
+   the choice taken: |step| sqrt(p) (p: the posterior of the choice not taken; for a repeat at
+   rest 0.7 frame, 0.3 in lossy video). Where the motion could not have shown a lost capture
+   at all (at rest, or too slow against the tracking noise: :attr:`FrameTiming.blind`),
+   :func:`unconfirmed` says so and allows for captures lost unseen there (:data:`RECORDER_LOSS`
+   per frame) in the separation instant, :func:`unconfirmed_velocity` in the velocity.
 
 Frame-times CSV schema (``# ...`` comment lines allowed, header row required):
 
@@ -49,8 +50,8 @@ from pipeline.common import Finding
 from pipeline.errors import InputError
 
 __all__ = ["TimingEvent", "FrameTiming", "decide", "infer", "from_records", "read_frame_times", "unconfirmed",
-           "prior_inserted", "inserted_shown_below", "lost_shown_below", "blind_frames", "loss_rms", "unconfirmed_velocity",
-           "FRAME_TIMES_COLUMNS"]
+           "unconfirmed_velocity", "blind_frames", "loss_rms", "prior_inserted", "inserted_shown_below",
+           "lost_shown_below", "FRAME_TIMES_COLUMNS"]
 
 FRAME_TIMES_COLUMNS = ("frame", "capture_index", "time_s")
 #: Half-window (frames) of the local fit that tests a step in the time base.
