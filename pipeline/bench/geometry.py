@@ -69,7 +69,7 @@ GLINT_MARKER = 12
 SHAKE_PX = 1.5
 #: The rigs with a single effect on top of ``sparse``.
 SINGLE = ("flicker", "vignetting", "defocus", "glint")
-#: Seeds of the attitude 1 clips an effect's cost is measured on (the first also at attitude 4).
+#: Seeds of the attitude 1 clips an effect's cost is measured on (the first also at attitudes 4 and 5).
 SEEDS = (41, 51, 52, 53)
 
 
@@ -118,11 +118,13 @@ class Row:
 
 
 def default_cases() -> list[Case]:
-    """sparse, heights and harsh with attitudes 1 and 4 (two arm reaches); sparse, harsh and
+    """sparse, heights and harsh with attitudes 1, 4 and 5 (two arm reaches, and the attitude whose
+    joints stick nearest separation); sparse, harsh and
     each single effect with attitude 1 and every seed of :data:`SEEDS`; sparse and each single
     effect once more written lossless (FFV1), which tells an effect's own cost from what it
     does to a lossy codec."""
-    first = [Case(r, a, s) for r in ("sparse", "heights", "harsh") for a, s in (("attitude1", SEEDS[0]), ("attitude4", 44))]
+    first = [Case(r, a, s) for r in ("sparse", "heights", "harsh")
+             for a, s in (("attitude1", SEEDS[0]), ("attitude4", 44), ("attitude5", 45))]
     seeded = [Case(r, "attitude1", s) for r in ("sparse", "harsh") + SINGLE for s in SEEDS]
     lossless = [Case(r, "attitude1", s, "ffv1") for r in ("sparse",) + SINGLE for s in SEEDS]
     return list(dict.fromkeys(first + seeded + lossless))
@@ -130,8 +132,8 @@ def default_cases() -> list[Case]:
 
 def _mappings(case: Case) -> tuple[str, ...]:
     """The camera model for every clip; the one-plane homography beside it for the MPEG-4
-    clips of the first seed and attitude 4 (what the camera model saves)."""
-    return ("camera model", "homography") if case.writer == "mp4v" and case.seed in (SEEDS[0], 44) else ("camera model",)
+    clips of the first seed and attitudes 4 and 5 (what the camera model saves)."""
+    return ("camera model", "homography") if case.writer == "mp4v" and case.seed in (SEEDS[0], 44, 45) else ("camera model",)
 
 
 def realism_of(rig_: str):
