@@ -12,11 +12,11 @@ from pipeline.report.tables import (COVERAGE_K, MASS_SETS, REPORT_JOINTS, THEORY
                                     attitude_table,
                                     campaign_table_iii, campaign_table_iv, mass_table,
                                     measured_attitude_deg, metadata_table, orbit_table, paper_iv_rows, paper_table_iii,
-                                    paper_table_iv, table_iii, table_iv, unc)
+                                    paper_table_iv, table_iii, table_iv, unc, velocity_budget_table)
 
 __all__ = ["COVERAGE_K", "MASS_SETS", "REPORT_JOINTS", "THEORY_UNCERTAINTY", "Table", "VV20_NOTE", "attitude_table",
            "campaign_table_iii", "campaign_table_iv", "fig_angular_velocity",
            "fig_base_velocity", "fig_calibration", "fig_image", "fig_joints", "fig_tracking_quality",
            "mass_table", "measured_attitude_deg", "metadata_table", "orbit_table", "paper_iv_rows", "paper_table_iii",
-           "paper_table_iv", "render_html", "save_figure", "save_image", "table_iii", "table_iv", "unc", "write_page",
-           "write_pdf", "write_tables"]
+           "paper_table_iv", "render_html", "save_figure", "save_image", "table_iii", "table_iv", "unc",
+           "velocity_budget_table", "write_page", "write_pdf", "write_tables"]

@@ -22,7 +22,7 @@ import pandas as pd
 __all__ = ["COVERAGE_K", "MASS_SETS", "REPORT_JOINTS", "THEORY_UNCERTAINTY", "VV20_NOTE", "attitude_table",
            "campaign_table_iii", "campaign_table_iv", "mass_table", "measured_attitude_deg",
            "metadata_table", "orbit_table", "paper_iv_rows", "paper_table_iii", "paper_table_iv",
-           "table_iii", "table_iv", "unc"]
+           "table_iii", "table_iv", "unc", "velocity_budget_table"]
 
 
 
@@ -57,6 +57,31 @@ def unc(measured: dict, key: str, joint: int | None = None) -> float:
     if joint is not None and isinstance(u, dict):
         u = u.get(str(joint))
     return float(u) if isinstance(u, (int, float)) and not isinstance(u, bool) else math.nan
+
+
+#: The lines of measured.json's ``ejection_velocity_mm_s_budget``, in the report's words.
+_BUDGET_LINES = {
+    "fit": "noise of the crossing fit (its residuals' scatter)",
+    "codec": "offset of a lossy video's predicted frames from its keyframes",
+    "window": "change of the value when the fit's window is widened by half",
+    "tension": "disagreement of the travel with the model's acceleration jump at separation",
+    "unconfirmed": "captures that may have been lost unseen inside the fit's window",
+}
+
+
+def velocity_budget_table(measured: dict) -> pd.DataFrame | None:
+    """What the ejection velocity's standard uncertainty is made of: one row per line of
+    measured.json's ``ejection_velocity_mm_s_budget`` (component, what it is, u_mm_s, share of
+    the variance in percent) and the root sum square; None for a record without a budget."""
+    budget = measured.get("ejection_velocity_mm_s_budget")
+    if not budget:
+        return None
+    total2 = sum(float(u) ** 2 for u in budget.values())
+    rows = [{"component": k, "what": _BUDGET_LINES.get(k, k), "u_mm_s": float(u),
+             "share_pct": 100.0 * float(u) ** 2 / total2 if total2 > 0 else 0.0} for k, u in budget.items()]
+    rows.append({"component": "total", "what": "root sum square (the u(v) of Table IV's test)",
+                 "u_mm_s": math.sqrt(total2), "share_pct": 100.0 if total2 > 0 else 0.0})
+    return pd.DataFrame(rows)
 
 
 def measured_attitude_deg(measured: dict) -> dict[int, float]:

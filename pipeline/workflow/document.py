@@ -244,6 +244,10 @@ def write_test_report(test: Test, tr, m: Modelled, folder: Path, *, argv=None, p
                              table_iv, {}, (rp.VV20_NOTE if vv is not None else rp.THEORY_UNCERTAINTY)
                              + ". Velocity error in percent of the theory, angle errors in degrees, as the paper."),
     }
+    budget = rp.velocity_budget_table(meas)
+    if budget is not None:
+        tables["velocity_budget"] = rp.Table("velocity_budget", "What the test's ejection velocity uncertainty is made of",
+                                             budget, {"u_mm_s": 3, "share_pct": 1})
     if vv is not None:
         tables.update(_uncertainty_tables(vv, study, inputs))
     if tr.findings:

@@ -114,3 +114,18 @@ def test_attitude_difference_wraps_angles():
     df = rp.attitude_table([180.0, -78.439], {1: -180.0, 2: -78.445}).set_index("joint")
     assert df.loc[1, "difference_deg"] == pytest.approx(0.0)
     assert df.loc[2, "difference_deg"] == pytest.approx(-0.006)
+
+
+def test_the_velocity_budget_table_adds_up():
+    """One row per line of measured.json's budget with its share of the variance, and the root
+    sum square, which is the velocity's stated u; none for a record without a budget."""
+    m = {**_measured(uv=0.5), "ejection_velocity_mm_s_budget": {"fit": 0.3, "codec": 0.0, "window": 0.4,
+                                                                 "tension": 0.0, "unconfirmed": 0.0}}
+    t = rp.velocity_budget_table(m)
+    assert list(t["component"]) == ["fit", "codec", "window", "tension", "unconfirmed", "total"]
+    total = t.set_index("component").loc["total"]
+    assert total["u_mm_s"] == pytest.approx(m["ejection_velocity_mm_s_unc"])
+    shares = t.set_index("component")["share_pct"]
+    assert shares["fit"] == pytest.approx(36.0) and shares["window"] == pytest.approx(64.0)
+    assert shares.drop("total").sum() == pytest.approx(100.0)
+    assert rp.velocity_budget_table(_measured()) is None

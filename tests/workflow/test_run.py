@@ -58,8 +58,10 @@ def test_each_test_gets_a_complete_report_folder(campaign):
     assert folders[:3] == [root / "reports" / v.stem for v in videos]
     for name in ("report.html", "report.pdf", "measured.json", "theory.json", "provenance.json", "table_iii.csv",
                  "table_iv.csv", "effective_masses.csv", "attitude.csv", "metadata.csv", "orbit.csv", "fig_base_velocity.png",
-                 "fig_joints.png", "fig_angular_velocity.png", "fig_tracking_quality.png", "fig_frame.png"):
+                 "fig_joints.png", "fig_angular_velocity.png", "fig_tracking_quality.png", "fig_frame.png",
+                 "velocity_budget.csv"):
         assert (a3 / name).is_file(), name
+    assert "ejection velocity uncertainty is made of" in (a3 / "report.html").read_text()
     prov = json.loads((a3 / "provenance.json").read_text())
     assert prov["inputs"]["video"] == {"path": "a3_trial1.mp4", "sha256": sha256(videos[0])}
     assert prov["inputs"]["model"]["sha256"] == sha256(load_manipulator().source)
