@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pipeline.bench.geometry import TARGETS as GEOMETRY_TARGETS
 from pipeline.common import PROJECT_ROOT
 
 SAMPLE = PROJECT_ROOT / "videos" / "attitude1.mp4"
@@ -52,9 +53,9 @@ TARGETS = dict(t_frames=1.0, v_pct=0.5, dq_deg=0.05, w_deg_s=0.1)
 #: Accuracy targets of issue 10 for clean clips; clips with drops, repeats or degradation
 #: get the second figure (the bench's "targets" column).
 ISSUE_TARGETS = dict(t_frames=(0.5, 1.0), v_pct=(0.2, 0.4), dq_deg=(0.02, 0.04), w_deg_s=(0.1, 0.2))
-#: What flicker, vignetting and defocus may cost in each error (issue 14): the harsh-rig
-#: clips' targets are the others' times this.
-RIG_FACTOR = 1.5
+#: What flicker, vignetting and defocus may cost in each error (issue 14; the geometry bench's
+#: figure): the harsh-rig clips' targets are the others' times this.
+RIG_FACTOR = GEOMETRY_TARGETS["realism_factor"]
 #: Options that make a clip "degraded" for the targets.
 _DEGRADING = ("noise", "occlusions", "shake_px", "lost", "replaced", "inserted", "drop_frames")
 

@@ -448,9 +448,11 @@ def lost_capture_rates(t: np.ndarray, travel: np.ndarray, stroke: float, half: f
     says, so the fit is redone on the times so moved, and the change is the value read minus
     that one (n,). Zero for a place outside the window (a capture lost before it moves every
     sample alike)."""
+    out = np.zeros(len(after))
+    if not len(after):
+        return out
     dt = float(t[1] - t[0])
     read = ev.crossing(t, travel, stroke, half, jump=jump)
-    out = np.zeros(len(after))
     for i, b in enumerate(np.asarray(after, int)):
         if abs(t[b] - read.t) < half:
             moved = t + dt * (np.arange(len(t)) >= b)

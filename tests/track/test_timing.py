@@ -170,7 +170,7 @@ def test_a_capture_lost_unseen_moves_the_velocity_as_predicted():
         actual = crossing(t, s, STROKE, 0.1).rate - v_true
         (predicted,) = lost_capture_rates(t, s, STROKE, 0.1, np.array([b]))
         assert abs(actual) > least * v_true  # the account has something to predict
-        assert predicted == pytest.approx(actual, rel=0.1)
+        assert predicted == pytest.approx(actual, rel=0.05)  # seen: within 3.4 % at these three
     s = travel((idx + (idx >= 150)) / FPS)
     assert abs(t[150] - t_r) > 0.1
     assert lost_capture_rates(t, s, STROKE, 0.1, np.array([150]))[0] == 0.0
