@@ -85,7 +85,7 @@ def fake_track_result(arm, q0, *, B: float | None = None, fps: float = 250.0, du
     m["ejection_velocity_mm_s"] += rng.normal(0, velocity_noise_mm_s) if velocity_noise_mm_s else 0.0
     m["ejection_velocity_mm_s_unc"] = max(2.0, velocity_noise_mm_s)
     m["ejection_velocity_mm_s_budget"] = {"fit": m["ejection_velocity_mm_s_unc"], "codec": 0.0, "window": 0.0,
-                                          "tension": 0.0, "unconfirmed": 0.0}
+                                          "tension": 0.0, "unconfirmed": 0.0, "shake": 0.0}
     m["ejection_time_s_unc"] = 0.002
     m["joint_change_at_separation_deg_unc"] = {str(j): 0.05 for j in arm.plane_joints}
     m["angular_velocity_deg_s_unc"] = 0.2

@@ -66,6 +66,7 @@ _BUDGET_LINES = {
     "window": "change of the value when the fit's window is widened by half",
     "tension": "disagreement of the travel with the model's acceleration jump at separation",
     "unconfirmed": "captures that may have been lost unseen inside the fit's window",
+    "shake": "change of the value with the camera shake taken the other way (per frame or held)",
 }
 
 

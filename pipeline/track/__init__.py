@@ -304,10 +304,18 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
                                     m.extra["separation_jump"])
     blind_v, u_blind_v = tm.unconfirmed_velocity(late, effects, m.characteristics.ejection_velocity)
     findings += blind_v
+    # the camera shake taken the other way, where the footage could not say which is right
+    u_shake = 0.0
+    if pp.shake is not None:
+        change = None
+        if pp.other is not None:
+            change = _shake_rate_change(pp, clip.layout, groups, gp, capture, repeated, t, m, am, half)
+            u_shake = abs(change)
+        findings.append(pp.shake.finding(change))
     unc = dict(m.uncertainty)
     unc["ejection_time"] = float(np.sqrt(unc["ejection_time"] ** 2 + u_timing**2 + u_blind**2))
-    unc["ejection_velocity"] = float(np.hypot(unc["ejection_velocity"], u_blind_v))
-    budget = {**m.extra["velocity_budget"], "unconfirmed": u_blind_v}
+    unc["ejection_velocity"] = float(np.sqrt(unc["ejection_velocity"] ** 2 + u_blind_v**2 + u_shake**2))
+    budget = {**m.extra["velocity_budget"], "unconfirmed": u_blind_v, "shake": u_shake}
     m = replace(m, uncertainty=unc, extra={**m.extra, "velocity_budget": budget})
     if clip.start_time is None:  # put the tables on the push clock too
         t = t - t0
@@ -321,6 +329,26 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
                           "u_v_unconfirmed_m_s": u_blind_v}
     frames = _pictures(kept.kept, t[capture], measured)
     return TrackResult(track_cols, signal_cols, measured, tuple(findings), n, m, frames, mapping, tracks, pp)
+
+
+def _shake_rate_change(pp, layout, groups, gp, capture, repeated, t, m, am, half) -> float:
+    """How far (m/s) the ejection velocity moves with the camera shake taken the other way
+    (``pp.other``): the base's rail coordinate of both mappings on the capture grid, their
+    difference (its value at rest taken out, as the travel's rest is) added to the travel."""
+    from pipeline.track import markers as mk
+    from pipeline.track import measure as ms
+
+    other = mk.fit_groups(replace(pp, points=pp.other, other=None), layout, groups[:1]).poses[:, 0, 1]  # the base
+    K = len(t)
+    delta = np.full(K, np.nan)
+    delta[capture[~repeated]] = (other - gp.poses[:, 0, 1])[~repeated]
+    ok = np.isfinite(delta)
+    if not ok.any():
+        return 0.0
+    delta = np.interp(np.arange(K), np.flatnonzero(ok), delta[ok])
+    rest = t < m.extra["push_start"][0]
+    delta -= float(np.mean(delta[rest])) if rest.any() else float(delta[0])
+    return ms.rate_change(t, m.signals["travel"], delta, am.arm.esd.compression, half, m.extra["separation_jump"])
 
 
 def _moving_surrounds(kept: dict, tracks, layout, kind: str) -> tuple[frozenset[int], list[Finding]]:

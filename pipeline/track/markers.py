@@ -21,8 +21,9 @@ from pipeline.rig import Camera, Layout, square_corners
 from pipeline.track import detect as dt
 from pipeline.track import plane as pl
 
-__all__ = ["GroupPoses", "MAPPINGS", "MappingInfo", "MarkerTracks", "OUTLIER_HALF", "OUTLIER_RATIO", "PlanePoints", "choose_mapping", "fit_groups",
-           "mapping_info", "to_plane", "track_markers"]
+__all__ = ["GroupPoses", "MAPPINGS", "MappingInfo", "MarkerTracks", "OUTLIER_HALF", "OUTLIER_RATIO", "PlanePoints",
+           "SHAKE_EVIDENT", "ShakeChoice", "choose_mapping", "choose_shake", "fit_groups", "mapping_info", "steadiness",
+           "to_plane", "track_markers"]
 
 
 @dataclass(frozen=True)
@@ -196,6 +197,10 @@ class PlanePoints:
     camera: Camera | None = field(default=None, repr=False, compare=False)
     group_heights: tuple[tuple[str, float], ...] = ()
     excluded: tuple[int, ...] = ()  # references left out of the mapping (ids)
+    shake: "ShakeChoice | None" = None  # how the camera model took the shake (None: homography)
+    #: ``points`` with the shake taken the other way (held / per frame) where the choice was not
+    #: evident (None: evident, or the homography): what the record's u(v) allows for
+    other: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     def to_image(self, frame: int, xz: np.ndarray, heights: np.ndarray) -> np.ndarray:
         """Image points (N, 2) px of world (x, z) points ``xz`` (N, 2) m at ``heights`` (N,)
@@ -215,6 +220,77 @@ class PlanePoints:
             P = np.column_stack([und, np.ones(len(und))]) @ np.linalg.inv(K).T
         px, _ = cv2.projectPoints(P.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, dist)
         return px.reshape(-1, 2)
+
+
+#: A shake varying this far beyond the references' own scatter (:func:`plane.shake_evidence`)
+#: is taken frame by frame whatever the bodies show: the references' noise alone gives 0.1-3
+#: on the benches' clips, a camera shaken by a pixel thousands.
+SHAKE_EVIDENT = 10.0
+
+
+@dataclass(frozen=True)
+class ShakeChoice:
+    """How the camera model took the camera's shake. ``per_frame``: each frame's fitted
+    rotation; else held at its mean over the clip (per set of references seen).
+    ``evidence``: :func:`plane.shake_evidence` of the references most frames see (about 1:
+    their noise alone); ``steadiness`` (m): the body markers' frame-to-frame noise with the
+    per-frame shake and with it held (:func:`steadiness`)."""
+
+    per_frame: bool
+    evidence: float
+    steadiness: tuple[float, float]
+
+    @property
+    def evident(self) -> bool:
+        """The shake is plainly real (evidence above SHAKE_EVIDENT): no doubt about the choice."""
+        return math.isfinite(self.evidence) and self.evidence > SHAKE_EVIDENT
+
+    def message(self, rate_change: float | None = None) -> str:
+        """One line for the report; ``rate_change`` (m/s): how far the ejection velocity moves
+        with the shake taken the other way (None: not looked at)."""
+        fit, held = (1e6 * s for s in self.steadiness)
+        how = "fitted frame by frame" if self.per_frame else "held at its mean over the clip"
+        text = (f"camera shake {how}: the references vary {self.evidence:.3g} times as their own scatter explains "
+                f"(taken as real above {SHAKE_EVIDENT:g}); the markers' frame-to-frame noise {fit:.1f} um with the "
+                f"per-frame shake, {held:.1f} um without")
+        if rate_change is not None:
+            text += (f"; the other way the ejection velocity moves by {rate_change * 1e3:+.2f} mm/s, which its "
+                     "u holds (slow errors the frame-to-frame noise cannot show)")
+        return text
+
+    def finding(self, rate_change: float | None = None):
+        """The same as a :class:`pipeline.common.Finding` (code ``camera_shake``, info; value:
+        the evidence)."""
+        from pipeline.common import Finding
+
+        return Finding("camera_shake", self.message(rate_change), "info", None, float(self.evidence), "")
+
+
+def steadiness(points: np.ndarray) -> float:
+    """Frame-to-frame noise (m) of body-marker centres ``points`` (F, Mb, 4, 2) m on the table:
+    the median over markers and axes of each series' white-noise level (events.noise_level);
+    NaN if no marker has enough frames."""
+    from pipeline.track.events import noise_level
+
+    c = np.mean(points, axis=2)  # (F, Mb, 2); a corner missing makes the centre NaN
+    levels = [noise_level(c[:, m, a]) for m in range(c.shape[1]) for a in range(2)]
+    levels = [x for x in levels if math.isfinite(x)]
+    return float(np.median(levels)) if levels else math.nan
+
+
+def choose_shake(evidence: float, steady_fit: float, steady_held: float) -> ShakeChoice:
+    """Take the per-frame shake if it is evidently real (``evidence`` > SHAKE_EVIDENT) or if it
+    makes the bodies steadier (``steady_fit`` < ``steady_held``, m); else hold it. A shake fitted
+    to the references' noise adds that noise to every body marker (flicker or a codec moving two
+    clustered references together reads as a turn of the camera); a real one takes out motion
+    every marker shares. Held where the bodies cannot say (NaN) only if the evidence says no."""
+    if math.isfinite(evidence) and evidence > SHAKE_EVIDENT:
+        per_frame = True
+    elif math.isfinite(steady_fit) and math.isfinite(steady_held):
+        per_frame = steady_fit < steady_held
+    else:
+        per_frame = not (math.isfinite(evidence) and evidence <= SHAKE_EVIDENT)
+    return ShakeChoice(per_frame, evidence, (steady_fit, steady_held))
 
 
 @dataclass(frozen=True)
@@ -276,18 +352,22 @@ class _PlaneMap:
             return self._camera_frame(ref_px, use, pts, ok, out, n_refs, detail)
         return self._homography_frame(ref_px, use, pts, ok, out, n_refs, detail)
 
-    def frames(self, corners: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def frames(self, corners: np.ndarray) -> tuple:
         """:meth:`frame` for every frame, corners (F, M, 4, 2) px -> body corners (F, Mb, 4, 2)
-        m, residuals (F,) m, references used (F,), parameters (F, 9). The camera model fits
-        the frames that see the same references together (plane.fit_shake_batch)."""
+        m, residuals (F,) m, references used (F,), parameters (F, 9), and (camera model) how
+        the shake was taken (:class:`ShakeChoice`) and the body corners with it taken the other
+        way where that was not evident (else None). The camera model fits the frames that see
+        the same references together (plane.fit_shake_batch), and keeps the per-frame shake
+        only where it is real (:func:`choose_shake`); else each set's mean over the clip."""
         if self.kind != "camera model":
-            return _stack([self.frame(c) for c in corners], len(self.body_cols))
+            return (*_stack([self.frame(c) for c in corners], len(self.body_cols)), None, None)
         F, Mb = len(corners), len(self.body_cols)
-        out = np.full((F, Mb, 4, 2), np.nan)
+        out = {True: np.full((F, Mb, 4, 2), np.nan), False: np.full((F, Mb, 4, 2), np.nan)}
+        omegas = {True: np.full((F, 3), np.nan), False: np.full((F, 3), np.nan)}
         res = np.full(F, np.nan)
-        params = np.full((F, 9), np.nan)
         seen = np.all(np.isfinite(corners[:, self.ref_cols]), axis=(2, 3))  # (F, R)
         n_refs = seen.sum(axis=1).astype(int)
+        evidence, most = math.nan, 0
         for pattern_ in np.unique(seen, axis=0) if F else []:
             use = np.flatnonzero(pattern_).tolist()
             if len(use) < self.min_references:
@@ -300,12 +380,21 @@ class _PlaneMap:
             norm = np.full(px.shape, np.nan)
             norm[ok] = pl.normalised(px[ok], self.camera)
             nr = ref_px.shape[1]
-            S, omega, rms = pl.fit_shake_batch(self._ref_camera_points(use), norm[:, :nr])
-            xz = pl.table_points_batch(self.pose, S, norm[:, nr:], self.body_heights)
-            out[rows] = xz.reshape(len(rows), Mb, 4, 2)
+            P0 = self._ref_camera_points(use)
+            S, omega, rms = pl.fit_shake_batch(P0, norm[:, :nr])
+            mean = np.mean(omega, axis=0)
+            for per_frame, (S_, om) in {True: (S, omega), False: (pl._exp_batch(mean[None]), mean[None])}.items():
+                xz = pl.table_points_batch(self.pose, np.broadcast_to(S_, S.shape), norm[:, nr:], self.body_heights)
+                out[per_frame][rows] = xz.reshape(len(rows), Mb, 4, 2)
+                omegas[per_frame][rows] = om
             res[rows] = rms * self.pose.f * self.m_per_px
-            params[rows, :3], params[rows, 3:] = omega, 0.0
-        return out, res, n_refs, params
+            if len(rows) > most:  # the evidence of the set most frames see
+                most, evidence = len(rows), pl.shake_evidence(P0, norm[:, :nr], S, omega)
+        choice = choose_shake(evidence, steadiness(out[True]), steadiness(out[False]))
+        params = np.zeros((F, 9))
+        params[:, :3] = omegas[choice.per_frame]
+        params[~np.isfinite(params[:, 0])] = np.nan
+        return out[choice.per_frame], res, n_refs, params, choice, (None if choice.evident else out[not choice.per_frame])
 
     def _ref_camera_points(self, use: list[int]) -> np.ndarray:
         """The corners (4 K, 3) m of the references ``use`` in the unshaken camera's frame
@@ -362,12 +451,12 @@ def to_plane(tracks: MarkerTracks, layout: Layout, camera: Camera, min_reference
     the homography)."""
     kind = choose_mapping(camera, mapping)
     mapper = _PlaneMap(tracks.ids, layout, camera, kind, min_references, frozenset(exclude))
-    out, res, n_refs, params = mapper.frames(tracks.corners)
+    out, res, n_refs, params, shake, other = mapper.frames(tracks.corners)
     if not np.any(n_refs >= mapper.min_references):
         raise ValueError(f"no frame shows {mapper.min_references} of the reference markers")
     groups = tuple(dict.fromkeys(m.body for m in layout.markers))
     return PlanePoints(mapper.body_ids, out, res, n_refs, kind, params, camera,
-                       tuple((g, layout.default_height(g)) for g in groups), tuple(sorted(exclude)))
+                       tuple((g, layout.default_height(g)) for g in groups), tuple(sorted(exclude)), shake, other)
 
 
 def _stack(per_frame: list[_FrameMap], n_body: int):

@@ -40,6 +40,7 @@ __all__ = [
     "held_rests",
     "lost_capture_rates",
     "rail_pixels",
+    "rate_change",
     "rest_corrections",
     "separation_jump",
 ]
@@ -437,6 +438,16 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     return Measurement(ch, unc, t0, signals, groups.joints,
                        None if q0 is None else np.asarray(q0, float)[[k - 1 for k in groups.joints]],
                        measured_plane, rest[:, 1], extra)
+
+
+def rate_change(t: np.ndarray, travel: np.ndarray, delta: np.ndarray, stroke: float, half: float,
+                jump: tuple[float, float] | None = None) -> float:
+    """How far (m/s) the ejection velocity read from ``travel`` (F,) m at times ``t`` (F,) s
+    (the crossing of the spring ``stroke`` m over +-``half`` s with the ``jump`` prior, as in
+    :func:`analyse`) moves when the travel is read as ``travel + delta`` (F,) m instead: the
+    other reading minus this one."""
+    return float(ev.crossing(t, travel + delta, stroke, half, jump=jump).rate
+                 - ev.crossing(t, travel, stroke, half, jump=jump).rate)
 
 
 def lost_capture_rates(t: np.ndarray, travel: np.ndarray, stroke: float, half: float, after: np.ndarray,

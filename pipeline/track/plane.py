@@ -28,7 +28,7 @@ import numpy as np
 from pipeline.rig import Camera
 
 __all__ = ["CameraPose", "NO_SHAKE_BELOW", "apply", "fit_homography", "fit_shake", "fit_shake_batch",
-           "fit_shake_points", "homography_jacobian", "normalised", "rot", "shaken", "table_points",
+           "fit_shake_points", "homography_jacobian", "normalised", "rot", "shake_evidence", "shaken", "table_points",
            "table_points_batch", "table_points_jacobian", "undistort"]
 
 
@@ -260,6 +260,36 @@ def fit_shake_batch(P0: np.ndarray, obs: np.ndarray, iterations: int = 4) -> tup
         active[idx[np.max(np.abs(step), axis=1) < _SHAKE_STEP_TOL]] = False
     omega = np.stack([_log(Si) for Si in S]) if F else np.zeros((0, 3))
     return S, omega, rms
+
+
+def shake_evidence(P0: np.ndarray, obs: np.ndarray, S: np.ndarray, omega: np.ndarray) -> float:
+    """How far the fitted shake varies beyond what the references' own scatter explains: the
+    mean over frames of (omega - its mean)^T C^-1 (omega - its mean) / 3, with C the covariance
+    of omega (rad^2) that the reference markers' scatter about the fit implies. ``P0`` (4 K, 3)
+    m: the K references' corners in the unshaken camera frame; ``obs`` (F, 4 K, 2) normalised;
+    ``S`` (F, 3, 3), ``omega`` (F, 3): the per-frame fit (:func:`fit_shake_batch`).
+
+    The scatter is taken marker by marker (the mean residual of each marker's four corners, its
+    variation over the frames): a codec or a light moves a marker's corners together, so the
+    corners are not independent. About 1 (0.1-3 seen on the benches) where the fit follows the
+    references' noise alone; thousands under a real shake of a pixel. NaN where it cannot say
+    (fewer than two references, or too few frames)."""
+    F, N = obs.shape[:2]
+    K = N // 4
+    dof = 2 * K - 3
+    if dof < 1 or F < 10:
+        return math.nan
+    r, J = _projection_batch(np.einsum("nj,fij->fni", P0, S), obs)
+    rc = r.reshape(F, 2, K, 4).mean(axis=3).reshape(F, 2 * K)
+    ok = np.all(np.isfinite(rc), axis=1) & np.all(np.isfinite(omega), axis=1)
+    if ok.sum() < 10:
+        return math.nan
+    rc = rc[ok] - rc[ok].mean(axis=0)  # a reference's steady offset (its survey) is not scatter
+    Jc = J[ok].reshape(-1, 2, K, 4, 3).mean(axis=(0, 3)).reshape(2 * K, 3)
+    s2 = float(np.mean(np.einsum("fi,fi->f", rc, rc))) / dof
+    info = Jc.T @ Jc / max(s2, 1e-300)
+    d = omega[ok] - omega[ok].mean(axis=0)
+    return float(np.mean(np.einsum("fi,ij,fj->f", d, info, d)) / 3.0)
 
 
 def table_points_batch(pose: CameraPose, S: np.ndarray, norm: np.ndarray, heights: np.ndarray) -> np.ndarray:

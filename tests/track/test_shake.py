@@ -81,9 +81,77 @@ def test_batched_mapping_equals_frame_by_frame():
             corners[f, i] = px.reshape(4, 2) + rng.normal(0, 0.02, (4, 2))
     corners[3, ids.index(layout.references[0].id)] = np.nan  # a reference not seen
     corners[7, ids.index(layout.markers[2].id)] = np.nan  # a body marker not seen
-    out, res, n_refs, params = mapper.frames(corners)
+    out, res, n_refs, params, shake, other = mapper.frames(corners)
+    assert shake.per_frame and shake.evident and other is None  # 0.2 mrad of shake, 0.02 px of noise
     one = [mapper.frame(c) for c in corners]
     assert np.allclose(out, np.stack([o.points for o in one]), atol=1e-9, equal_nan=True)
     assert np.allclose(params[:, :3], np.stack([o.params[:3] for o in one]), atol=1e-12)
     assert np.allclose(res, [o.residual for o in one], rtol=1e-9)
     assert n_refs.tolist() == [o.n_refs for o in one]
+
+
+def _frames_of(shake_rad: float, common_px: float, own_px: float, F: int = 200, seed: int = 5):
+    """Corners (F, M, 4, 2) px of the default layout through the default camera: the camera
+    turned by a random shake of ``shake_rad`` (rad, each axis, each frame), the references
+    moved together by ``common_px`` (what a light or a codec does to markers side by side:
+    the same image offset on all of them), and every marker by its own ``own_px`` (its four
+    corners together) plus 0.01 px per corner."""
+    from pipeline.rig import load_camera, load_layout, square_corners
+
+    layout, camera = load_layout(), load_camera()
+    ids = tuple(sorted([m.id for m in layout.markers] + [r.id for r in layout.references]))
+    refs = {r.id for r in layout.references}
+    heights = layout.marker_heights()
+    world = {}
+    for m in list(layout.references) + list(layout.markers):
+        c = square_corners(m.position, m.angle, layout.side)
+        world[m.id] = np.column_stack([c[:, 0], np.full(4, heights[m.id]), c[:, 1]])
+    rng = np.random.default_rng(seed)
+    corners = np.full((F, len(ids), 4, 2), np.nan)
+    for f in range(F):
+        pose = pl.shaken(pl.CameraPose.of(camera), rng.normal(0, shake_rad, 3))
+        common = rng.normal(0, common_px, 2)
+        for i, mid in enumerate(ids):
+            P = world[mid] @ pose.R.T + pose.t
+            px, _ = cv2.projectPoints(P.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), camera.K, camera.dist)
+            move = rng.normal(0, own_px, 2) + (common if mid in refs else 0.0)
+            corners[f, i] = px.reshape(4, 2) + move + rng.normal(0, 0.01, (4, 2))
+    return layout, camera, ids, corners
+
+
+def test_shake_evidence_is_about_one_for_the_references_noise_alone():
+    """plane.shake_evidence: each reference's own noise (no shake, nothing common) -> ~1;
+    a real shake of 0.1 mrad (0.1 px) against the same noise -> above SHAKE_EVIDENT (seen 68)."""
+    from pipeline.track.markers import SHAKE_EVIDENT, _PlaneMap
+
+    for shake, lo, hi in ((0.0, 0.5, 2.0), (1e-4, SHAKE_EVIDENT, np.inf)):
+        layout, camera, ids, corners = _frames_of(shake, 0.0, 0.03)
+        *_, choice, _ = _PlaneMap(ids, layout, camera, "camera model").frames(corners)
+        assert lo < choice.evidence < hi, (shake, choice.evidence)
+        assert choice.per_frame == (shake > 0)
+
+
+def test_a_shake_fitted_to_what_moves_the_references_together_is_held():
+    """References moved together by 0.03 px (no shake): the per-frame fit reads that as a turn
+    of the camera and would add it to every body marker; the bodies are steadier without it,
+    and the clip's mean shake is used. The frames' mapping then equals a fixed camera's."""
+    from pipeline.track.markers import SHAKE_EVIDENT, _PlaneMap
+
+    layout, camera, ids, corners = _frames_of(0.0, 0.03, 0.02)
+    mapper = _PlaneMap(ids, layout, camera, "camera model")
+    out, res, n_refs, params, choice, other = mapper.frames(corners)
+    assert choice.evidence < SHAKE_EVIDENT and not choice.per_frame
+    assert other is not None and not np.allclose(other, out, equal_nan=True)  # the per-frame mapping, kept
+    assert choice.steadiness[1] < 0.8 * choice.steadiness[0]  # seen: 0.61
+    assert np.ptp(params[:, :3], axis=0).max() == 0.0  # one shake for the clip
+    assert "held at its mean" in choice.finding().message
+
+
+def test_choose_shake_takes_the_evident_or_the_steadier():
+    from pipeline.track.markers import SHAKE_EVIDENT, choose_shake
+
+    assert choose_shake(2 * SHAKE_EVIDENT, 2e-5, 1e-5).per_frame  # evident: whatever the bodies say
+    assert choose_shake(2.0, 1e-5, 2e-5).per_frame  # the bodies steadier with it
+    assert not choose_shake(2.0, 2e-5, 1e-5).per_frame
+    assert not choose_shake(2.0, float("nan"), float("nan")).per_frame  # the evidence says no
+    assert choose_shake(float("nan"), float("nan"), float("nan")).per_frame  # nothing says: as fitted
