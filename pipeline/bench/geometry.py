@@ -13,7 +13,10 @@ model and through the one-plane homography, against the render stage's truth:
   each alone (one attitude), to say which costs what;
 - ``...-ffv1``: ``sparse`` and each single effect written lossless (the others go through the
   render stage's default MPEG-4 writer, a keyframe every 300 frames): an effect's own cost
-  apart from what it does to a lossy codec (camera model only).
+  apart from what it does to a lossy codec (camera model only);
+- ``...-h264``: ``sparse``, ``harsh`` and ``defocus`` through H.264 (libx264 at its default
+  quality, the scene's keyframe interval): the codec whose slow errors on soft markers are
+  largest (camera model only).
 
 Every clip has camera shake after the push (``SHAKE_PX``), which the camera model takes out
 as a small turn of the camera per frame.
@@ -122,12 +125,13 @@ def default_cases() -> list[Case]:
     joints stick nearest separation); sparse, harsh and
     each single effect with attitude 1 and every seed of :data:`SEEDS`; sparse and each single
     effect once more written lossless (FFV1), which tells an effect's own cost from what it
-    does to a lossy codec."""
+    does to a lossy codec; sparse, harsh and defocus through H.264."""
     first = [Case(r, a, s) for r in ("sparse", "heights", "harsh")
              for a, s in (("attitude1", SEEDS[0]), ("attitude4", 44), ("attitude5", 45))]
     seeded = [Case(r, "attitude1", s) for r in ("sparse", "harsh") + SINGLE for s in SEEDS]
     lossless = [Case(r, "attitude1", s, "ffv1") for r in ("sparse",) + SINGLE for s in SEEDS]
-    return list(dict.fromkeys(first + seeded + lossless))
+    h264 = [Case(r, "attitude1", s, "h264") for r in ("sparse", "harsh", "defocus") for s in SEEDS]
+    return list(dict.fromkeys(first + seeded + lossless + h264))
 
 
 def _mappings(case: Case) -> tuple[str, ...]:
@@ -318,7 +322,13 @@ def _verdicts(rows: list[Row]) -> list[str]:
                    f"{cam['v_pct']:.3f} % ({TARGETS['v_pct']}), joint change {cam['dq_deg']:.4f} deg "
                    f"({TARGETS['dq_deg']}): {'ok' if ok else 'MISSED'}; one-plane homography "
                    f"{hom['position_mm']:.2f} mm, {hom['v_pct']:.2f} %, {hom['dq_deg']:.4f} deg")
-    for writer in ("mp4v", "ffv1"):
+    for rig_ in ("sparse", "harsh", "defocus"):
+        cam = _worst(rows, rig_, "camera model", "h264")
+        if cam:
+            ok = all(cam[k] <= TARGETS[k] for k in ("v_pct", "dq_deg", "position_mm"))
+            out.append(f"{rig_} (h264): camera model worst position {cam['position_mm']:.2f} mm, velocity "
+                       f"{cam['v_pct']:.3f} %, joint change {cam['dq_deg']:.4f} deg: {'ok' if ok else 'MISSED'}")
+    for writer in ("mp4v", "ffv1", "h264"):
         for rig_ in ("harsh",) + SINGLE:
             line = _cost(rows, rig_, writer)
             if line:

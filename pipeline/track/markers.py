@@ -254,7 +254,7 @@ class ShakeChoice:
                 f"(taken as real above {SHAKE_EVIDENT:g}); the markers' frame-to-frame noise {fit:.1f} um with the "
                 f"per-frame shake, {held:.1f} um without")
         if rate_change is not None:
-            text += (f"; the other way the ejection velocity moves by {rate_change * 1e3:+.2f} mm/s, which its "
+            text += (f"; the other way the ejection velocity moves by {rate_change * 1e3:+.3f} mm/s, which its "
                      "u holds (slow errors the frame-to-frame noise cannot show)")
         return text
 
