@@ -310,7 +310,7 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
         change = None
         if pp.other is not None:
             change = _shake_rate_change(pp, clip.layout, groups, gp, capture, repeated, t, m, am, half)
-            u_shake = abs(change)
+            u_shake = abs(change) if math.isfinite(change) else 0.0  # NaN: no crossing the other way
         findings.append(pp.shake.finding(change))
     unc = dict(m.uncertainty)
     unc["ejection_time"] = float(np.sqrt(unc["ejection_time"] ** 2 + u_timing**2 + u_blind**2))
@@ -334,7 +334,8 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
 def _shake_rate_change(pp, layout, groups, gp, capture, repeated, t, m, am, half) -> float:
     """How far (m/s) the ejection velocity moves with the camera shake taken the other way
     (``pp.other``): the base's rail coordinate of both mappings on the capture grid, their
-    difference (its value at rest taken out, as the travel's rest is) added to the travel."""
+    difference (its value at rest taken out, as the travel's rest is) added to the travel; NaN
+    where that reading has no crossing (:func:`measure.rate_change`)."""
     from pipeline.track import markers as mk
     from pipeline.track import measure as ms
 
@@ -342,9 +343,7 @@ def _shake_rate_change(pp, layout, groups, gp, capture, repeated, t, m, am, half
     K = len(t)
     delta = np.full(K, np.nan)
     delta[capture[~repeated]] = (other - gp.poses[:, 0, 1])[~repeated]
-    ok = np.isfinite(delta)
-    if not ok.any():
-        return 0.0
+    ok = np.isfinite(delta)  # the base is seen the other way wherever it is seen this way
     delta = np.interp(np.arange(K), np.flatnonzero(ok), delta[ok])
     rest = t < m.extra["push_start"][0]
     delta -= float(np.mean(delta[rest])) if rest.any() else float(delta[0])

@@ -253,9 +253,11 @@ class ShakeChoice:
         text = (f"camera shake {how}: the references vary {self.evidence:.3g} times as their own scatter explains "
                 f"(taken as real above {SHAKE_EVIDENT:g}); the markers' frame-to-frame noise {fit:.1f} um with the "
                 f"per-frame shake, {held:.1f} um without")
-        if rate_change is not None:
+        if rate_change is not None and math.isfinite(rate_change):
             text += (f"; the other way the ejection velocity moves by {rate_change * 1e3:+.3f} mm/s, which its "
                      "u holds (slow errors the frame-to-frame noise cannot show)")
+        elif rate_change is not None:
+            text += "; the other way the travel does not reach the spring's stroke (nothing added to u)"
         return text
 
     def finding(self, rate_change: float | None = None):

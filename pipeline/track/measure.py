@@ -445,9 +445,12 @@ def rate_change(t: np.ndarray, travel: np.ndarray, delta: np.ndarray, stroke: fl
     """How far (m/s) the ejection velocity read from ``travel`` (F,) m at times ``t`` (F,) s
     (the crossing of the spring ``stroke`` m over +-``half`` s with the ``jump`` prior, as in
     :func:`analyse`) moves when the travel is read as ``travel + delta`` (F,) m instead: the
-    other reading minus this one."""
-    return float(ev.crossing(t, travel + delta, stroke, half, jump=jump).rate
-                 - ev.crossing(t, travel, stroke, half, jump=jump).rate)
+    other reading minus this one; NaN where the other reading has no crossing to fit."""
+    try:
+        other = ev.crossing(t, travel + delta, stroke, half, jump=jump).rate
+    except ValueError:  # it never reaches the level, or too few samples around it
+        return math.nan
+    return float(other - ev.crossing(t, travel, stroke, half, jump=jump).rate)
 
 
 def lost_capture_rates(t: np.ndarray, travel: np.ndarray, stroke: float, half: float, after: np.ndarray,
