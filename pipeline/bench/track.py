@@ -97,12 +97,12 @@ class Case:
 
 
 def default_cases() -> list[Case]:
-    """29 clips: every writer (mp4v, h264 and mpeg4 at keyframe intervals 12 and 250, lossless
+    """30 clips: every writer (mp4v, h264 and mpeg4 at keyframe intervals 12 and 250, lossless
     ffv1, PNG and TIFF sequences, cine, mraw) clean; lost captures, replaced and inserted
     repeats with and without time stamps; degraded clips with faults (one of them twice, at
     H.264's default quality and at crf 18); attitudes 1-5; and four clips through another
     camera (turned 25 deg about its axis: the rail diagonal in the image); two on the geometry
-    bench's harsh rig."""
+    bench's harsh rig and one with its defocus alone."""
     c = Case
     return [c("attitude2", 12, dict(writer="mp4v", keyframe_interval=250)),
             c("attitude3", 13, dict(writer="h264", keyframe_interval=12)),
@@ -137,7 +137,10 @@ def default_cases() -> list[Case]:
             # a real rig's harder geometry (issue 14): the geometry bench's tilted camera, four
             # references of which two are clustered, flicker, vignetting, defocus and a glint
             c("attitude3", 34, dict(rig="harsh", writer="mpeg4", keyframe_interval=12)),
-            c("attitude5", 35, dict(rig="harsh", writer="h264", keyframe_interval=250))]
+            c("attitude5", 35, dict(rig="harsh", writer="h264", keyframe_interval=250)),
+            # ... defocus alone through H.264 with few keyframes: the codec's slow errors on soft
+            # markers, which u(v) does not hold (session 9: +0.30 % at 2.8 u)
+            c("attitude1", 39, dict(rig="defocus", writer="h264", keyframe_interval=250))]
 
 
 def render_case(case: Case, folder: Path = CACHE) -> Path:
