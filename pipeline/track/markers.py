@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 import queue
 import threading
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Iterable
 
 import cv2
@@ -230,8 +230,9 @@ SHAKE_EVIDENT = 10.0
 
 @dataclass(frozen=True)
 class ShakeChoice:
-    """How the camera model took the camera's shake. ``per_frame``: each frame's fitted
-    rotation; else held at its mean over the clip (per set of references seen).
+    """How the mapping took the camera's motion (``what``): the camera model's shake, each
+    frame's fitted rotation (``per_frame``) or its mean over the clip (per set of references
+    seen); the homography, each frame's or one fitted to all frames' references.
     ``evidence``: :func:`plane.shake_evidence` of the references most frames see (about 1:
     their noise alone); ``steadiness`` (m): the body markers' frame-to-frame noise with the
     per-frame shake and with it held (:func:`steadiness`)."""
@@ -239,6 +240,7 @@ class ShakeChoice:
     per_frame: bool
     evidence: float
     steadiness: tuple[float, float]
+    what: str = "camera shake"  # or "homography" (the mapping without a camera model)
 
     @property
     def evident(self) -> bool:
@@ -249,8 +251,8 @@ class ShakeChoice:
         """One line for the report; ``rate_change`` (m/s): how far the ejection velocity moves
         with the shake taken the other way (None: not looked at)."""
         fit, held = (1e6 * s for s in self.steadiness)
-        how = "fitted frame by frame" if self.per_frame else "held at its mean over the clip"
-        text = (f"camera shake {how}: the references vary {self.evidence:.3g} times as their own scatter explains "
+        how = "fitted frame by frame" if self.per_frame else "held for the clip"
+        text = (f"{self.what} {how}: the references vary {self.evidence:.3g} times as their own scatter explains "
                 f"(taken as real above {SHAKE_EVIDENT:g}); the markers' frame-to-frame noise {fit:.1f} um with the "
                 f"per-frame shake, {held:.1f} um without")
         if rate_change is not None and math.isfinite(rate_change):
@@ -278,6 +280,23 @@ def steadiness(points: np.ndarray) -> float:
     levels = [noise_level(c[:, m, a]) for m in range(c.shape[1]) for a in range(2)]
     levels = [x for x in levels if math.isfinite(x)]
     return float(np.median(levels)) if levels else math.nan
+
+
+def _common_motion(offsets: np.ndarray) -> float:
+    """How far the references move together beyond their own scatter: ``offsets`` (F, K, 2) m,
+    each reference's centre on the table (under a mapping held for the clip) minus where the
+    layout puts it. The variance over frames of their mean offset, against what each one's
+    scatter about that mean implies for it (its variance / K, with K / (K - 1) for the mean
+    taken out), per axis, averaged: about 1 for noise alone. NaN with fewer than two
+    references or ten frames."""
+    F, K = offsets.shape[:2]
+    if K < 2 or F < 10:
+        return math.nan
+    common = offsets.mean(axis=1)  # (F, 2)
+    own = offsets - common[:, None, :]
+    own -= own.mean(axis=0)  # a reference's steady offset (its survey) is not scatter
+    noise = np.mean(own**2, axis=(0, 1)) * K / (K - 1) / K  # (2,) the mean's variance from scatter alone
+    return float(np.mean(np.var(common, axis=0) / np.maximum(noise, 1e-300)))
 
 
 def choose_shake(evidence: float, steady_fit: float, steady_held: float) -> ShakeChoice:
@@ -362,7 +381,7 @@ class _PlaneMap:
         the same references together (plane.fit_shake_batch), and keeps the per-frame shake
         only where it is real (:func:`choose_shake`); else each set's mean over the clip."""
         if self.kind != "camera model":
-            return (*_stack([self.frame(c) for c in corners], len(self.body_cols)), None, None)
+            return self._homography_frames(corners)
         F, Mb = len(corners), len(self.body_cols)
         out = {True: np.full((F, Mb, 4, 2), np.nan), False: np.full((F, Mb, 4, 2), np.nan)}
         omegas = {True: np.full((F, 3), np.nan), False: np.full((F, 3), np.nan)}
@@ -397,6 +416,40 @@ class _PlaneMap:
         params[:, :3] = omegas[choice.per_frame]
         params[~np.isfinite(params[:, 0])] = np.nan
         return out[choice.per_frame], res, n_refs, params, choice, (None if choice.evident else out[not choice.per_frame])
+
+    def _homography_frames(self, corners: np.ndarray) -> tuple:
+        """:meth:`frames` through the homography: each frame's own (fitted to its references'
+        corners), or, where the camera does not evidently move, one per set of references seen,
+        fitted to their corners in all its frames at once (:func:`choose_shake` decides as for
+        the camera model's shake; the evidence is the references' common motion on the table
+        under that held homography against their scatter about it)."""
+        body, res, n_refs, params = _stack([self.frame(c) for c in corners], len(self.body_cols))
+        held, held_params = np.full_like(body, np.nan), params.copy()
+        seen = np.all(np.isfinite(corners[:, self.ref_cols]), axis=(2, 3))  # (F, R)
+        evidence, most = math.nan, 0
+        for pattern_ in np.unique(seen, axis=0) if len(corners) else []:
+            use = np.flatnonzero(pattern_).tolist()
+            if len(use) < self.min_references:
+                continue
+            rows = np.flatnonzero(np.all(seen == pattern_, axis=1))
+            ref_px = corners[np.ix_(rows, [self.ref_cols[k] for k in use])]  # (n, K, 4, 2)
+            world = np.concatenate([self.ref_plane[self.ref_ids[k]] for k in use])  # (4 K, 2)
+            H, _ = pl.fit_homography(pl.undistort(ref_px.reshape(-1, 2), self.camera), np.tile(world, (len(rows), 1)))
+            if not np.all(np.isfinite(H)):
+                continue
+            pts = corners[np.ix_(rows, self.body_cols)].reshape(-1, 2)
+            ok = np.all(np.isfinite(pts), axis=1)
+            mapped = np.full(pts.shape, np.nan)
+            mapped[ok] = pl.apply(H, pl.undistort(pts[ok], self.camera))
+            held[rows] = mapped.reshape(len(rows), len(self.body_cols), 4, 2)
+            held_params[rows] = H.ravel()
+            if len(rows) > most:
+                off = pl.apply(H, pl.undistort(ref_px.reshape(-1, 2), self.camera)).reshape(len(rows), len(use), 4, 2)
+                most, evidence = len(rows), _common_motion(off.mean(axis=2) - world.reshape(len(use), 4, 2).mean(axis=1))
+        choice = replace(choose_shake(evidence, steadiness(body), steadiness(held)), what="homography")
+        if choice.per_frame:
+            return body, res, n_refs, params, choice, (None if choice.evident else held)
+        return held, res, n_refs, held_params, choice, (None if choice.evident else body)
 
     def _ref_camera_points(self, use: list[int]) -> np.ndarray:
         """The corners (4 K, 3) m of the references ``use`` in the unshaken camera's frame

@@ -119,16 +119,19 @@ def _frames_of(shake_rad: float, common_px: float, own_px: float, F: int = 200, 
     return layout, camera, ids, corners
 
 
-def test_shake_evidence_is_about_one_for_the_references_noise_alone():
-    """plane.shake_evidence: each reference's own noise (no shake, nothing common) -> ~1;
-    a real shake of 0.1 mrad (0.1 px) against the same noise -> above SHAKE_EVIDENT (seen 68)."""
+@pytest.mark.parametrize("kind", ["camera model", "homography"])
+def test_shake_evidence_is_about_one_for_the_references_noise_alone(kind):
+    """The evidence (plane.shake_evidence; the homography's: the references' common motion
+    under the held homography): each reference's own noise (no shake, nothing common) -> ~1,
+    and the mapping is held; a real shake of 0.1 mrad (0.1 px) against the same noise ->
+    above SHAKE_EVIDENT (seen 68 and 25), frame by frame."""
     from pipeline.track.markers import SHAKE_EVIDENT, _PlaneMap
 
     for shake, lo, hi in ((0.0, 0.5, 2.0), (1e-4, SHAKE_EVIDENT, np.inf)):
         layout, camera, ids, corners = _frames_of(shake, 0.0, 0.03)
-        *_, choice, _ = _PlaneMap(ids, layout, camera, "camera model").frames(corners)
+        *_, choice, other = _PlaneMap(ids, layout, camera, kind).frames(corners)
         assert lo < choice.evidence < hi, (shake, choice.evidence)
-        assert choice.per_frame == (shake > 0)
+        assert choice.per_frame == (shake > 0) and (other is None) == (shake > 0)
 
 
 def test_a_shake_fitted_to_what_moves_the_references_together_is_held():
@@ -144,7 +147,7 @@ def test_a_shake_fitted_to_what_moves_the_references_together_is_held():
     assert other is not None and not np.allclose(other, out, equal_nan=True)  # the per-frame mapping, kept
     assert choice.steadiness[1] < 0.8 * choice.steadiness[0]  # seen: 0.61
     assert np.ptp(params[:, :3], axis=0).max() == 0.0  # one shake for the clip
-    assert "held at its mean" in choice.finding().message
+    assert "camera shake held for the clip" in choice.finding().message
 
 
 def test_choose_shake_takes_the_evident_or_the_steadier():
