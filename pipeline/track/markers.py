@@ -222,9 +222,10 @@ class PlanePoints:
         return px.reshape(-1, 2)
 
 
-#: A shake varying this far beyond the references' own scatter (:func:`plane.shake_evidence`)
-#: is taken frame by frame whatever the bodies show: the references' noise alone gives 0.1-3
-#: on the benches' clips, a camera shaken by a pixel thousands.
+#: A shake varying this far beyond the references' own scatter (:func:`plane.shake_evidence`;
+#: for the homography :func:`_common_motion`) is taken frame by frame whatever the bodies show:
+#: the references' noise alone gives 0.1-3 on the benches' clips, a camera shaken by a pixel
+#: 160-20000.
 SHAKE_EVIDENT = 10.0
 
 
@@ -233,9 +234,10 @@ class ShakeChoice:
     """How the mapping took the camera's motion (``what``): the camera model's shake, each
     frame's fitted rotation (``per_frame``) or its mean over the clip (per set of references
     seen); the homography, each frame's or one fitted to all frames' references.
-    ``evidence``: :func:`plane.shake_evidence` of the references most frames see (about 1:
-    their noise alone); ``steadiness`` (m): the body markers' frame-to-frame noise with the
-    per-frame shake and with it held (:func:`steadiness`)."""
+    ``evidence``: of the references most frames see, :func:`plane.shake_evidence` (camera
+    model) or :func:`_common_motion` (homography), about 1 for their noise alone;
+    ``steadiness`` (m): the body markers' frame-to-frame noise with the per-frame mapping and
+    with it held (:func:`steadiness`)."""
 
     per_frame: bool
     evidence: float
@@ -253,8 +255,8 @@ class ShakeChoice:
         fit, held = (1e6 * s for s in self.steadiness)
         how = "fitted frame by frame" if self.per_frame else "held for the clip"
         text = (f"{self.what} {how}: the references vary {self.evidence:.3g} times as their own scatter explains "
-                f"(taken as real above {SHAKE_EVIDENT:g}); the markers' frame-to-frame noise {fit:.1f} um with the "
-                f"per-frame shake, {held:.1f} um without")
+                f"(taken as real above {SHAKE_EVIDENT:g}); the markers' frame-to-frame noise {fit:.1f} um frame by "
+                f"frame, {held:.1f} um held")
         if rate_change is not None and math.isfinite(rate_change):
             text += (f"; the other way the ejection velocity moves by {rate_change * 1e3:+.3f} mm/s, which its "
                      "u holds (slow errors the frame-to-frame noise cannot show)")
