@@ -107,12 +107,14 @@ def _frames_of(shake_rad: float, common_px: float, own_px: float, F: int = 200, 
         c = square_corners(m.position, m.angle, layout.side)
         world[m.id] = np.column_stack([c[:, 0], np.full(4, heights[m.id]), c[:, 1]])
     rng = np.random.default_rng(seed)
+    R0, t0 = cv2.Rodrigues(np.asarray(camera.rvec, float))[0], np.asarray(camera.tvec, float)
     corners = np.full((F, len(ids), 4, 2), np.nan)
     for f in range(F):
-        pose = pl.shaken(pl.CameraPose.of(camera), rng.normal(0, shake_rad, 3))
+        turn = cv2.Rodrigues(rng.normal(0, shake_rad, 3))[0]  # the camera turned about its centre
+        R, t = turn @ R0, turn @ t0
         common = rng.normal(0, common_px, 2)
         for i, mid in enumerate(ids):
-            P = world[mid] @ pose.R.T + pose.t
+            P = world[mid] @ R.T + t
             px, _ = cv2.projectPoints(P.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), camera.K, camera.dist)
             move = rng.normal(0, own_px, 2) + (common if mid in refs else 0.0)
             corners[f, i] = px.reshape(4, 2) + move + rng.normal(0, 0.01, (4, 2))
@@ -137,7 +139,8 @@ def test_shake_evidence_is_about_one_for_the_references_noise_alone(kind):
 def test_a_shake_fitted_to_what_moves_the_references_together_is_held():
     """References moved together by 0.03 px (no shake): the per-frame fit reads that as a turn
     of the camera and would add it to every body marker; the bodies are steadier without it,
-    and the clip's mean shake is used. The frames' mapping then equals a fixed camera's."""
+    and the clip's mean shake is used (one shake for every frame), the per-frame mapping kept
+    beside it for u(v)."""
     from pipeline.track.markers import SHAKE_EVIDENT, _PlaneMap
 
     layout, camera, ids, corners = _frames_of(0.0, 0.03, 0.02)
