@@ -189,6 +189,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--keyframe-interval", type=int, default=None, metavar="N", help="frames between keyframes")
     r.add_argument("--quality", type=float, default=None, metavar="Q",
                    help="h264 crf (0-51) or mpeg4 qscale (1-31); default the encoder's")
+    r.add_argument("--bframes", type=int, default=0, metavar="N",
+                   help="B-frames between reference frames (h264, mpeg4); default 0")
     r.add_argument("--frame-times", action="store_true", help="also write NAME.frame_times.csv, named in the sidecar")
     r.add_argument("--lost", type=int, default=0, metavar="N", help="captures the recorder loses after the push")
     r.add_argument("--replaced", type=int, default=0, metavar="N",
@@ -393,8 +395,8 @@ def _cmd_render(args) -> int:
                            camera_path=args.camera or rig.DEFAULT_CAMERA, images=args.images,
                            noise=args.noise, occlusions=args.occlude, shake_px=args.shake,
                            drop_frames=args.drop_frames, writer=args.writer, keyframe_interval=args.keyframe_interval,
-                           quality=args.quality, frame_times=args.frame_times, lost=args.lost, replaced=args.replaced,
-                           inserted=args.inserted, realism=_realism(args))
+                           quality=args.quality, frame_times=args.frame_times, bframes=args.bframes, lost=args.lost,
+                           replaced=args.replaced, inserted=args.inserted, realism=_realism(args))
     print(table(["output", "path"], [["footage", result.video], ["sidecar", result.sidecar],
                                      ["truth per frame", result.truth_csv], ["truth values", result.truth_json]],
                 title=f"rendered {result.frames} frames in {result.seconds:.1f} s ({result.fps:.1f} frames/s)"))

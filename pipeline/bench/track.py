@@ -86,6 +86,8 @@ class Case:
             parts.append(f"k{o['keyframe_interval']}")
         if "quality" in o:
             parts.append(f"q{o['quality']:g}")
+        if "bframes" in o:
+            parts.append(f"b{o['bframes']}")
         for k in ("lost", "replaced", "inserted", "drop_frames"):
             if o.get(k):
                 parts.append(f"{k[:3]}{o[k]}")
@@ -97,12 +99,12 @@ class Case:
 
 
 def default_cases() -> list[Case]:
-    """30 clips: every writer (mp4v, h264 and mpeg4 at keyframe intervals 12 and 250, lossless
+    """32 clips: every writer (mp4v, h264 and mpeg4 at keyframe intervals 12 and 250, lossless
     ffv1, PNG and TIFF sequences, cine, mraw) clean; lost captures, replaced and inserted
     repeats with and without time stamps; degraded clips with faults (one of them twice, at
     H.264's default quality and at crf 18); attitudes 1-5; and four clips through another
     camera (turned 25 deg about its axis: the rail diagonal in the image); two on the geometry
-    bench's harsh rig and one with its defocus alone."""
+    bench's harsh rig and one with its defocus alone; two H.264 clips with B-frames."""
     c = Case
     return [c("attitude2", 12, dict(writer="mp4v", keyframe_interval=250)),
             c("attitude3", 13, dict(writer="h264", keyframe_interval=12)),
@@ -140,7 +142,10 @@ def default_cases() -> list[Case]:
             c("attitude5", 35, dict(rig="harsh", writer="h264", keyframe_interval=250)),
             # ... defocus alone through H.264 with few keyframes: the codec's slow errors on soft
             # markers, which u(v) does not hold (session 9: +0.30 % at 2.8 u)
-            c("attitude1", 39, dict(rig="defocus", writer="h264", keyframe_interval=250))]
+            c("attitude1", 39, dict(rig="defocus", writer="h264", keyframe_interval=250)),
+            # H.264 as FFmpeg writes it by default: three B-frames between reference frames
+            c("attitude2", 55, dict(writer="h264", keyframe_interval=250, bframes=3)),
+            c("attitude4", 56, dict(writer="h264", keyframe_interval=12, bframes=3))]
 
 
 def render_case(case: Case, folder: Path = CACHE) -> Path:

@@ -762,7 +762,7 @@ def render(attitude: str | Attitude, arm_model_path: str | Path = DEFAULT_MODEL,
            occlusions: Sequence[Occlusion | str] = (), shake_px: float = 0.0, drop_frames: int = 0,
            progress: bool = True, realism: Realism = Realism(), writer: str = "mp4v", keyframe_interval: int | None = None,
            quality: float | None = None, frame_times: bool = False, lost: int = 0, replaced: int = 0,
-           inserted: int = 0) -> RenderResult:
+           inserted: int = 0, bframes: int = 0) -> RenderResult:
     """Simulate the ejection from ``attitude`` (a name in model/attitudes.toml or an Attitude)
     and render it as the overhead camera sees it, with the sidecar and truth files.
 
@@ -775,8 +775,8 @@ def render(attitude: str | Attitude, arm_model_path: str | Path = DEFAULT_MODEL,
     Recording (:mod:`pipeline.render.writer`): ``writer`` (mp4v, h264, mpeg4, ffv1, png, tiff,
     cine, mraw; the footage goes to PATH with that format's suffix), ``keyframe_interval``
     (frames; default the scene's), ``quality`` (crf / qscale), ``frame_times`` (also write
-    PATH.frame_times.csv and name it in the sidecar), ``lost`` captures, ``replaced`` and
-    ``inserted`` repeats after the push.
+    PATH.frame_times.csv and name it in the sidecar), ``bframes`` (B-frames, h264 and mpeg4),
+    ``lost`` captures, ``replaced`` and ``inserted`` repeats after the push.
     """
     from pipeline.model.simulate import simulate
 
@@ -784,7 +784,7 @@ def render(attitude: str | Attitude, arm_model_path: str | Path = DEFAULT_MODEL,
     out_path = Path(out_path)
     if images:
         writer = "png"
-    options = wr.WriterOptions(writer, keyframe_interval, quality, bool(frame_times))
+    options = wr.WriterOptions(writer, keyframe_interval, quality, bool(frame_times), bframes)
     options.check()
     if writer in wr.VIDEO_WRITERS and writer != "ffv1" and out_path.suffix.lower() != ".mp4":
         raise InputError("--out", "", f"expected a PATH.mp4 file name, got {str(out_path)!r}")
@@ -886,6 +886,7 @@ def render(attitude: str | Attitude, arm_model_path: str | Path = DEFAULT_MODEL,
          "drop_frames": int(drop_frames), "realism": realism.describe(), "lost": int(lost), "replaced": int(replaced), "inserted": int(inserted),
          "writer": options.writer, "keyframe_interval": int(options.keyframe_interval or look.gop_frames),
          **({} if quality is None else {"quality": float(quality)}),
+         **({"bframes": int(bframes)} if bframes else {}),
          "occlusions": [f"{o.id}:{o.t0!r}:{o.t1!r}" for o in occl],
          "scene": _rel_to_root(Path(scene_path)), "unseen_markers": list(scene.unseen)}, frame_times=times_csv),
         sidecar)

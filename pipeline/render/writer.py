@@ -12,7 +12,8 @@ Writers (``WRITERS``):
 
 - ``mp4v``: OpenCV's FFmpeg writer, MPEG-4 part 2 in .mp4 (the original writer);
 - ``h264``, ``mpeg4``: PyAV (libx264, FFmpeg's mpeg4) in .mp4, keyframe interval, quality
-  (``crf`` for H.264, default 23; ``qscale`` for mpeg4, default MPEG4_QSCALE), no B-frames;
+  (``crf`` for H.264, default 23; ``qscale`` for mpeg4, default MPEG4_QSCALE), no B-frames
+  unless asked (``bframes``);
 - ``ffv1``: PyAV, lossless FFV1 in .mkv;
 - ``png``, ``tiff``: numbered image sequences ``frame_<capture>.png|tif`` in a folder: the
   number is the capture index, so lost captures are gaps in the numbering;
@@ -72,12 +73,15 @@ class Faults:
 class WriterOptions:
     """``writer`` (one of WRITERS); ``keyframe_interval`` (frames; None: the scene's);
     ``quality``: crf (h264, 0-51) or qscale (mpeg4, 1-31), None: the encoder's default;
-    ``frame_times``: also write PATH.frame_times.csv."""
+    ``frame_times``: also write PATH.frame_times.csv; ``bframes``: B-frames between reference
+    frames (h264 and mpeg4; 0: none, as the render stage writes by default; FFmpeg's x264
+    preset writes 3)."""
 
     writer: str = "mp4v"
     keyframe_interval: int | None = None
     quality: float | None = None
     frame_times: bool = False
+    bframes: int = 0
 
     def check(self) -> None:
         if self.writer not in WRITERS:
@@ -88,6 +92,11 @@ class WriterOptions:
         q = self.quality
         if q is not None and not (isinstance(q, (int, float)) and math.isfinite(q) and 0 <= q <= 51):
             raise InputError("--quality", "", f"expected a number 0..51 (crf or qscale), got {q!r}")
+        b = self.bframes
+        if not isinstance(b, int) or not 0 <= b <= 16:
+            raise InputError("--bframes", "", f"expected a whole number of B-frames 0..16, got {b!r}")
+        if b and self.writer not in ("h264", "mpeg4"):
+            raise InputError("--bframes", "", f"B-frames need the h264 or mpeg4 writer, not {self.writer!r}")
 
 
 def output_path(out_path: Path, writer: str) -> Path:
@@ -202,7 +211,7 @@ class Writer:
         codec = {"h264": "libx264", "mpeg4": "mpeg4", "ffv1": "ffv1"}[self.opt.writer]
         try:
             box = av.open(str(self.out), mode="w")
-            options = {"bf": "0"}
+            options = {"bf": str(self.opt.bframes)}
             if self.opt.writer == "h264":
                 options.update({"crf": f"{self.opt.quality if self.opt.quality is not None else 23:g}",
                                 "preset": "veryfast", "sc_threshold": "0",

@@ -80,6 +80,8 @@ def test_frame_times_csv_round_trip(tmp_path):
     (dict(writer="divx"), "expected one of"),
     (dict(writer="h264", keyframe_interval=0), "whole number of frames"),
     (dict(writer="h264", quality=99), "0..51"),
+    (dict(writer="h264", bframes=-1), "B-frames 0..16"),
+    (dict(writer="mp4v", bframes=2), "need the h264 or mpeg4 writer"),
 ])
 def test_bad_writer_options(opts, match):
     with pytest.raises(InputError, match=match):
@@ -115,6 +117,23 @@ def test_lossy_writers_decode_every_frame(tmp_path, writer, k):
     assert len(got) == 30
     assert max(float(np.abs(g.astype(float) - pics[c]).mean()) for g, c in zip(got, order)) < 12.0  # noise 8 grey
     assert open_frames(out).timestamps() is None  # a plain video knows no capture times
+
+
+@pytest.mark.parametrize("writer", ["h264", "mpeg4"])
+def test_b_frames_are_written_and_decode_in_capture_order(tmp_path, writer):
+    import av
+
+    order = list(range(30))
+    out, pics, _ = write(tmp_path, f"{writer}-b", writer, order, keyframe_interval=12, bframes=3)
+    got = list(open_frames(out))
+    assert len(got) == 30
+    # each decoded frame is nearest its own capture's picture (B-frames put back in order)
+    for i, g in enumerate(got):
+        d = [float(np.abs(g.astype(float) - pics[c]).mean()) for c in order]
+        assert int(np.argmin(d)) == i
+    with av.open(str(out)) as box:
+        kinds = {str(f.pict_type).split(".")[-1] for f in box.decode(box.streams.video[0])}
+    assert kinds & {"B", "3"}, kinds
 
 
 def test_numbered_sequence_records_lost_captures_and_replaced_repeats(tmp_path):
