@@ -47,6 +47,15 @@ def _quiet_libraries() -> None:
     warnings.showwarning = show
 
 
+def _say(line: str) -> None:
+    """``line`` on stderr, on a line of its own: a progress bar that a stop left open (Ctrl-C,
+    SIGTERM, an error inside a stage) is closed first, which clears it."""
+    tqdm = sys.modules.get("tqdm")  # only if a stage imported it
+    for bar in list(getattr(getattr(tqdm, "tqdm", None), "_instances", ())):
+        bar.close()
+    print(line, file=sys.stderr)
+
+
 def main(argv: list[str] | None = None) -> int:
     import signal
 
@@ -60,29 +69,29 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return args.func(args) or EXIT_OK
     except PipelineError as exc:
-        print(f"pipeline {args.command}: error: {exc}", file=sys.stderr)
+        _say(f"pipeline {args.command}: error: {exc}")
         return exc.exit_code
     except KeyboardInterrupt:
-        print(f"pipeline {args.command}: interrupted; nothing half-written was left", file=sys.stderr)
+        _say(f"pipeline {args.command}: interrupted; nothing half-written was left")
         return EXIT_INTERRUPTED
     except _Terminated:
-        print(f"pipeline {args.command}: terminated; nothing half-written was left", file=sys.stderr)
+        _say(f"pipeline {args.command}: terminated; nothing half-written was left")
         return EXIT_TERMINATED
     except BrokenPipeError:  # output piped into a pager or head that closed early
         sys.stderr.close()
         return EXIT_OK
     except OSError as exc:  # the operating system refused: name the path and the cause
         if _TERMINATING:
-            print(f"pipeline {args.command}: terminated; nothing half-written was left", file=sys.stderr)
+            _say(f"pipeline {args.command}: terminated; nothing half-written was left")
             return EXIT_TERMINATED
         where = exc.filename or "a file"
-        print(f"pipeline {args.command}: error: {where}: {exc.strerror or exc}", file=sys.stderr)
+        _say(f"pipeline {args.command}: error: {where}: {exc.strerror or exc}")
         return EXIT_INPUT
     except Exception:
         # a termination that landed inside a library (Dask starting its cluster, say) can
         # surface as that library's own error: it is still the termination the user asked for
         if _TERMINATING:
-            print(f"pipeline {args.command}: terminated; nothing half-written was left", file=sys.stderr)
+            _say(f"pipeline {args.command}: terminated; nothing half-written was left")
             return EXIT_TERMINATED
         raise
     finally:

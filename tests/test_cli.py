@@ -97,3 +97,18 @@ def test_singular_camera_matrix_names_the_camera_file(tmp_path):
     cam.write_text("\n".join("fx_px = 1e-300" if l.startswith("fx_px") else l for l in text.splitlines()))
     with pytest.raises(InputError, match=r"camera.toml: intrinsics.fx_px: 1e-300 px makes a singular camera matrix"):
         load_camera(cam)
+
+
+def test_a_stop_message_starts_its_own_line_after_an_open_progress_bar(capsys):
+    """A progress bar a stop left open (Ctrl-C or SIGTERM mid-stage) is closed before the
+    message, which then stands on a line of its own."""
+    from tqdm import tqdm
+
+    from pipeline import cli
+
+    bar = tqdm(total=3, desc="tracking", leave=False, file=sys.stderr)
+    bar.update(1)
+    cli._say("pipeline run: terminated; nothing half-written was left")
+    err = capsys.readouterr().err
+    assert err.strip().splitlines()[-1] == "pipeline run: terminated; nothing half-written was left"
+    assert bar not in getattr(tqdm, "_instances", ())
