@@ -1,5 +1,5 @@
 """Track-stage benchmark: accuracy against the render stage's truth, and speed against
-decoding alone, on the committed sample and on 29 freshly rendered clips (cached in CACHE;
+decoding alone, on the committed sample and on 32 freshly rendered clips (cached in CACHE;
 delete it after renderer changes).
 
 The clips cover every writer of :mod:`pipeline.render.writer` (mp4v, H.264 and mpeg4 at

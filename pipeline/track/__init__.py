@@ -314,8 +314,8 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
         findings.append(pp.shake.finding(change))
     unc = dict(m.uncertainty)
     unc["ejection_time"] = float(np.sqrt(unc["ejection_time"] ** 2 + u_timing**2 + u_blind**2))
-    unc["ejection_velocity"] = float(np.sqrt(unc["ejection_velocity"] ** 2 + u_blind_v**2 + u_shake**2))
     budget = {**m.extra["velocity_budget"], "unconfirmed": u_blind_v, "shake": u_shake}
+    unc["ejection_velocity"] = float(np.sqrt(sum(u**2 for u in budget.values())))  # the budget's root sum square
     m = replace(m, uncertainty=unc, extra={**m.extra, "velocity_budget": budget})
     if clip.start_time is None:  # put the tables on the push clock too
         t = t - t0

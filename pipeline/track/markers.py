@@ -436,7 +436,8 @@ class _PlaneMap:
             rows = np.flatnonzero(np.all(seen == pattern_, axis=1))
             ref_px = corners[np.ix_(rows, [self.ref_cols[k] for k in use])]  # (n, K, 4, 2)
             world = np.concatenate([self.ref_plane[self.ref_ids[k]] for k in use])  # (4 K, 2)
-            H, _ = pl.fit_homography(pl.undistort(ref_px.reshape(-1, 2), self.camera), np.tile(world, (len(rows), 1)))
+            ref_img = pl.undistort(ref_px.reshape(-1, 2), self.camera)
+            H, _ = pl.fit_homography(ref_img, np.tile(world, (len(rows), 1)))
             if not np.all(np.isfinite(H)):
                 continue
             pts = corners[np.ix_(rows, self.body_cols)].reshape(-1, 2)
@@ -446,7 +447,7 @@ class _PlaneMap:
             held[rows] = mapped.reshape(len(rows), len(self.body_cols), 4, 2)
             held_params[rows] = H.ravel()
             if len(rows) > most:
-                off = pl.apply(H, pl.undistort(ref_px.reshape(-1, 2), self.camera)).reshape(len(rows), len(use), 4, 2)
+                off = pl.apply(H, ref_img).reshape(len(rows), len(use), 4, 2)
                 most, evidence = len(rows), _common_motion(off.mean(axis=2) - world.reshape(len(use), 4, 2).mean(axis=1))
         choice = replace(choose_shake(evidence, steadiness(body), steadiness(held)), what="homography")
         if choice.per_frame:

@@ -129,7 +129,8 @@ def test_shake_evidence_is_about_one_for_the_references_noise_alone(kind):
     above SHAKE_EVIDENT (seen 68 and 25), frame by frame."""
     from pipeline.track.markers import SHAKE_EVIDENT, _PlaneMap
 
-    for shake, lo, hi in ((0.0, 0.5, 2.0), (1e-4, SHAKE_EVIDENT, np.inf)):
+    # noise alone: the mean of 200 frames' chi-square/3, about 6 % of scatter (seen 1.01, 1.00)
+    for shake, lo, hi in ((0.0, 0.8, 1.25), (1e-4, SHAKE_EVIDENT, np.inf)):
         layout, camera, ids, corners = _frames_of(shake, 0.0, 0.03)
         *_, choice, other = _PlaneMap(ids, layout, camera, kind).frames(corners)
         assert lo < choice.evidence < hi, (shake, choice.evidence)
