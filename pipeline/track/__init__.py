@@ -384,8 +384,8 @@ def _moving_surrounds(kept: dict, tracks, layout, kind: str) -> tuple[frozenset[
 def _correction_findings(m, source) -> list[Finding]:
     """What the measurement corrected for or took from the model, as info findings: the rest
     level's pixel-locking error, a held joint's rest angle from the push, the acceleration jump
-    at separation in the velocity fit, and a lossy video's offset of predicted frames (measured,
-    or allowed for)."""
+    at separation in the velocity fit, a velocity read from the keyframes alone, and a lossy
+    video's offset of predicted frames (measured, or allowed for)."""
     out = []
     lock, head, off = (m.extra.get(k) for k in ("pixel_locking", "heading_locking", "codec_offset"))
     if lock is not None and lock.axes:
@@ -413,6 +413,14 @@ def _correction_findings(m, source) -> list[Finding]:
                      f"within +-{m.extra['velocity_window'] * 1e3:.0f} ms of it and u(v) holds the two fits' "
                      f"difference, {u_v * 1e3:.2f} mm/s")
         out.append(Finding("separation_jump", text, "warning" if u_v else "info", value=float(jump[0]), unit="m/s^2"))
+    vel = m.extra.get("velocity_fit")
+    if vel is not None and vel.other is not None:
+        other = vel.other
+        out.append(Finding("velocity_keyframes", f"ejection velocity read from {vel.frames} within "
+                           f"+-{vel.half * 1e3:.0f} ms of separation (each coded on its own: errors independent), "
+                           f"u {vel.unc * 1e3:.2f} mm/s; all frames read {other.fit.rate * 1e3:.1f} mm/s at u "
+                           f"{other.unc * 1e3:.2f} mm/s, their predicted frames' errors shared within each keyframe "
+                           "interval", "info", value=float(vel.fit.rate), unit="m/s"))
     if off is not None:
         name = Path(getattr(source, "path", "")).name
         if off.n:

@@ -10,7 +10,9 @@ Uncertainties are standard uncertainties from the fit's covariance, with the noi
 estimated from its residuals. The residual tracking error is not white: it is correlated over
 about a pixel of motion (pixel locking), so the covariance is scaled by n / n_eff, the
 effective number of independent samples from the residuals' own autocorrelation
-(:func:`correlation_factor`).
+(:func:`correlation_factor`). Where the errors are shared by groups of samples (a lossy video's
+predicted frames between two keyframes), a fit can be told the groups (``cluster``) and its
+covariance holds their scatter too (:func:`cluster_cov`).
 """
 
 from __future__ import annotations
@@ -22,7 +24,8 @@ import numpy as np
 
 from pipeline.common.lsq import least_squares, parabolic_minimum
 
-__all__ = ["LocalFit", "Start", "Crossing", "START_WINDOW", "MAX_LAG_FRACTION", "KNOT_ITERATIONS", "correlation_factor",
+__all__ = ["LocalFit", "Start", "Crossing", "START_WINDOW", "MAX_LAG_FRACTION", "KNOT_ITERATIONS", "CLUSTER_MIN",
+           "correlation_factor", "cluster_cov", "psd_max",
            "noise_level", "local_fit", "smooth", "savgol", "motion_start", "rest_level", "crossing", "rest_value",
            "held_scatter", "held_until", "held_value", "STICK_EVIDENCE", "STICK_TRAVEL", "stick_time", "locking", "Locking", "slope"]
 
@@ -91,6 +94,42 @@ def correlation_factor(res: np.ndarray, index: np.ndarray | None = None) -> floa
     return 1.0 + 2.0 * total
 
 
+#: Fewest groups of samples for a cluster-robust covariance (fewer: the scatter of their sums
+#: says too little).
+CLUSTER_MIN = 8
+
+
+def cluster_cov(A: np.ndarray, res: np.ndarray, labels: np.ndarray) -> np.ndarray | None:
+    """Cluster-robust covariance (k, k) of least-squares coefficients for the design ``A``
+    (n, k) and residuals ``res`` (n,) whose errors are shared within groups ``labels`` (n,)
+    and independent between them: the sandwich (A'A)^-1 [sum_g (A_g' r_g)(A_g' r_g)'] (A'A)^-1
+    with the small-sample factor G/(G-1) (n-1)/(n-k). None for fewer than :data:`CLUSTER_MIN`
+    groups."""
+    groups, inverse = np.unique(labels, return_inverse=True)
+    G, (n, k) = len(groups), A.shape
+    if G < CLUSTER_MIN or n <= k:
+        return None
+    scores = np.zeros((G, k))
+    np.add.at(scores, inverse, A * res[:, None])
+    bread = np.linalg.pinv(A.T @ A)
+    return G / (G - 1) * (n - 1) / (n - k) * bread @ (scores.T @ scores) @ bread
+
+
+def psd_max(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The least covariance (k, k) at least as large as both ``a`` and ``b`` in every direction
+    that ``a`` spans: c - a and c - b positive semi-definite, so that every linear
+    combination's variance under c is the larger of the two (``a`` positive definite)."""
+    try:
+        L = np.linalg.cholesky(a)
+    except np.linalg.LinAlgError:
+        return a
+    Li = np.linalg.inv(L)
+    lam, V = np.linalg.eigh(Li @ b @ Li.T)
+    M = (V * np.maximum(lam, 1.0)) @ V.T
+    c = L @ M @ L.T
+    return 0.5 * (c + c.T)
+
+
 def _frame_index(t: np.ndarray) -> np.ndarray:
     """Integer frame numbers (n,) of sample times ``t`` (n,) on an even grid."""
     if len(t) < 2:
@@ -109,11 +148,14 @@ def noise_level(y: np.ndarray) -> float:
 
 
 def local_fit(t: np.ndarray, y: np.ndarray, tc: float, half: float, degree: int = 3,
-              kink: bool = False, jump: tuple[float, float] | None = None) -> LocalFit:
+              kink: bool = False, jump: tuple[float, float] | None = None,
+              cluster: np.ndarray | None = None) -> LocalFit:
     """Least-squares polynomial (plus the kink term) to the finite samples within ``half`` of
     ``tc``; raises ValueError if too few samples. ``jump`` (value, standard uncertainty), in
     signal units per s^2: a prior on the kink's jump of the second derivative at ``tc``
-    (after minus before), combined with the samples' own estimate of it."""
+    (after minus before), combined with the samples' own estimate of it. ``cluster`` (F,):
+    groups of samples whose errors may be shared (labels); the covariance is then at least
+    the cluster-robust one (:func:`cluster_cov`, :func:`psd_max`)."""
     sel = (np.abs(t - tc) <= half) & np.isfinite(y)
     tau = t[sel] - tc
     cols = [tau**p for p in range(degree + 1)]
@@ -129,6 +171,9 @@ def local_fit(t: np.ndarray, y: np.ndarray, tc: float, half: float, degree: int 
     res = y[sel] - A @ coef
     sigma = float(np.sqrt(np.sum(res**2) / (len(tau) - k)))
     cov = sigma**2 * correlation_factor(res, _frame_index(t[sel])) * np.linalg.pinv(A.T @ A)
+    shared = cluster_cov(A, res, np.asarray(cluster)[sel]) if cluster is not None else None
+    if shared is not None:
+        cov = psd_max(cov, shared)
     if kink and jump is not None:
         coef, cov = _with_prior(coef, cov, degree + 1, -0.5 * jump[0], 0.5 * jump[1])
     return LocalFit(coef, cov, tc, sigma, degree, kink, len(tau))
@@ -365,12 +410,14 @@ KNOT_ITERATIONS = 8
 
 
 def crossing(t: np.ndarray, y: np.ndarray, level: float, half: float, level_unc: float = 0.0,
-             kink: bool = True, jump: tuple[float, float] | None = None) -> Crossing:
+             kink: bool = True, jump: tuple[float, float] | None = None,
+             cluster: np.ndarray | None = None) -> Crossing:
     """First instant ``y`` reaches ``level`` (rising), refined by a local fit solved for the
     level; with ``kink`` the fit carries the kink term at the crossing instant itself (refitted
     until it stays put: the force vanishes there, not at a sample), and ``jump`` is a prior on
-    its jump of the second derivative (:func:`local_fit`). ``level_unc`` is the uncertainty of
-    the level itself (e.g. of the rest value it is measured from)."""
+    its jump of the second derivative and ``cluster`` groups of samples sharing errors
+    (:func:`local_fit`). ``level_unc`` is the uncertainty of the level itself (e.g. of the rest
+    value it is measured from)."""
     above = np.flatnonzero(np.isfinite(y) & (y >= level))
     if len(above) == 0:
         raise ValueError(f"the signal never reaches {level}")
@@ -379,7 +426,7 @@ def crossing(t: np.ndarray, y: np.ndarray, level: float, half: float, level_unc:
     # the kink belongs at the crossing itself (there the force vanishes), which lies between
     # samples: refit with the kink at each new estimate until it stays put
     for _ in range(KNOT_ITERATIONS if kink else 1):
-        f = local_fit(t, y, tc, half, 3, kink, jump)
+        f = local_fit(t, y, tc, half, 3, kink, jump, cluster)
         knot = tc
         for _ in range(20):
             val, _ = f.at(tc)

@@ -8,7 +8,7 @@ cover the same stretch of motion at any capture rate.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -31,11 +31,13 @@ __all__ = [
     "HELD_SPAN",
     "JUMP_MODEL_REL",
     "JUMP_TENSION",
+    "KEYFRAME_FIT_MIN",
     "TENSION_WINDOW",
     "REST_MARGIN",
     "STABLE_CONFIRM",
     "Measurement",
     "RestCorrections",
+    "VelocityFit",
     "analyse",
     "held_rests",
     "lost_capture_rates",
@@ -43,6 +45,7 @@ __all__ = [
     "rate_change",
     "rest_corrections",
     "separation_jump",
+    "velocity_fit",
 ]
 
 #: Half-widths of the local fits (s): at separation, at the start, for smoothing rates.
@@ -82,6 +85,9 @@ JUMP_TENSION = 2.0
 #: it, joint 2 12 ms after). Noise-free simulated travel there reads +0.25 % over +-0.1 s,
 #: +0.06 % over +-0.06 s (+0.02 % over +-0.05 s, but twice the noise's share).
 TENSION_WINDOW = 0.6
+#: Fewest keyframes within the velocity's window for a fit to them alone (a cubic with the kink
+#: has six coefficients; fewer keyframes leave its noise level ill-determined).
+KEYFRAME_FIT_MIN = 12
 #: Rest left after the last stick for the clip to count as having reached the stable state (s).
 STABLE_CONFIRM = 0.080
 
@@ -247,6 +253,70 @@ class Measurement:
     extra: dict = field(default_factory=dict)
 
 
+@dataclass(frozen=True)
+class VelocityFit:
+    """The ejection velocity read from the travel: ``sep`` the crossing of the stroke with the
+    model's jump (at the usual half window), ``fit`` the one the velocity is read from (a
+    narrower window's under tension) over ``half`` (s) and ``wide`` the same over a window
+    :data:`WIDER`; ``jump_samples`` the jump of the acceleration the travel alone gives
+    (m/s^2, its standard uncertainty), ``tension`` its difference from the model's in standard
+    deviations and ``u_tension`` (m/s) what that adds; ``budget`` the velocity's standard
+    uncertainty by source (m/s: the fit's noise, the codec's offset, the change with the
+    window, the tension), ``frames`` which frames were fitted ("all frames", or "its N
+    keyframes"), ``other`` the fit not taken (None: there was no choice)."""
+
+    sep: ev.Crossing
+    fit: ev.Crossing
+    wide: ev.Crossing
+    half: float
+    jump_samples: tuple[float, float]
+    tension: float
+    u_tension: float
+    budget: dict
+    frames: str = "all frames"
+    other: "VelocityFit | None" = None
+
+    @property
+    def unc(self) -> float:
+        """The velocity's standard uncertainty (m/s): the root sum square of its budget."""
+        return math.sqrt(sum(u**2 for u in self.budget.values()))
+
+
+def velocity_fit(t: np.ndarray, travel: np.ndarray, stroke: float, half: float, s0_unc: float,
+                 jump: tuple[float, float] | None, codec_rate_unc: float = 0.0,
+                 cluster: np.ndarray | None = None, frames: str = "all frames",
+                 under_tension: bool | None = None) -> VelocityFit:
+    """The :class:`VelocityFit` of the base ``travel`` (F,) m at times ``t`` (F,) s crossing the
+    ``stroke`` (m), over ``half`` (s) either side, with the model's acceleration ``jump``
+    (m/s^2, standard uncertainty; None: none) and the codec offset's share of the velocity's
+    uncertainty ``codec_rate_unc`` (m/s); ``cluster``: groups of samples sharing errors
+    (:func:`pipeline.track.events.local_fit`); ``under_tension``: whether the model's jump is
+    in tension with the travel, as another fit of the same motion found (None: this fit's own
+    finding)."""
+    free = ev.crossing(t, travel, stroke, half, s0_unc, cluster=cluster)
+    i_kink = free.fit.degree + 1  # the kink's jump of the second derivative is -2 x this coefficient
+    jump_samples = (-2 * float(free.fit.coef[i_kink]), 2 * math.sqrt(max(float(free.fit.cov[i_kink, i_kink]), 0.0)))
+    sep = ev.crossing(t, travel, stroke, half, s0_unc, jump=jump, cluster=cluster)
+    # where the travel itself disagrees with the model's jump, something the fit does not model
+    # acts near separation (a joint sticking just before it, a slow error in the positions):
+    # the velocity's u then holds the difference between the fits with and without the model,
+    # and the velocity is read from a narrower window (TENSION_WINDOW)
+    tension = (jump_samples[0] - jump[0]) / math.hypot(jump[1], jump_samples[1]) if jump is not None else 0.0
+    if under_tension is None:
+        under_tension = abs(tension) > JUMP_TENSION
+    u_tension = abs(sep.rate - free.rate) if under_tension else 0.0
+    v_half, fit = half, sep
+    if under_tension:
+        v_half = TENSION_WINDOW * half
+        fit = ev.crossing(t, travel, stroke, v_half, s0_unc, jump=jump, cluster=cluster)
+    # what a local fit cannot see in its own residuals (a slow error it absorbs, its model's
+    # bias where joints stick near separation) shows as a change of the value with the window:
+    # each value read from a local fit carries the change when its window is widened by half
+    wide = ev.crossing(t, travel, stroke, WIDER * v_half, s0_unc, jump=jump, cluster=cluster)
+    budget = dict(fit=fit.rate_unc, codec=codec_rate_unc, window=abs(wide.rate - fit.rate), tension=u_tension)
+    return VelocityFit(sep, fit, wide, v_half, jump_samples, float(tension), u_tension, budget, frames)
+
+
 def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | None,
             push_clock: bool = False, rail_px: np.ndarray | None = None,
             keyframe_z: np.ndarray | None = None) -> Measurement:
@@ -316,29 +386,30 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     smooth_changes = np.column_stack([ev.smooth(t, changes[:, i], hf) for i in range(changes.shape[1])])
     Q = jt.coordinates(groups, smooth_base, smooth_changes, am)
 
-    sep = free = ev.crossing(t, travel, stroke, half_sep, s0_unc)
+    # a lossy video's predicted frames share their errors within a keyframe interval (the
+    # codec's motion compensation drifts from one keyframe to the next): the travel's fits
+    # are told the intervals, so that their uncertainty holds the intervals' scatter
+    interval = np.cumsum(np.isfinite(keyframe_z)) if keyframe_z is not None else None
+    free = ev.crossing(t, travel, stroke, half_sep, s0_unc, cluster=interval)
     # the base's acceleration jumps at separation (the rail lets go of x and yaw): the model
     # predicts the jump from the state there, a prior that frees the velocity fit of a term
-    jump = separation_jump(am, groups, t, sep, Q, rates, rate_noise, rate_floor)
-    i_kink = sep.fit.degree + 1  # the kink's jump of the second derivative is -2 x this coefficient
-    jump_samples = (-2 * float(sep.fit.coef[i_kink]), 2 * math.sqrt(max(float(sep.fit.cov[i_kink, i_kink]), 0.0)))
-    sep = ev.crossing(t, travel, stroke, half_sep, s0_unc, jump=jump)
-    # where the travel itself disagrees with the model's jump, something the fit does not model
-    # acts near separation (a joint sticking just before it, a slow error in the positions):
-    # the velocity's u then holds the difference between the fits with and without the model
-    tension = (jump_samples[0] - jump[0]) / math.hypot(jump[1], jump_samples[1]) if jump is not None else 0.0
-    u_tension = abs(sep.rate - free.rate) if abs(tension) > JUMP_TENSION else 0.0
+    jump = separation_jump(am, groups, t, free, Q, rates, rate_noise, rate_floor)
+    vel = velocity_fit(t, travel, stroke, half_sep, s0_unc, jump, rc.codec_rate_unc, interval)
+    sep = vel.sep
     t_r = sep.t
-    # what a local fit cannot see in its own residuals (a slow error it absorbs, its model's
-    # bias where joints stick near separation) shows as a change of the value with the window:
-    # each value read from a local fit carries the change when its window is widened by half
-    wide = ev.crossing(t, travel, stroke, WIDER * half_sep, s0_unc, jump=jump)
-    # the velocity's fits: the crossing's, or under tension a narrower window's (TENSION_WINDOW)
-    v_half, v_fit, v_wide = half_sep, sep, wide
-    if u_tension:
-        v_half = TENSION_WINDOW * half_sep
-        v_fit = ev.crossing(t, travel, stroke, v_half, s0_unc, jump=jump)
-        v_wide = ev.crossing(t, travel, stroke, WIDER * v_half, s0_unc, jump=jump)
+    # ... and its keyframes alone, each coded on its own (their errors independent): where
+    # keyframes are dense they may read the velocity better than all frames do. Whether the
+    # model's jump is in tension with the travel is all frames' finding (the keyframes alone
+    # see too little of a joint sticking near separation)
+    if keyframe_z is not None:
+        keys = np.isfinite(keyframe_z) & (np.abs(t - t_r) <= vel.half)
+        if keys.sum() >= KEYFRAME_FIT_MIN:
+            on_keys = velocity_fit(t, np.where(np.isfinite(keyframe_z), travel, np.nan), stroke, half_sep, s0_unc,
+                                   jump, 0.0, None, f"its {int(keys.sum())} keyframes", vel.u_tension > 0)
+            if on_keys.unc < vel.unc:
+                vel = replace(on_keys, other=vel)
+    wide = ev.crossing(t, travel, stroke, WIDER * half_sep, s0_unc, jump=jump, cluster=interval)
+    v_fit, v_half = vel.fit, vel.half
 
     i_sep = int(np.flatnonzero(np.isfinite(travel) & (travel >= stroke))[0])
     change_sep, change_sep_unc = {}, {}
@@ -413,12 +484,9 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     ch = Characteristics(ejection_time=t_r - origin, ejection_velocity=v_fit.rate,
                          joint_change_at_separation=change_sep, stable_time=None if stable_time is None else stable_time - origin,
                          joint_change_at_stable=change_stable, stable_velocity=stable_velocity, angular_velocity=w)
-    # the velocity's uncertainty budget (m/s): the fit's noise, the codec's offset, the change
-    # with the window, the tension with the model's jump
-    budget_v = dict(fit=v_fit.rate_unc, codec=rc.codec_rate_unc, window=abs(v_wide.rate - v_fit.rate),
-                    tension=u_tension)
+    budget_v = vel.budget
     unc = dict(ejection_time=math.sqrt(sep.t_unc**2 + origin_unc**2 + (wide.t - sep.t) ** 2),
-               ejection_velocity=math.sqrt(sum(u**2 for u in budget_v.values())),
+               ejection_velocity=vel.unc,
                joint_change_at_separation=change_sep_unc,
                stable_time=None if stable_time is None else math.hypot(stable_unc, origin_unc),
                joint_change_at_stable=change_stable_unc, stable_velocity=stable_velocity_unc, angular_velocity=w_unc)
@@ -430,9 +498,9 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     extra = dict(angular_velocity_momentum=(w_momentum, w_momentum_unc),
                  angular_velocity_slope=(w_slope, w_slope_unc), locked_inertia=inertia,
                  push_start=(t0, start.t0_unc), separation=(t_r, sep.t_unc), rest_travel=(s0, s0_unc),
-                 push_clock=push_clock, separation_jump=jump, separation_jump_samples=jump_samples,
-                 separation_jump_tension=(tension, u_tension), velocity_window=v_half,
-                 velocity_budget=budget_v,
+                 push_clock=push_clock, separation_jump=jump, separation_jump_samples=vel.jump_samples,
+                 separation_jump_tension=(vel.tension, vel.u_tension), velocity_window=v_half,
+                 velocity_budget=budget_v, velocity_fit=vel,
                  pixel_locking=rc.locking, heading_locking=rc.heading, codec_offset=rc.codec,
                  stick_times={k: v for k, v in sticks.items()}, held_rest=held, attitude_from_frames=q_frames)
     return Measurement(ch, unc, t0, signals, groups.joints,

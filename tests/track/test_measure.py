@@ -72,3 +72,39 @@ def test_travel_against_the_model_jump_widens_u_of_the_velocity(clip, am):
     assert abs(z) > ms.JUMP_TENSION and u_extra > 0
     assert m.extra["velocity_window"] == pytest.approx(ms.TENSION_WINDOW * good.extra["velocity_window"])
     assert abs(m.characteristics.ejection_velocity - v_true) < 2 * m.uncertainty["ejection_velocity"]
+
+
+def _coded(poses, t, every, shared_m, seed):
+    """The poses as a lossy video with a keyframe every ``every`` frames shows them: white noise
+    of 40 um on the keyframes, and on the predicted frames moreover an offset of ``shared_m``
+    (standard deviation) along the rail, one draw per keyframe interval while the base moves
+    (the codec's motion compensation drifting between keyframes). Returns the poses and the
+    keyframes' rail coordinate (F,) (NaN elsewhere)."""
+    rng = np.random.default_rng(seed)
+    out = _noisy(poses, seed, sigma_m=4e-5)
+    interval = np.arange(len(t)) // every
+    key = np.arange(len(t)) % every == 0
+    moving = t > 0.0
+    drift = rng.normal(0, shared_m, interval.max() + 1)[interval]
+    out[~key & moving, :, 1] += drift[~key & moving, None]
+    return out, np.where(key, out[:, 0, 1], np.nan)
+
+
+def test_velocity_from_the_keyframes_where_predicted_frames_share_their_errors(clip, am):
+    """Keyframes every 12 frames and predicted frames 150 um off, one draw per interval: the
+    velocity is read from the keyframes alone (their u the smaller), within 2u of the truth
+    (u about 0.1 %); the fit to all frames, whose u holds the intervals' scatter, covers its
+    own error too. With the predicted frames as good as the keyframes, all frames are read."""
+    t, poses, sim, q0 = clip
+    v_true = sim.characteristics.ejection_velocity
+    rail_px = np.array([0.0, 5000.0])  # px per m of travel
+    coded, key_z = _coded(poses, t, 12, 150e-6, 3)
+    m = ms.analyse(t, coded, am, q0, push_clock=True, rail_px=rail_px, keyframe_z=key_z)
+    vel = m.extra["velocity_fit"]
+    assert vel.frames.endswith("keyframes") and vel.other is not None and vel.unc < vel.other.unc
+    assert abs(vel.fit.rate - v_true) < 2 * vel.unc
+    assert abs(vel.other.fit.rate - v_true) < 2 * vel.other.unc
+    plain, key_z = _coded(poses, t, 12, 0.0, 3)
+    m = ms.analyse(t, plain, am, q0, push_clock=True, rail_px=rail_px, keyframe_z=key_z)
+    assert m.extra["velocity_fit"].frames == "all frames"
+    assert abs(m.characteristics.ejection_velocity - v_true) < 2 * m.uncertainty["ejection_velocity"]
