@@ -16,7 +16,7 @@ Three ways, in this order of trust:
    its step from a local fit (the frame itself left out) and a prior (a lost capture is
    rare: PRIOR_LOST per frame; inserted and replaced repeats are equally likely, but in a
    lossy video, whose codec makes still pictures of its own, one in ten is inserted:
-   PRIOR_INSERTED_LOSSY). Where the
+   PRIOR_INSERTED_LOSSY, fewer where the codec makes many: :func:`prior_inserted`). Where the
    motion cannot decide (at rest, or too slow against the tracking noise), the prior wins
    (frames as they come) and the decision carries an extra timing uncertainty, the rms about
    the choice taken: |step| sqrt(p) (p: the posterior of the choice not taken; for a repeat at
@@ -100,9 +100,17 @@ def lost_shown_below() -> float:
     return 1.0 / math.sqrt(2.0 * math.log((1.0 - PRIOR_LOST) / PRIOR_LOST))
 
 
-def prior_inserted(lossy: bool) -> float:
-    """Prior probability that a repeated frame was inserted (else it replaced a capture)."""
-    return PRIOR_INSERTED_LOSSY if lossy else PRIOR_INSERTED
+def prior_inserted(lossy: bool, still_rate: float = 0.0) -> float:
+    """Prior probability that a repeated frame was inserted (else it replaced a capture). In a
+    lossy video whose codec makes many still pictures of its own (``still_rate``: the clip's
+    repeated frames per frame; an encoder with B-frames copies a still scene in a few frames of
+    every keyframe interval), a given one is a recorder's inserted repeat at most as often as
+    a recorder inserts one (RECORDER_LOSS x PRIOR_INSERTED per frame) against that rate."""
+    if not lossy:
+        return PRIOR_INSERTED
+    if still_rate > 0:
+        return min(PRIOR_INSERTED_LOSSY, RECORDER_LOSS * PRIOR_INSERTED / still_rate)
+    return PRIOR_INSERTED_LOSSY
 
 
 def inserted_shown_below(lossy: bool = False) -> float:
@@ -443,7 +451,7 @@ def infer(s: np.ndarray, change: np.ndarray | None, fps: float, lossy: bool = Fa
         key = np.zeros(F, bool)
         key[1:] = np.diff(segment) > 0
         use |= key & np.isfinite(s) & ~repeat & ~held  # a keyframe's spike is its offset, fitted
-    shift, decisions = _decide_events(s, use, found, onset, key, prior_inserted(lossy))
+    shift, decisions = _decide_events(s, use, found, onset, key, prior_inserted(lossy, float(repeat.mean())))
     found = _relocate(shift, decisions, found, s, use, repeat | held, onset, key)
     big = dev * np.sign(ref) > np.maximum(0.5 * np.abs(ref), 3 * scatter)
     shown = np.flatnonzero(np.isfinite(s) & ~repeat & ~held)

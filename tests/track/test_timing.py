@@ -125,6 +125,27 @@ def test_in_lossy_video_an_undecided_repeat_is_less_likely_inserted():
     assert tm.inserted_shown_below(lossy=True) < tm.inserted_shown_below() == pytest.approx(0.48, abs=0.01)
 
 
+def test_a_codec_that_copies_many_still_pictures_leaves_the_time_base_decided():
+    """An encoder with B-frames copies the picture in the last three frames of every 12 (x264
+    with a short keyframe interval, where little changes): 25 % of the frames. A recorder inserts a repeat far more
+    rarely than that, so a still picture at rest is taken as holding its own capture's slot
+    with well under a percent's doubt: the time base is decided (no timing_ambiguous finding,
+    its extra uncertainty under 0.3 frame), where a single still picture at rest leaves it in
+    doubt (0.3 frame from it alone)."""
+    shown = np.arange(450)
+    stale = shown % 12 >= 9  # the codec's copies
+    shown = np.where(stale, shown - shown % 12 + 8, shown)
+    s, change = clip(shown, seed=4)
+    assert tm.prior_inserted(True, float(stale.mean())) < 0.01 < tm.prior_inserted(True)
+    timing, findings = tm.decide(len(shown), FPS, s, change, source="clip.mp4", lossy=True)
+    assert not (timing.repeated & ~stale).any() and timing.repeated.sum() > 0.8 * stale.sum()
+    assert np.array_equal(timing.capture, np.arange(450)) and timing.u_t_extra_s * FPS < 0.3
+    assert "timing_ambiguous" not in {f.code for f in findings}
+    one = np.insert(np.arange(449), 11, 10)
+    s, change = clip(one, seed=4)
+    assert tm.infer(s, change, FPS, lossy=True).u_t_extra_s * FPS > 0.25
+
+
 def test_a_repeat_ending_the_clip_moves_no_time():
     """A stale picture as the clip's last frame: whether it was inserted or replaced a capture
     moves no frame that is used, so it is decided (nothing at stake) and widens nothing."""
