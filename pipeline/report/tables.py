@@ -61,7 +61,7 @@ def unc(measured: dict, key: str, joint: int | None = None) -> float:
 
 #: The lines of measured.json's ``ejection_velocity_mm_s_budget``, in the report's words.
 _BUDGET_LINES = {
-    "fit": "noise of the crossing fit (its residuals' scatter)",
+    "fit": "noise of the crossing fit (its residuals' scatter; in lossy video at least their keyframe intervals')",
     "codec": "offset of a lossy video's predicted frames from its keyframes",
     "window": "change of the value when the fit's window is widened by half",
     "tension": "disagreement of the travel with the model's acceleration jump at separation",
