@@ -77,6 +77,9 @@ REPEAT_ODDS = 9.0
 #: recorder faults the bench puts in at a rate far above a real recorder's, half of those
 #: inserted. So a still picture in lossy video is an inserted repeat at most one time in ten.
 PRIOR_INSERTED_LOSSY = 0.1
+#: Keyframe intervals it takes for the rate of a codec's still pictures at each place in the
+#: interval to stand for that place (fewer: the rate over the clip, :func:`prior_inserted`).
+PHASE_INTERVALS = 10
 #: How far (frames) a confirmed lost capture may be moved to where the frames fit it best.
 LOCATE_FRAMES = 4
 #: Largest number of captures one gap may lose.
@@ -102,10 +105,11 @@ def lost_shown_below() -> float:
 
 def prior_inserted(lossy: bool, still_rate: float = 0.0) -> float:
     """Prior probability that a repeated frame was inserted (else it replaced a capture). In a
-    lossy video whose codec makes many still pictures of its own (``still_rate``: the clip's
-    repeated frames per frame; an encoder with B-frames copies a still scene in a few frames of
-    every keyframe interval), a given one is a recorder's inserted repeat at most as often as
-    a recorder inserts one (RECORDER_LOSS x PRIOR_INSERTED per frame) against that rate."""
+    lossy video whose codec makes many still pictures of its own (``still_rate``: repeated
+    frames per frame where this one is, :func:`_still_rates`; an encoder with B-frames copies
+    the picture in the last frames before each keyframe where little changes), a given one is
+    a recorder's inserted repeat at most as often as a recorder inserts one (RECORDER_LOSS x
+    PRIOR_INSERTED per frame) against that rate."""
     if not lossy:
         return PRIOR_INSERTED
     if still_rate > 0:
@@ -451,7 +455,8 @@ def infer(s: np.ndarray, change: np.ndarray | None, fps: float, lossy: bool = Fa
         key = np.zeros(F, bool)
         key[1:] = np.diff(segment) > 0
         use |= key & np.isfinite(s) & ~repeat & ~held  # a keyframe's spike is its offset, fitted
-    shift, decisions = _decide_events(s, use, found, onset, key, prior_inserted(lossy, float(repeat.mean())))
+    p_inserted = np.array([prior_inserted(lossy, r) for r in _still_rates(repeat, key)])
+    shift, decisions = _decide_events(s, use, found, onset, key, p_inserted)
     found = _relocate(shift, decisions, found, s, use, repeat | held, onset, key)
     big = dev * np.sign(ref) > np.maximum(0.5 * np.abs(ref), 3 * scatter)
     shown = np.flatnonzero(np.isfinite(s) & ~repeat & ~held)
@@ -468,6 +473,27 @@ def infer(s: np.ndarray, change: np.ndarray | None, fps: float, lossy: bool = Fa
         evidence += f"; {int(held.sum())} held picture(s) (codec) left out"
     return FrameTiming(capture, capture / fps, repeat, outlier, float(fps), "inferred", evidence, tuple(events),
                        u_extra, held, blind)
+
+
+def _still_rates(repeat: np.ndarray, key: np.ndarray | None) -> np.ndarray:
+    """The rate of still pictures (F,) that bears on a repeat at each frame: the other repeated
+    frames per frame at the same place in their keyframe interval (frames since its keyframe;
+    an encoder makes its stills at the same places in every interval: with B-frames, the last
+    frames before a keyframe) where ``key`` (F,) marks :data:`PHASE_INTERVALS` keyframes or
+    more, else over the clip. The frame itself is left out of its own rate."""
+    repeat = np.asarray(repeat, bool)
+    F = len(repeat)
+    rate = (repeat.sum() - repeat) / max(F - 1, 1)
+    if key is None or key.sum() < PHASE_INTERVALS:
+        return rate.astype(float)
+    since = np.arange(F) - np.maximum.accumulate(np.where(key, np.arange(F), -1))
+    phase = np.where(np.cumsum(key) > 0, since, -1)  # -1: before the first keyframe
+    out = rate.astype(float)
+    for p in np.unique(phase[phase >= 0]):
+        at = phase == p
+        if at.sum() > 1:
+            out[at] = (repeat[at].sum() - repeat[at]) / (at.sum() - 1)
+    return out
 
 
 def _blind(s, use, shift, onset, key=None) -> np.ndarray:
@@ -491,10 +517,11 @@ def _blind(s, use, shift, onset, key=None) -> np.ndarray:
     return blind
 
 
-def _decide_events(s, use, found, onset, key=None, p_inserted=PRIOR_INSERTED) -> tuple[np.ndarray, dict]:
+def _decide_events(s, use, found, onset, key=None, p_inserted=None) -> tuple[np.ndarray, dict]:
     """The shift (F,) of the time base at each examined place and each place's decision
     {frame: (shift, step, step_unc, u_frames, p_wrong)}: two passes (the second sees every
-    other place's decision)."""
+    other place's decision). ``p_inserted`` (F,): each repeat's prior of being inserted (None:
+    PRIOR_INSERTED)."""
     F = len(s)
     shift = np.zeros(F, int)
     decisions: dict[int, tuple] = {}
@@ -510,7 +537,8 @@ def _decide_events(s, use, found, onset, key=None, p_inserted=PRIOR_INSERTED) ->
             if kind == "gap":
                 applied, u, p_wrong = _judge(step, unc, gap_options, gap_prior)
             else:
-                applied, u, p_wrong = _judge(step, unc, (0, -1), (1.0 - p_inserted, p_inserted), REPEAT_ODDS)
+                p = PRIOR_INSERTED if p_inserted is None else float(p_inserted[e])
+                applied, u, p_wrong = _judge(step, unc, (0, -1), (1.0 - p, p), REPEAT_ODDS)
             shift[e] += applied
             decisions[e] = (applied, step, unc, u, p_wrong)
     return shift, decisions

@@ -136,7 +136,8 @@ def test_a_codec_that_copies_many_still_pictures_leaves_the_time_base_decided():
     stale = shown % 12 >= 9  # the codec's copies
     shown = np.where(stale, shown - shown % 12 + 8, shown)
     s, change = clip(shown, seed=4)
-    assert tm.prior_inserted(True, float(stale.mean())) < 0.01 < tm.prior_inserted(True)
+    change[::12] = 3.0  # a keyframe shows the picture afresh
+    assert tm.prior_inserted(True, 0.25) < 0.01 < tm.prior_inserted(True)
     timing, findings = tm.decide(len(shown), FPS, s, change, source="clip.mp4", lossy=True)
     assert not (timing.repeated & ~stale).any() and timing.repeated.sum() > 0.8 * stale.sum()
     assert np.array_equal(timing.capture, np.arange(450)) and timing.u_t_extra_s * FPS < 0.3
@@ -144,6 +145,22 @@ def test_a_codec_that_copies_many_still_pictures_leaves_the_time_base_decided():
     one = np.insert(np.arange(449), 11, 10)
     s, change = clip(one, seed=4)
     assert tm.infer(s, change, FPS, lossy=True).u_t_extra_s * FPS > 0.25
+
+
+def test_the_codec_stills_rate_is_the_one_at_the_repeats_place_in_the_keyframe_interval():
+    """Where keyframes mark ten intervals or more, a repeat's rate of codec stills is that of
+    the other frames at its place in the interval: high where the codec copies pictures, none
+    at a place where only this one repeat is (its prior there stays one in ten); without
+    keyframes, the clip's rate. The frame itself is never counted."""
+    F = 240
+    key = np.arange(F) % 12 == 0
+    repeat = np.arange(F) % 12 == 10
+    repeat[5] = True  # a lone repeat at place 5
+    rates = tm._still_rates(repeat, key)
+    assert rates[10] == pytest.approx(19 / 19) and rates[22] == pytest.approx(1.0)
+    assert rates[5] == 0.0 and tm.prior_inserted(True, rates[5]) == tm.PRIOR_INSERTED_LOSSY
+    clipwide = tm._still_rates(repeat, None)
+    assert clipwide[5] == pytest.approx(20 / 239) and clipwide[6] == pytest.approx(21 / 239)
 
 
 def test_a_repeat_ending_the_clip_moves_no_time():
