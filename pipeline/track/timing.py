@@ -80,6 +80,8 @@ PRIOR_INSERTED_LOSSY = 0.1
 #: Keyframe intervals it takes for the rate of a codec's still pictures at each place in the
 #: interval to stand for that place (fewer: the rate over the clip, :func:`prior_inserted`).
 PHASE_INTERVALS = 10
+#: Fewest other frames a rate of still pictures is taken over.
+STILL_RATE_FRAMES = 8
 #: How far (frames) a confirmed lost capture may be moved to where the frames fit it best.
 LOCATE_FRAMES = 4
 #: Largest number of captures one gap may lose.
@@ -455,7 +457,9 @@ def infer(s: np.ndarray, change: np.ndarray | None, fps: float, lossy: bool = Fa
         key = np.zeros(F, bool)
         key[1:] = np.diff(segment) > 0
         use |= key & np.isfinite(s) & ~repeat & ~held  # a keyframe's spike is its offset, fitted
-    p_inserted = np.array([prior_inserted(lossy, r) for r in _still_rates(repeat, key)])
+    # the base's speed about each frame (the steps' median over 15 frames either side)
+    speed = np.abs(_neighbour_median(d, 15))
+    p_inserted = np.array([prior_inserted(lossy, r) for r in _still_rates(repeat, key, speed)])
     shift, decisions = _decide_events(s, use, found, onset, key, p_inserted)
     found = _relocate(shift, decisions, found, s, use, repeat | held, onset, key)
     big = dev * np.sign(ref) > np.maximum(0.5 * np.abs(ref), 3 * scatter)
@@ -475,24 +479,33 @@ def infer(s: np.ndarray, change: np.ndarray | None, fps: float, lossy: bool = Fa
                        u_extra, held, blind)
 
 
-def _still_rates(repeat: np.ndarray, key: np.ndarray | None) -> np.ndarray:
-    """The rate of still pictures (F,) that bears on a repeat at each frame: the other repeated
-    frames per frame at the same place in their keyframe interval (frames since its keyframe;
-    an encoder makes its stills at the same places in every interval: with B-frames, the last
-    frames before a keyframe) where ``key`` (F,) marks :data:`PHASE_INTERVALS` keyframes or
-    more, else over the clip. The frame itself is left out of its own rate."""
+def _still_rates(repeat: np.ndarray, key: np.ndarray | None, speed: np.ndarray | None = None) -> np.ndarray:
+    """The rate of still pictures (F,) that bears on a repeat at each frame: the other frames'
+    (the frame itself left out) that are like it in what makes a codec copy a picture,
+
+    - the place in the keyframe interval (frames since its keyframe; an encoder makes its
+      stills at the same places in every interval: with B-frames, the last frames before a
+      keyframe), where ``key`` (F,) marks :data:`PHASE_INTERVALS` keyframes or more;
+    - the base's ``speed`` (F,), any unit (NaN: unknown): a codec copies the picture where
+      little changes, at rest and in the slow start of the push, so the rate is over the
+      frames where the base moves no faster (at least :data:`STILL_RATE_FRAMES` of them).
+
+    Without either, the rate over the clip."""
     repeat = np.asarray(repeat, bool)
     F = len(repeat)
-    rate = (repeat.sum() - repeat) / max(F - 1, 1)
-    if key is None or key.sum() < PHASE_INTERVALS:
-        return rate.astype(float)
-    since = np.arange(F) - np.maximum.accumulate(np.where(key, np.arange(F), -1))
-    phase = np.where(np.cumsum(key) > 0, since, -1)  # -1: before the first keyframe
-    out = rate.astype(float)
-    for p in np.unique(phase[phase >= 0]):
-        at = phase == p
-        if at.sum() > 1:
-            out[at] = (repeat[at].sum() - repeat[at]) / (at.sum() - 1)
+    group = np.zeros(F, int)
+    if key is not None and key.sum() >= PHASE_INTERVALS:
+        since = np.arange(F) - np.maximum.accumulate(np.where(key, np.arange(F), -1))
+        group = np.where(np.cumsum(key) > 0, since + 1, 0)  # 0: before the first keyframe
+    level = np.zeros(F) if speed is None else np.where(np.isfinite(speed), speed, np.inf)
+    out = np.zeros(F)
+    for g in np.unique(group):
+        at = np.flatnonzero(group == g)
+        order = at[np.argsort(level[at], kind="stable")]
+        upto = np.searchsorted(level[order], level[order], side="right")  # no faster, ties in
+        upto = np.minimum(np.maximum(upto, STILL_RATE_FRAMES + 1), len(order))  # the slowest: their few slowest
+        reps = np.cumsum(repeat[order])[upto - 1] - repeat[order]
+        out[order] = np.where(upto > 1, reps / np.maximum(upto - 1, 1), 0.0)
     return out
 
 
