@@ -151,7 +151,8 @@ def test_the_codec_stills_rate_is_the_one_at_the_repeats_place_in_the_keyframe_i
     """Where keyframes mark ten intervals or more, a repeat's rate of codec stills is that of
     the other frames at its place in the interval: high where the codec copies pictures, none
     at a place where only this one repeat is (its prior there stays one in ten); without
-    keyframes, the clip's rate. The frame itself is never counted."""
+    keyframes, the clip's rate, or with the base's speed the rate over the frames no faster
+    (at least 8). The frame itself is never counted."""
     F = 240
     key = np.arange(F) % 12 == 0
     repeat = np.arange(F) % 12 == 10
@@ -161,6 +162,14 @@ def test_the_codec_stills_rate_is_the_one_at_the_repeats_place_in_the_keyframe_i
     assert rates[5] == 0.0 and tm.prior_inserted(True, rates[5]) == tm.PRIOR_INSERTED_LOSSY
     clipwide = tm._still_rates(repeat, None)
     assert clipwide[5] == pytest.approx(20 / 239) and clipwide[6] == pytest.approx(21 / 239)
+    # by speed: stills where the base is slow bear on a repeat there, not on one in fast motion
+    speed = np.arange(F, dtype=float)  # the base speeding up
+    slow = np.arange(F) % 4 == 0
+    slow[40:] = False  # the codec copies every fourth frame in the first 40
+    slow[200] = True  # ... and a repeat in fast motion
+    rates = tm._still_rates(slow, None, speed)
+    assert rates[36] == pytest.approx(9 / 36) and rates[200] == pytest.approx(10 / 200)
+    assert rates[0] == pytest.approx(2 / 8)  # the slowest: over the 8 slowest others
 
 
 def test_a_repeat_ending_the_clip_moves_no_time():
