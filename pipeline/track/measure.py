@@ -414,11 +414,11 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     i_sep = int(np.flatnonzero(np.isfinite(travel) & (travel >= stroke))[0])
     change_sep, change_sep_unc = {}, {}
     for i, k in enumerate(groups.joints):
-        f = ev.local_fit(t, changes[:, i], t[i_sep], half, 3, kink=True)
+        f = ev.local_fit(t, changes[:, i], t[i_sep], half, 3, kink=True, cluster=interval)
         value, unc = f.at(t_r)
         rate, _ = f.at(t_r, 1)
         change_sep[k] = value
-        window = ev.local_fit(t, changes[:, i], t[i_sep], WIDER * half, 3, kink=True).at(t_r)[0] - value
+        window = ev.local_fit(t, changes[:, i], t[i_sep], WIDER * half, 3, kink=True, cluster=interval).at(t_r)[0] - value
         # the rest heading's pixel-locking error, as for the travel (see above); a held joint
         # also shows the tracker's slow error that the fit cannot average (its readings' scatter
         # while held), which a moving joint hides in its motion
