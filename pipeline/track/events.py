@@ -25,7 +25,7 @@ import numpy as np
 from pipeline.common.lsq import least_squares, parabolic_minimum
 
 __all__ = ["LocalFit", "Start", "Crossing", "START_WINDOW", "MAX_LAG_FRACTION", "KNOT_ITERATIONS", "CLUSTER_MIN",
-           "correlation_factor", "cluster_cov", "psd_max",
+           "correlation_factor", "cluster_cov", "psd_max", "student_factor",
            "noise_level", "local_fit", "smooth", "savgol", "motion_start", "rest_level", "crossing", "rest_value",
            "held_scatter", "held_until", "held_value", "STICK_EVIDENCE", "STICK_TRAVEL", "stick_time", "locking", "Locking", "slope"]
 
@@ -130,6 +130,20 @@ def psd_max(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return 0.5 * (c + c.T)
 
 
+_Z975 = 1.959963984540054  # the standard normal's 97.5 % quantile
+
+
+def student_factor(nu: float) -> float:
+    """t(0.975, nu) / z(0.975): how much wider a 95 % interval is when the noise level comes
+    from ``nu`` residual degrees of freedom (>= 3) rather than being known (Cornish-Fisher
+    expansion of Student's t: within 0.7 % at nu = 3, 0.1 % at 5, 1e-4 from 10). A fit's standard
+    uncertainty scaled by it covers its error at 2u as often as one with a known noise level."""
+    z, n = _Z975, max(float(nu), 3.0)
+    t = (z + (z**3 + z) / (4 * n) + (5 * z**5 + 16 * z**3 + 3 * z) / (96 * n**2)
+         + (3 * z**7 + 19 * z**5 + 17 * z**3 - 15 * z) / (384 * n**3))
+    return t / z
+
+
 def _frame_index(t: np.ndarray) -> np.ndarray:
     """Integer frame numbers (n,) of sample times ``t`` (n,) on an even grid."""
     if len(t) < 2:
@@ -174,6 +188,7 @@ def local_fit(t: np.ndarray, y: np.ndarray, tc: float, half: float, degree: int 
     shared = cluster_cov(A, res, np.asarray(cluster)[sel]) if cluster is not None else None
     if shared is not None:
         cov = psd_max(cov, shared)
+    cov = cov * student_factor(len(tau) - k) ** 2  # the noise level from few residuals
     if kink and jump is not None:
         coef, cov = _with_prior(coef, cov, degree + 1, -0.5 * jump[0], 0.5 * jump[1])
     return LocalFit(coef, cov, tc, sigma, degree, kink, len(tau))
