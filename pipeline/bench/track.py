@@ -1,5 +1,5 @@
 """Track-stage benchmark: accuracy against the render stage's truth, and speed against
-decoding alone, on the committed sample and on 32 freshly rendered clips (cached in CACHE;
+decoding alone, on the committed sample and on 37 freshly rendered clips (cached in CACHE;
 delete it after renderer changes).
 
 The clips cover every writer of :mod:`pipeline.render.writer` (mp4v, H.264 and mpeg4 at
@@ -88,6 +88,8 @@ class Case:
             parts.append(f"q{o['quality']:g}")
         if "bframes" in o:
             parts.append(f"b{o['bframes']}")
+        if "fps" in o:
+            parts.append(f"{o['fps']:g}fps")
         for k in ("lost", "replaced", "inserted", "drop_frames"):
             if o.get(k):
                 parts.append(f"{k[:3]}{o[k]}")
@@ -99,12 +101,13 @@ class Case:
 
 
 def default_cases() -> list[Case]:
-    """32 clips: every writer (mp4v, h264 and mpeg4 at keyframe intervals 12 and 250, lossless
+    """37 clips: every writer (mp4v, h264 and mpeg4 at keyframe intervals 12 and 250, lossless
     ffv1, PNG and TIFF sequences, cine, mraw) clean; lost captures, replaced and inserted
     repeats with and without time stamps; degraded clips with faults (one of them twice, at
     H.264's default quality and at crf 18); attitudes 1-5; and four clips through another
     camera (turned 25 deg about its axis: the rail diagonal in the image); two on the geometry
-    bench's harsh rig and one with its defocus alone; two H.264 clips with B-frames."""
+    bench's harsh rig and one with its defocus alone; four H.264 clips with B-frames, one at a
+    keyframe every 25 frames, and two at other capture rates (500 and 2000 frames/s)."""
     c = Case
     return [c("attitude2", 12, dict(writer="mp4v", keyframe_interval=250)),
             c("attitude3", 13, dict(writer="h264", keyframe_interval=12)),
@@ -145,7 +148,14 @@ def default_cases() -> list[Case]:
             c("attitude1", 39, dict(rig="defocus", writer="h264", keyframe_interval=250)),
             # H.264 as FFmpeg writes it by default: three B-frames between reference frames
             c("attitude2", 55, dict(writer="h264", keyframe_interval=250, bframes=3)),
-            c("attitude4", 56, dict(writer="h264", keyframe_interval=12, bframes=3))]
+            c("attitude4", 56, dict(writer="h264", keyframe_interval=12, bframes=3)),
+            # session 10: more keyframe intervals and B-frames (where the keyframes alone may
+            # read the velocity), and other capture rates
+            c("attitude3", 57, dict(writer="h264", keyframe_interval=12, bframes=2)),
+            c("attitude1", 58, dict(writer="h264", keyframe_interval=12, bframes=3)),
+            c("attitude2", 59, dict(writer="h264", keyframe_interval=25)),
+            c("attitude5", 60, dict(writer="mp4v", fps=500.0)),
+            c("attitude3", 61, dict(writer="mpeg4", keyframe_interval=12, fps=2000.0))]
 
 
 def render_case(case: Case, folder: Path = CACHE) -> Path:

@@ -785,6 +785,18 @@ def _findings(timing: FrameTiming, lossy: bool = False) -> list[Finding]:
                                f"{rep[:8]}: a recorder's repeat in place of a capture or the codec's skipped frame, "
                                "which lossy video cannot tell apart; the time base is the same either way", "info",
                                _span(rep), float(len(rep)), "frames"))
+        elif timing.method == "inferred" and lossy:
+            # only the repeats that move the time base, or may, are the recorder's for certain
+            # or in doubt; the others may be the codec's as above
+            undecided = [e.frame for e in timing.events if e.kind == "repeat" and not e.decided and not e.shift]
+            parts = ([f"{len(inserted)} inserted by the recorder at {inserted[:8]} (later times moved back)"]
+                     if inserted else []) + \
+                    ([f"{len(undecided)} at {undecided[:8]} that the motion cannot tell from a recorder's insertion"]
+                     if undecided else [])
+            out.append(Finding("repeated_frames", f"{len(rep)} picture(s) the same as the one before (left out) at "
+                               f"{rep[:8]}: " + "; ".join(parts) + "; the rest a recorder's repeat in place of a "
+                               "capture or the codec's skipped frame (the time base the same either way)", "warning",
+                               _span(rep), float(len(rep)), "frames"))
         else:
             out.append(Finding("repeated_frames", f"the recorder repeated {len(rep)} frame(s) (left out) at {rep[:8]}"
                                + (f" ({len(inserted)} inserted as extra frames: later times moved back)" if inserted

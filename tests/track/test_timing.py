@@ -92,6 +92,8 @@ def test_a_repeat_in_lossy_video_is_a_recorder_fault_only_where_the_time_base_is
             rep = [f for f in findings if f.code == "repeated_frames"]
             assert len(rep) == 1 and rep[0].value == 1.0
             severity[name, lossy] = rep[0].severity
+            if name == "inserted" and lossy:  # names the one the motion shows inserted
+                assert "1 inserted by the recorder at [201]" in rep[0].message
     assert severity == {("replaced", False): "warning", ("replaced", True): "info",
                         ("inserted", False): "warning", ("inserted", True): "warning"}
 
