@@ -78,8 +78,10 @@ HELD_MAX = 0.300
 #: not model (a joint sticking near separation) is the tension rule's (JUMP_TENSION).
 JUMP_MODEL_REL = 0.12
 #: Beyond this many standard deviations between the model's jump and the travel's own, the
-#: velocity's u holds the difference between the fits with and without the model.
-JUMP_TENSION = 2.0
+#: velocity's u holds the difference between the fits with and without the model. (2 took
+#: attitude 5 at 500 frames/s for a fit the model holds, 1.82 deviations, +0.30 % at 3.4 u:
+#: with fewer frames the travel's own jump is less certain; at 1.5 it reads +0.21 % at 0.6 u.)
+JUMP_TENSION = 1.5
 #: ... and the velocity is read from a window this fraction of the usual: what the fit does not
 #: model acts within a few tens of ms of separation (attitude 5: joint 6 sticks 9 ms before
 #: it, joint 2 12 ms after). Noise-free simulated travel there reads +0.25 % over +-0.1 s,

@@ -57,7 +57,7 @@ def test_held_joint_takes_its_rest_from_the_push(clip, am, monkeypatch):
 def test_travel_against_the_model_jump_widens_u_of_the_velocity(clip, am):
     """The model's jump is used as a prior: the velocity is right to 0.03 % (its u is 0.037 %
     here). A travel whose acceleration after separation is 0.5 m/s^2 off the model's disagrees
-    with it by over 2 standard deviations: the velocity is then read from the narrower window,
+    with it by over JUMP_TENSION standard deviations: the velocity is then read from the narrower window,
     and u(v) holds the difference of the fits and covers the error."""
     t, poses, sim, q0 = clip
     v_true = sim.characteristics.ejection_velocity
