@@ -80,6 +80,9 @@ PRIOR_INSERTED_LOSSY = 0.1
 #: Keyframe intervals it takes for the rate of a codec's still pictures at each place in the
 #: interval to stand for that place (fewer: the rate over the clip, :func:`prior_inserted`).
 PHASE_INTERVALS = 10
+#: A place this close to the clip's last used frame that the motion cannot examine moves only
+#: the times of these few frames (see :func:`_events`).
+END_FRAMES = 5
 #: Fewest other frames a rate of still pictures is taken over.
 STILL_RATE_FRAMES = 8
 #: How far (frames) a confirmed lost capture may be moved to where the frames fit it best.
@@ -575,12 +578,14 @@ def _events(found, decisions, spike, big, last: int) -> tuple[list[TimingEvent],
     """The examined places as TimingEvents, and the outliers (F,): one-frame spikes, and
     decided non-gaps whose step stood out (``big``). A place after the ``last`` frame whose
     position is used (a stale picture ending the clip) moves no time that is used: nothing to
-    decide there."""
+    decide there; nor does one the motion could not examine with at most :data:`END_FRAMES`
+    used frames after it (their times move by a frame at most, against the hundreds a slope in
+    flight is read from)."""
     outlier = spike.copy()
     events = []
     for e, kind in found:
         applied, step, unc, u, p_wrong = decisions[e]
-        if e > last:
+        if e > last or (last - e <= END_FRAMES and not math.isfinite(unc)):
             u, p_wrong = 0.0, 0.0
         decided = p_wrong <= 1.0 / (1.0 + DECISIVE_ODDS)
         if kind == "gap":

@@ -184,6 +184,13 @@ def test_a_repeat_ending_the_clip_moves_no_time():
     ev = [e for e in timing.events if e.frame == 450][0]
     assert ev.decided and ev.u_frames == 0.0
     assert "timing_ambiguous" not in {f.code for f in findings}
+    # ... nor one three frames before the end, which the motion cannot examine
+    captures = np.r_[np.arange(448), 447, np.arange(448, 451)]
+    s, change = clip(captures, seed=7)
+    timing, findings = tm.decide(len(captures), FPS, s, change, source="clip.mp4", lossy=True)
+    ev = [e for e in timing.events if e.frame == 448][0]
+    assert timing.repeated[448] and ev.decided and ev.u_frames == 0.0
+    assert "timing_ambiguous" not in {f.code for f in findings}
 
 
 def test_where_the_motion_could_not_show_a_lost_capture():
