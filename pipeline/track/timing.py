@@ -506,7 +506,7 @@ def _still_rates(repeat: np.ndarray, key: np.ndarray | None, speed: np.ndarray |
         at = np.flatnonzero(group == g)
         order = at[np.argsort(level[at], kind="stable")]
         upto = np.searchsorted(level[order], level[order], side="right")  # no faster, ties in
-        upto = np.minimum(np.maximum(upto, STILL_RATE_FRAMES + 1), len(order))  # the slowest: their few slowest
+        upto = np.minimum(np.maximum(upto, STILL_RATE_FRAMES + 1), len(order))  # at least 8 others
         reps = np.cumsum(repeat[order])[upto - 1] - repeat[order]
         out[order] = np.where(upto > 1, reps / np.maximum(upto - 1, 1), 0.0)
     return out
