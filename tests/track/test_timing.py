@@ -129,11 +129,11 @@ def test_in_lossy_video_an_undecided_repeat_is_less_likely_inserted():
 
 def test_a_codec_that_copies_many_still_pictures_leaves_the_time_base_decided():
     """An encoder with B-frames copies the picture in the last three frames of every 12 (x264
-    with a short keyframe interval, where little changes): 25 % of the frames. A recorder inserts a repeat far more
-    rarely than that, so a still picture at rest is taken as holding its own capture's slot
-    with well under a percent's doubt: the time base is decided (no timing_ambiguous finding,
-    its extra uncertainty under 0.3 frame), where a single still picture at rest leaves it in
-    doubt (0.3 frame from it alone)."""
+    with a short keyframe interval, where little changes): 25 % of the frames. A recorder
+    inserts a repeat far more rarely than that, so such a still is taken as holding its own
+    capture's slot with well under a percent's doubt: the time base is decided (no
+    timing_ambiguous finding, its extra uncertainty under 0.3 frame), where a single still
+    picture at rest leaves it in doubt (0.3 frame from it alone)."""
     shown = np.arange(450)
     stale = shown % 12 >= 9  # the codec's copies
     shown = np.where(stale, shown - shown % 12 + 8, shown)
