@@ -406,9 +406,12 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     if keyframe_z is not None:
         keys = np.isfinite(keyframe_z) & (np.abs(t - t_r) <= vel.half)
         if keys.sum() >= KEYFRAME_FIT_MIN:
-            on_keys = velocity_fit(t, np.where(np.isfinite(keyframe_z), travel, np.nan), stroke, half_sep, s0_unc,
-                                   jump, 0.0, None, f"its {int(keys.sum())} keyframes", vel.u_tension > 0)
-            if on_keys.unc < vel.unc:
+            try:
+                on_keys = velocity_fit(t, np.where(np.isfinite(keyframe_z), travel, np.nan), stroke, half_sep,
+                                       s0_unc, jump, 0.0, None, f"its {int(keys.sum())} keyframes", vel.u_tension > 0)
+            except ValueError:  # too few keyframes in one of its windows: no choice to make
+                on_keys = None
+            if on_keys is not None and on_keys.unc < vel.unc:
                 vel = replace(on_keys, other=vel)
     wide = ev.crossing(t, travel, stroke, WIDER * half_sep, s0_unc, jump=jump, cluster=interval)
     v_fit, v_half = vel.fit, vel.half

@@ -108,3 +108,14 @@ def test_velocity_from_the_keyframes_where_predicted_frames_share_their_errors(c
     m = ms.analyse(t, plain, am, q0, push_clock=True, rail_px=rail_px, keyframe_z=key_z)
     assert m.extra["velocity_fit"].frames == "all frames"
     assert abs(m.characteristics.ejection_velocity - v_true) < 2 * m.uncertainty["ejection_velocity"]
+
+
+def test_keyframes_that_cannot_be_fitted_leave_the_velocity_to_all_frames(clip, am):
+    """Keyframes dense in the window before separation and none after it: their own fit cannot
+    be made (the keyframes never reach the stroke), so there is no choice and all frames are
+    read, without an error."""
+    t, poses, sim, q0 = clip
+    coded, key_z = _coded(poses, t, 8, 150e-6, 4)
+    key_z[t > sim.separation_time] = np.nan
+    m = ms.analyse(t, coded, am, q0, push_clock=True, rail_px=np.array([0.0, 5000.0]), keyframe_z=key_z)
+    assert m.extra["velocity_fit"].frames == "all frames" and m.extra["velocity_fit"].other is None
