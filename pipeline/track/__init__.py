@@ -277,11 +277,13 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
     _check_reaches_stroke(t, poses[:, 0, 1], am, clip.q0, name)
     rail_px = ms.rail_pixels(tracks.corners[:, base_cols].mean(axis=2), gp.poses[:, 0, 1], am.arm.esd.compression)
     keyframe_z = _keyframe_values(coding, n, capture, timing.repeated, gp.poses[:, 0, 1], K)
+    keyframe_headings = None if keyframe_z is None else np.column_stack(
+        [_keyframe_values(coding, n, capture, timing.repeated, gp.poses[:, g, 2], K) for g in range(len(groups))])
     try:
         # a sidecar start time puts the clock's zero at the push (a trigger): times count from
         # it; without one the push start is measured and times count from that
         m = ms.analyse(t, poses, am, clip.q0, push_clock=clip.start_time is not None, rail_px=rail_px,
-                       keyframe_z=keyframe_z)
+                       keyframe_z=keyframe_z, keyframe_headings=keyframe_headings)
     except (ValueError, IndexError, np.linalg.LinAlgError) as exc:
         raise PipelineError(f"{name}: cannot measure the ejection: {exc}") from None
     findings += _correction_findings(m, source)
@@ -385,7 +387,8 @@ def _correction_findings(m, source) -> list[Finding]:
     """What the measurement corrected for or took from the model, as info findings: the rest
     level's pixel-locking error, a held joint's rest angle from the push, the acceleration jump
     at separation in the velocity fit, a velocity read from the keyframes alone, and a lossy
-    video's offset of predicted frames (measured, or allowed for)."""
+    video's offset of predicted frames (measured, or allowed for) in the travel and in the
+    links' headings."""
     out = []
     lock, head, off = (m.extra.get(k) for k in ("pixel_locking", "heading_locking", "codec_offset"))
     if lock is not None and lock.axes:
@@ -432,6 +435,14 @@ def _correction_findings(m, source) -> list[Finding]:
                     f"the codec's offset of predicted frames is not measured; u(t_r) allows {off.unc * 1e3:.3f} mm for "
                     "it (a keyframe every 12-50 frames, or lossless footage, measures or avoids it)")
         out.append(Finding("codec_offset", text, "info", value=float(off.value), unit="m"))
+    heads = m.extra.get("heading_offsets") or {}
+    if heads:
+        shown = ", ".join(f"joint {k} {math.degrees(o.value) * 1e3:+.1f} +- {math.degrees(o.unc) * 1e3:.1f} mdeg "
+                          f"({o.n} keyframes)" for k, o in sorted(heads.items()))
+        out.append(Finding("codec_heading_offset", f"lossy video: its predicted frames show the moving links' relative "
+                           f"headings off where its keyframes do ({shown}); they are put on the keyframes' footing, "
+                           "and each joint change's u holds its offset's", "info",
+                           value=float(max(abs(o.value) for o in heads.values())), unit="rad"))
     return out
 
 

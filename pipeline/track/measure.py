@@ -31,6 +31,8 @@ __all__ = [
     "HELD_SPAN",
     "JUMP_MODEL_REL",
     "JUMP_TENSION",
+    "HEADING_KEYFRAMES",
+    "HEADING_MOVING_AFTER",
     "KEYFRAME_FIT_MIN",
     "TENSION_WINDOW",
     "REST_MARGIN",
@@ -40,6 +42,7 @@ __all__ = [
     "VelocityFit",
     "analyse",
     "held_rests",
+    "keyframe_footing",
     "lost_capture_rates",
     "rail_pixels",
     "rate_change",
@@ -319,14 +322,54 @@ def velocity_fit(t: np.ndarray, travel: np.ndarray, stroke: float, half: float, 
     return VelocityFit(sep, fit, wide, v_half, jump_samples, float(tension), u_tension, budget, frames)
 
 
+#: Keyframes in motion it takes to measure the offset of a relative heading's predicted frames
+#: (fewer: not measured and not corrected; the travel's codec offset has its allowance).
+HEADING_KEYFRAMES = 6
+#: From how long after the push start (s) the links count as moving for that offset.
+HEADING_MOVING_AFTER = 0.010
+
+
+def keyframe_footing(t: np.ndarray, headings: np.ndarray, key_headings: np.ndarray,
+                     t0: float) -> tuple[np.ndarray, list]:
+    """Group headings (F, G) rad (unwrapped) with a lossy video's predicted frames in motion put
+    on its keyframes' footing, as :func:`rest_corrections` does for the travel: each relative
+    heading's offset in the predicted frames against the keyframes (``key_headings`` (F, G)
+    rad at the keyframes, NaN elsewhere; :func:`pipeline.track.codec.inter_offset`) taken out
+    of the predicted frames after the push start ``t0`` (s) + :data:`HEADING_MOVING_AFTER`,
+    where :data:`HEADING_KEYFRAMES` keyframes or more measure it; the keyframes keep their own
+    values. Returns the headings and the offsets (G-1,) (:class:`~pipeline.track.codec.Offset`,
+    rad; None where not measured). Why: the frames at rest (a keyframe's picture copied) stand on
+    the keyframes' footing and the predicted frames in motion do not (MPEG-4 k12 at 2000
+    frames/s: joint 4 +0.010 deg in the predicted frames; its change +0.011 -> +0.002 deg)."""
+    headings = np.array(headings, float)
+    key = np.all(np.isfinite(key_headings), axis=1)
+    kh = headings + jt.wrap(np.asarray(key_headings, float) - headings)  # the same unwrapping
+    rel, key_rel = np.diff(headings, axis=1), np.where(key[:, None], np.diff(kh, axis=1), np.nan)
+    moving = t > t0 + HEADING_MOVING_AFTER
+    offsets, shift = [], np.zeros(rel.shape[1])
+    for k in range(rel.shape[1]):
+        off = inter_offset(t, rel[:, k], key_rel[:, k], moving, 0.0)
+        offsets.append(off if off.n >= HEADING_KEYFRAMES else None)
+        shift[k] = off.value if off.n >= HEADING_KEYFRAMES else 0.0
+    if not shift.any():
+        return headings, offsets
+    predicted = moving & ~key
+    headings[predicted, 1:] -= np.cumsum(shift)[None, :]
+    on = moving & key & np.all(np.isfinite(kh), axis=1)
+    headings[on] = kh[on]
+    return headings, offsets
+
+
 def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | None,
             push_clock: bool = False, rail_px: np.ndarray | None = None,
-            keyframe_z: np.ndarray | None = None) -> Measurement:
+            keyframe_z: np.ndarray | None = None, keyframe_headings: np.ndarray | None = None) -> Measurement:
     """Measure a clip from its group poses (F, G, 3) at times ``t`` (F,) s; ``q0`` (n,) rad
     the attitude the sidecar states (None: measured from the frames at rest). ``push_clock``:
     the times are on the sidecar's clock, which starts at the push (t = 0), so the ejection
     time is the separation instant itself; otherwise it is counted from the measured start.
-    ``rail_px`` (2,) px/m and ``keyframe_z`` (F,) m: see :func:`rest_corrections`.
+    ``rail_px`` (2,) px/m and ``keyframe_z`` (F,) m: see :func:`rest_corrections`;
+    ``keyframe_headings`` (F, G) rad: the groups' headings at a lossy video's keyframes (NaN
+    elsewhere), see :func:`keyframe_footing`.
 
     Separation (zero spring force) is when the base has travelled the spring stroke l from
     rest: the crossing of the tracked travel with the level l, by a local fit around it. The
@@ -348,6 +391,9 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     headings = np.column_stack([unwrap_headings(poses[:, g, 2]) for g in range(poses.shape[1])])
     rc = rest_corrections(t, base[:, 1], headings[:, 0], s0, s0_unc, t0, sep, rail_px, keyframe_z)
     travel, s0_unc = rc.travel, rc.s0_unc
+    heading_offsets = [None] * (headings.shape[1] - 1)
+    if keyframe_headings is not None:
+        headings, heading_offsets = keyframe_footing(t, headings, keyframe_headings, t0)
 
     rel = np.diff(headings, axis=1)
     half_rest = max(HALF_REST, 20 * dt)
@@ -428,8 +474,9 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
         # also shows the tracker's slow error that the fit cannot average (its readings' scatter
         # while held), which a moving joint hides in its motion
         slow = held[k][2] if k in held else 0.0
+        codec_u = heading_offsets[i].unc if heading_offsets[i] is not None else 0.0
         change_sep_unc[k] = math.sqrt(unc**2 + rest[i, 1] ** 2 + f.sigma**2 + (rate * sep.t_unc) ** 2 + window**2
-                                      + slow**2)
+                                      + slow**2 + codec_u**2)
 
     # stick instants
     velocity = ev.smooth(t, travel, hf, deriv=1)
@@ -507,6 +554,7 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
                  separation_jump_tension=(vel.tension, vel.u_tension), velocity_window=v_half,
                  velocity_budget=budget_v, velocity_fit=vel,
                  pixel_locking=rc.locking, heading_locking=rc.heading, codec_offset=rc.codec,
+                 heading_offsets={k: o for k, o in zip(groups.joints, heading_offsets) if o is not None},
                  stick_times={k: v for k, v in sticks.items()}, held_rest=held, attitude_from_frames=q_frames)
     return Measurement(ch, unc, t0, signals, groups.joints,
                        None if q0 is None else np.asarray(q0, float)[[k - 1 for k in groups.joints]],

@@ -119,3 +119,28 @@ def test_keyframes_that_cannot_be_fitted_leave_the_velocity_to_all_frames(clip, 
     key_z[t > sim.separation_time] = np.nan
     m = ms.analyse(t, coded, am, q0, push_clock=True, rail_px=np.array([0.0, 5000.0]), keyframe_z=key_z)
     assert m.extra["velocity_fit"].frames == "all frames" and m.extra["velocity_fit"].other is None
+
+
+def test_keyframe_footing_takes_the_predicted_frames_heading_offset_out():
+    """Three groups, a keyframe every 12 frames; after the push start the predicted frames
+    show the second relative heading 0.01 deg off (a codec's offset while the links move): it is
+    measured from the keyframes (to 0.001 deg) and taken out of the predicted frames in motion,
+    the keyframes and the frames at rest keep their values. With a keyframe every 250 frames
+    too few measure it: nothing is changed."""
+    rng = np.random.default_rng(5)
+    t = np.arange(-0.03, 0.5, 1e-3)
+    truth = np.column_stack([0.1 * t, 0.3 * t**2, 0.2 + 0.3 * t**2])
+    seen = truth + rng.normal(0, 2e-5, truth.shape)
+    key = np.arange(len(t)) % 12 == 0
+    moving = t > ms.HEADING_MOVING_AFTER
+    seen[moving & ~key, 2] += math.radians(0.01)
+    key_h = np.where(key[:, None], seen, np.nan)
+    out, offsets = ms.keyframe_footing(t, seen, key_h, 0.0)
+    assert offsets[1] is not None and math.degrees(offsets[1].value) == pytest.approx(0.01, abs=1e-3)
+    assert abs(math.degrees(offsets[0].value)) < 1e-3
+    rel_err = np.diff(out, axis=1)[moving, 1] - np.diff(truth, axis=1)[moving, 1]
+    assert abs(math.degrees(np.mean(rel_err))) < 1e-3
+    assert np.array_equal(out[key], seen[key]) and np.array_equal(out[t < 0], seen[t < 0])
+    sparse = np.where((np.arange(len(t)) % 250 == 0)[:, None], seen, np.nan)
+    out, offsets = ms.keyframe_footing(t, seen, sparse, 0.0)
+    assert offsets == [None, None] and np.array_equal(out, seen)
