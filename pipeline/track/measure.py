@@ -323,7 +323,8 @@ def velocity_fit(t: np.ndarray, travel: np.ndarray, stroke: float, half: float, 
 
 
 #: Keyframes in motion it takes to measure the offset of a relative heading's predicted frames
-#: (fewer: not measured and not corrected; the travel's codec offset has its allowance).
+#: (fewer: not corrected, and no allowance made: the track bench's joint changes at a keyframe
+#: every 250 frames are within 2u without one, a held joint's +0.03-0.05 deg at 1.3-1.8 u).
 HEADING_KEYFRAMES = 6
 #: From how long after the push start (s) the links count as moving for that offset.
 HEADING_MOVING_AFTER = 0.010
