@@ -406,7 +406,7 @@ class _PlaneMap:
             P0 = self._ref_camera_points(use)
             S, omega, rms = pl.fit_shake_batch(P0, norm[:, :nr])
             mean = np.mean(omega, axis=0)
-            for per_frame, (S_, om) in {True: (S, omega), False: (pl._exp_batch(mean[None]), mean[None])}.items():
+            for per_frame, (S_, om) in {True: (S, omega), False: (pl.exp_batch(mean[None]), mean[None])}.items():
                 xz = pl.table_points_batch(self.pose, np.broadcast_to(S_, S.shape), norm[:, nr:], self.body_heights)
                 out[per_frame][rows] = xz.reshape(len(rows), Mb, 4, 2)
                 omegas[per_frame][rows] = om

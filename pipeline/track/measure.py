@@ -290,15 +290,16 @@ class VelocityFit:
 def velocity_fit(t: np.ndarray, travel: np.ndarray, stroke: float, half: float, s0_unc: float,
                  jump: tuple[float, float] | None, codec_rate_unc: float = 0.0,
                  cluster: np.ndarray | None = None, frames: str = "all frames",
-                 under_tension: bool | None = None) -> VelocityFit:
+                 under_tension: bool | None = None, free: ev.Crossing | None = None) -> VelocityFit:
     """The :class:`VelocityFit` of the base ``travel`` (F,) m at times ``t`` (F,) s crossing the
     ``stroke`` (m), over ``half`` (s) either side, with the model's acceleration ``jump``
     (m/s^2, standard uncertainty; None: none) and the codec offset's share of the velocity's
     uncertainty ``codec_rate_unc`` (m/s); ``cluster``: groups of samples sharing errors
     (:func:`pipeline.track.events.local_fit`); ``under_tension``: whether the model's jump is
     in tension with the travel, as another fit of the same motion found (None: this fit's own
-    finding)."""
-    free = ev.crossing(t, travel, stroke, half, s0_unc, cluster=cluster)
+    finding); ``free``: the same crossing without the jump if already fitted."""
+    if free is None:
+        free = ev.crossing(t, travel, stroke, half, s0_unc, cluster=cluster)
     i_kink = free.fit.degree + 1  # the kink's jump of the second derivative is -2 x this coefficient
     jump_samples = (-2 * float(free.fit.coef[i_kink]), 2 * math.sqrt(max(float(free.fit.cov[i_kink, i_kink]), 0.0)))
     sep = ev.crossing(t, travel, stroke, half, s0_unc, jump=jump, cluster=cluster)
@@ -443,9 +444,13 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     # the base's acceleration jumps at separation (the rail lets go of x and yaw): the model
     # predicts the jump from the state there, a prior that frees the velocity fit of a term
     jump = separation_jump(am, groups, t, free, Q, rates, rate_noise, rate_floor)
-    vel = velocity_fit(t, travel, stroke, half_sep, s0_unc, jump, rc.codec_rate_unc, interval)
+    vel = velocity_fit(t, travel, stroke, half_sep, s0_unc, jump, rc.codec_rate_unc, interval, free=free)
     sep = vel.sep
     t_r = sep.t
+    # the separation instant's fit with its window widened (the velocity's, where that is not
+    # narrowed under tension)
+    wide = vel.wide if vel.half == half_sep else ev.crossing(t, travel, stroke, WIDER * half_sep, s0_unc, jump=jump,
+                                                             cluster=interval)
     # ... and its keyframes alone, each coded on its own (their errors independent): where
     # keyframes are dense they may read the velocity better than all frames do. Whether the
     # model's jump is in tension with the travel is all frames' finding (the keyframes alone
@@ -460,7 +465,6 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
                 on_keys = None
             if on_keys is not None and on_keys.unc < vel.unc:
                 vel = replace(on_keys, other=vel)
-    wide = ev.crossing(t, travel, stroke, WIDER * half_sep, s0_unc, jump=jump, cluster=interval)
     v_fit, v_half = vel.fit, vel.half
 
     i_sep = int(np.flatnonzero(np.isfinite(travel) & (travel >= stroke))[0])

@@ -27,7 +27,7 @@ import numpy as np
 
 from pipeline.rig import Camera
 
-__all__ = ["CameraPose", "NO_SHAKE_BELOW", "apply", "fit_homography", "fit_shake", "fit_shake_batch",
+__all__ = ["CameraPose", "NO_SHAKE_BELOW", "apply", "exp_batch", "fit_homography", "fit_shake", "fit_shake_batch",
            "fit_shake_points", "homography_jacobian", "normalised", "rot", "shake_evidence", "shaken", "table_points",
            "table_points_batch", "table_points_jacobian", "undistort"]
 
@@ -203,8 +203,8 @@ def fit_shake_points(P0: np.ndarray, obs: np.ndarray, iterations: int = 4
     return S, _log(S), math.sqrt(float(r @ r) / max(len(r) - 3, 1)), JtJ
 
 
-def _exp_batch(omega: np.ndarray) -> np.ndarray:
-    """:func:`_exp` of rotation vectors (F, 3) rad: matrices (F, 3, 3)."""
+def exp_batch(omega: np.ndarray) -> np.ndarray:
+    """Rotation matrices (F, 3, 3) of rotation vectors (F, 3) rad (:func:`_exp` of each)."""
     w = np.asarray(omega, float)
     th2 = np.einsum("fi,fi->f", w, w)
     th = np.sqrt(th2)
@@ -256,7 +256,7 @@ def fit_shake_batch(P0: np.ndarray, obs: np.ndarray, iterations: int = 4) -> tup
             still = np.sqrt(np.einsum("fi,fi->f", step, step)) < NO_SHAKE_BELOW
             active[idx[still]] = False
             idx, step = idx[~still], step[~still]
-        S[idx] = _exp_batch(step) @ S[idx]
+        S[idx] = exp_batch(step) @ S[idx]
         active[idx[np.max(np.abs(step), axis=1) < _SHAKE_STEP_TOL]] = False
     omega = np.stack([_log(Si) for Si in S]) if F else np.zeros((0, 3))
     return S, omega, rms

@@ -62,8 +62,8 @@ def test_psd_max_is_at_least_both_in_every_direction():
     assert ev.psd_max(a, 0.5 * a) == pytest.approx(a)  # b within a: a itself
 
 
-@pytest.mark.parametrize("nu", [3, 5, 11, 30, 200])
-def test_student_factor_is_students_t_over_the_normal(nu):
+@pytest.mark.parametrize("nu, rel", [(3, 8e-3), (5, 1.5e-3), (11, 1e-4), (30, 1e-5), (200, 1e-6)])
+def test_student_factor_is_students_t_over_the_normal(nu, rel):
     from scipy.stats import norm, t
 
-    assert ev.student_factor(nu) == pytest.approx(t.ppf(0.975, nu) / norm.ppf(0.975), rel=8e-3 if nu < 10 else 2e-4)
+    assert ev.student_factor(nu) == pytest.approx(t.ppf(0.975, nu) / norm.ppf(0.975), rel=rel)
