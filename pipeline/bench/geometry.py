@@ -15,8 +15,12 @@ model and through the one-plane homography, against the render stage's truth:
   render stage's default MPEG-4 writer, a keyframe every 300 frames): an effect's own cost
   apart from what it does to a lossy codec (camera model only);
 - ``...-h264``: ``sparse``, ``harsh`` and ``defocus`` through H.264 (libx264 at its default
-  quality, the scene's keyframe interval): the codec whose slow errors on soft markers are
-  largest (camera model only).
+  quality, crf 23, the scene's keyframe interval): the codec whose slow errors on soft markers
+  are largest; ``...-h264-q18`` the same at crf 18, the quality a lab would keep footage at
+  (camera model only). The two tell the geometry's error from the codec's: at crf 23 a
+  marker's picture carries 0.02-0.03 px of the codec's own error (a keyframe's quantisation,
+  carried through the predicted frames; with the camera shaking, about 200 um of noise per
+  frame on the table), at crf 18 much less.
 
 Every clip has camera shake after the push (``SHAKE_PX``), which the camera model takes out
 as a small turn of the camera per frame.
@@ -79,15 +83,23 @@ SEEDS = (41, 51, 52, 53)
 @dataclass(frozen=True)
 class Case:
     """One clip: ``rig`` ("sparse", "heights", "harsh" or one of SINGLE), attitude name, seed
-    and the render stage's ``writer`` (mp4v: lossy MPEG-4 with few keyframes; ffv1: lossless)."""
+    and the render stage's ``writer`` (mp4v: lossy MPEG-4 with few keyframes; ffv1: lossless;
+    h264) at ``quality`` (crf or qscale; None: the writer's default)."""
 
     rig: str
     attitude: str
     seed: int
     writer: str = "mp4v"
+    quality: float | None = None  # the writer's crf / qscale (None: its default)
 
     def name(self) -> str:
-        return f"{self.rig}-{self.attitude}-s{self.seed}" + ("" if self.writer == "mp4v" else f"-{self.writer}")
+        return (f"{self.rig}-{self.attitude}-s{self.seed}" + ("" if self.writer == "mp4v" else f"-{self.writer}")
+                + ("" if self.quality is None else f"-q{self.quality:g}"))
+
+    @property
+    def coding(self) -> str:
+        """The writer and its quality, as the verdicts name them ("h264", "h264 crf 18")."""
+        return self.writer if self.quality is None else f"{self.writer} crf {self.quality:g}"
 
 
 @dataclass(frozen=True)
@@ -125,12 +137,14 @@ def default_cases() -> list[Case]:
     joints stick nearest separation); sparse, harsh and
     each single effect with attitude 1 and every seed of :data:`SEEDS`; sparse and each single
     effect once more written lossless (FFV1), which tells an effect's own cost from what it
-    does to a lossy codec; sparse, harsh and defocus through H.264."""
+    does to a lossy codec; sparse, harsh and defocus through H.264 at its default quality and
+    at crf 18."""
     first = [Case(r, a, s) for r in ("sparse", "heights", "harsh")
              for a, s in (("attitude1", SEEDS[0]), ("attitude4", 44), ("attitude5", 45))]
     seeded = [Case(r, "attitude1", s) for r in ("sparse", "harsh") + SINGLE for s in SEEDS]
     lossless = [Case(r, "attitude1", s, "ffv1") for r in ("sparse",) + SINGLE for s in SEEDS]
-    h264 = [Case(r, "attitude1", s, "h264") for r in ("sparse", "harsh", "defocus") for s in SEEDS]
+    h264 = [Case(r, "attitude1", s, "h264", q) for q in (None, 18.0) for r in ("sparse", "harsh", "defocus")
+            for s in SEEDS]
     return list(dict.fromkeys(first + seeded + lossless + h264))
 
 
@@ -209,7 +223,8 @@ def _render(case: Case, files: dict[str, Path], folder: Path) -> Path:
     if not sidecar.exists() or not video.with_suffix(".truth.json").exists():
         layout = files["heights" if case.rig == "heights" else "sparse"]
         render(case.attitude, DEFAULT_MODEL, video, seed=case.seed, layout_path=layout, camera_path=files["camera"],
-               realism=realism_of(case.rig), shake_px=SHAKE_PX, progress=False, writer=case.writer)
+               realism=realism_of(case.rig), shake_px=SHAKE_PX, progress=False, writer=case.writer,
+               quality=case.quality)
     return rig.load_sidecar(sidecar).video  # the writer's own file name (FFV1 goes into .mkv)
 
 
@@ -300,8 +315,8 @@ def bench(cases: list[Case] | None = None, folder: str | Path | None = None) -> 
     return {"rows": rows, "verdicts": verdicts}
 
 
-def _worst(rows: list[Row], rig_: str, mapping: str, writer: str = "mp4v") -> dict:
-    sel = [r for r in rows if r.case.rig == rig_ and r.mapping == mapping and r.case.writer == writer]
+def _worst(rows: list[Row], rig_: str, mapping: str, coding: str = "mp4v") -> dict:
+    sel = [r for r in rows if r.case.rig == rig_ and r.mapping == mapping and r.case.coding == coding]
     if not sel:
         return {}
     return {"position_mm": max(r.pos_sys for r in sel) / MM, "v_pct": max(abs(r.v_rel) for r in sel) * 100,
@@ -322,15 +337,16 @@ def _verdicts(rows: list[Row]) -> list[str]:
                    f"{cam['v_pct']:.3f} % ({TARGETS['v_pct']}), joint change {cam['dq_deg']:.4f} deg "
                    f"({TARGETS['dq_deg']}): {'ok' if ok else 'MISSED'}; one-plane homography "
                    f"{hom['position_mm']:.2f} mm, {hom['v_pct']:.2f} %, {hom['dq_deg']:.4f} deg")
-    for rig_ in ("sparse", "harsh", "defocus"):
-        cam = _worst(rows, rig_, "camera model", "h264")
-        if cam:
-            ok = all(cam[k] <= TARGETS[k] for k in ("v_pct", "dq_deg", "position_mm"))
-            out.append(f"{rig_} (h264): camera model worst position {cam['position_mm']:.2f} mm, velocity "
-                       f"{cam['v_pct']:.3f} %, joint change {cam['dq_deg']:.4f} deg: {'ok' if ok else 'MISSED'}")
-    for writer in ("mp4v", "ffv1", "h264"):
+    for coding in ("h264", "h264 crf 18"):
+        for rig_ in ("sparse", "harsh", "defocus"):
+            cam = _worst(rows, rig_, "camera model", coding)
+            if cam:
+                ok = all(cam[k] <= TARGETS[k] for k in ("v_pct", "dq_deg", "position_mm"))
+                out.append(f"{rig_} ({coding}): camera model worst position {cam['position_mm']:.2f} mm, velocity "
+                           f"{cam['v_pct']:.3f} %, joint change {cam['dq_deg']:.4f} deg: {'ok' if ok else 'MISSED'}")
+    for coding in ("mp4v", "ffv1", "h264", "h264 crf 18"):
         for rig_ in ("harsh",) + SINGLE:
-            line = _cost(rows, rig_, writer)
+            line = _cost(rows, rig_, coding)
             if line:
                 out.append(line)
     out.append(_coverage([r for r in rows if r.mapping == "camera model"]))
@@ -351,13 +367,13 @@ def _rms(values) -> float:
     return float(np.sqrt(np.mean(v**2))) if len(v) else math.nan
 
 
-def _cost(rows: list[Row], rig_: str, writer: str) -> str | None:
+def _cost(rows: list[Row], rig_: str, coding: str) -> str | None:
     """The verdict line of one effect's cost: its rig against ``sparse`` on the clips both
-    have (attitude, seed; camera model): the ratios of the rms errors and of the mean stated
-    uncertainties."""
+    have (attitude, seed; camera model) written the same way (``coding``, :attr:`Case.coding`):
+    the ratios of the rms errors and of the mean stated uncertainties."""
     def clips(r_):
         return {(r.case.attitude, r.case.seed): r for r in rows
-                if r.case.rig == r_ and r.case.writer == writer and r.mapping == "camera model"}
+                if r.case.rig == r_ and r.case.coding == coding and r.mapping == "camera model"}
 
     worse, base = clips(rig_), clips("sparse")
     both = sorted(set(worse) & set(base))
@@ -381,7 +397,7 @@ def _cost(rows: list[Row], rig_: str, writer: str) -> str | None:
     # issue 10's, shown beside them
     within = all(v <= TARGETS["realism_factor"] for k, v in ratios.items() if k != "separation instant")
     shown = [k for k in ratios if k != "separation instant"]
-    return (f"{rig_} / sparse ({writer}, {len(both)} clips, camera model): errors (rms) "
+    return (f"{rig_} / sparse ({coding}, {len(both)} clips, camera model): errors (rms) "
             + ", ".join(f"{k} x{ratios[k]:.2f}" for k in shown)
             + f" (target x{TARGETS['realism_factor']}: " + ("ok" if within else "MISSED")
             + "); stated (mean, shown) " + ", ".join(f"{k} x{v:.2f}" for k, v in shown_only.items())
