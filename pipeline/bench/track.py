@@ -1,9 +1,9 @@
 """Track-stage benchmark: accuracy against the render stage's truth, and speed against
-decoding alone, on the committed sample and on 37 freshly rendered clips (cached in CACHE;
+decoding alone, on the committed sample and on 41 freshly rendered clips (cached in CACHE;
 delete it after renderer changes).
 
 The clips cover every writer of :mod:`pipeline.render.writer` (mp4v, H.264 and mpeg4 at
-keyframe intervals 12, 25 and 250, H.264 with B-frames, lossless FFV1, PNG and TIFF sequences,
+keyframe intervals 12, 20, 25, 30, 60 and 250, H.264 with B-frames, lossless FFV1, PNG and TIFF sequences,
 cine, mraw), capture rates of 500, 1000 and 2000 frames/s, recorder
 faults of every kind (lost captures, replaced and inserted repeats, with and without a
 frame_times file), the five attitudes, and degraded clips (noise x2, shake, a marker hidden
@@ -102,13 +102,14 @@ class Case:
 
 
 def default_cases() -> list[Case]:
-    """37 clips: every writer (mp4v, h264 and mpeg4 at keyframe intervals 12 and 250, lossless
+    """41 clips: every writer (mp4v, h264 and mpeg4 at keyframe intervals 12 and 250, lossless
     ffv1, PNG and TIFF sequences, cine, mraw) clean; lost captures, replaced and inserted
     repeats with and without time stamps; degraded clips with faults (one of them twice, at
     H.264's default quality and at crf 18); attitudes 1-5; and four clips through another
     camera (turned 25 deg about its axis: the rail diagonal in the image); two on the geometry
     bench's harsh rig and one with its defocus alone; four H.264 clips with B-frames, one at a
-    keyframe every 25 frames, and two at other capture rates (500 and 2000 frames/s)."""
+    keyframe every 25 frames, and two at other capture rates (500 and 2000 frames/s); four H.264
+    clips at keyframe intervals of 20, 30 (one with B-frames) and 60 frames."""
     c = Case
     return [c("attitude2", 12, dict(writer="mp4v", keyframe_interval=250)),
             c("attitude3", 13, dict(writer="h264", keyframe_interval=12)),
@@ -156,7 +157,14 @@ def default_cases() -> list[Case]:
             c("attitude1", 58, dict(writer="h264", keyframe_interval=12, bframes=3)),
             c("attitude2", 59, dict(writer="h264", keyframe_interval=25)),
             c("attitude5", 60, dict(writer="mp4v", fps=500.0)),
-            c("attitude3", 61, dict(writer="mpeg4", keyframe_interval=12, fps=2000.0))]
+            c("attitude3", 61, dict(writer="mpeg4", keyframe_interval=12, fps=2000.0)),
+            # session 11: H.264 at keyframe intervals of 20-60 frames (too few keyframes in the
+            # velocity's window for their own fit or the intervals' covariance), where the
+            # tracker's slow error dominates u(v) (measure.SLOW_FACTOR)
+            c("attitude1", 71, dict(writer="h264", keyframe_interval=30, bframes=3)),
+            c("attitude4", 78, dict(writer="h264", keyframe_interval=30)),
+            c("attitude3", 82, dict(writer="h264", keyframe_interval=60)),
+            c("attitude4", 84, dict(writer="h264", keyframe_interval=20))]
 
 
 def render_case(case: Case, folder: Path = CACHE) -> Path:

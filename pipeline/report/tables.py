@@ -65,6 +65,8 @@ _BUDGET_LINES = {
     "codec": "offset of a lossy video's predicted frames from its keyframes",
     "window": "change of the value when the fit's window is widened by half",
     "tension": "disagreement of the travel with the model's acceleration jump at separation",
+    "slow": "the tracker's slow error (the base's wander across the rail during the push, which the rail holds "
+            "still), as it acts on the velocity's window",
     "unconfirmed": "captures that may have been lost unseen inside the fit's window",
     "shake": "change of the value with the camera shake taken the other way (per frame or held)",
 }

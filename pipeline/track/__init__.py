@@ -417,6 +417,12 @@ def _correction_findings(m, source) -> list[Finding]:
                      f"difference, {u_v * 1e3:.2f} mm/s")
         out.append(Finding("separation_jump", text, "warning" if u_v else "info", value=float(jump[0]), unit="m/s^2"))
     vel = m.extra.get("velocity_fit")
+    slow = m.extra.get("slow_wander", 0.0)
+    if vel is not None and slow > 0:
+        out.append(Finding("velocity_slow_error", f"the base wanders {slow * 1e6:.0f} um (rms, slow part) across the "
+                           "rail during the push, where the rail holds it still: the tracker's slow error, which a "
+                           f"fit of the travel cannot average; u(v) holds {vel.budget['slow'] * 1e3:.2f} mm/s for it "
+                           "along the rail", "info", value=float(slow), unit="m"))
     if vel is not None and vel.other is not None:
         other = vel.other
         out.append(Finding("velocity_keyframes", f"ejection velocity read from {vel.frames} within "

@@ -36,6 +36,9 @@ __all__ = [
     "KEYFRAME_FIT_MIN",
     "TENSION_WINDOW",
     "REST_MARGIN",
+    "SLOW_AFTER",
+    "SLOW_FACTOR",
+    "SLOW_SMOOTH",
     "STABLE_CONFIRM",
     "Measurement",
     "RestCorrections",
@@ -48,6 +51,7 @@ __all__ = [
     "rate_change",
     "rest_corrections",
     "separation_jump",
+    "slow_wander",
     "velocity_fit",
 ]
 
@@ -95,6 +99,23 @@ TENSION_WINDOW = 0.6
 KEYFRAME_FIT_MIN = 12
 #: Rest left after the last stick for the clip to count as having reached the stable state (s).
 STABLE_CONFIRM = 0.080
+#: Half window (s) of the smoothing that leaves the slow part of the base's cross-rail wander
+#: during the push (:func:`slow_wander`): what the velocity's fit over +-0.1 s cannot average
+#: out (a cubic over +-35 ms passes below about 8 Hz; +-15 ms also passed the camera mount's
+#: 37 Hz, which that fit averages, and needed more inflation for the same coverage).
+SLOW_SMOOTH = 0.035
+#: ... from this long after the push start (s): the base has left the frames at rest.
+SLOW_AFTER = 0.010
+#: The velocity's allowance for the tracker's slow error is this times the cross-rail wander
+#: over the velocity fit's half window. The push's rail holds the base's cross-rail coordinate
+#: still, so its wander there is the tracker's slow error (a lossy codec's on moving markers,
+#: light and defocus effects, the shake's estimate), taken to act along the rail alike.
+#: Calibrated on the track bench and 12 more H.264 clips at keyframe intervals 20-250 (50
+#: values): within 2u at 45 of them with no allowance, 46 at 1-2, 48 at 2.5-3 (the two left:
+#: H.264 every 30 frames with three B-frames at attitude 1, +0.50 and +0.59 %), 49 at 4; 30
+#: geometry-bench clips within 2u throughout. At 2.5 the median u(v) grows x1.34 on H.264,
+#: x1.08 on the other writers and x1.34 on the geometry bench's shaken rig.
+SLOW_FACTOR = 2.5
 
 
 def rail_pixels(centres: np.ndarray, z: np.ndarray, stroke: float) -> np.ndarray | None:
@@ -290,14 +311,17 @@ class VelocityFit:
 def velocity_fit(t: np.ndarray, travel: np.ndarray, stroke: float, half: float, s0_unc: float,
                  jump: tuple[float, float] | None, codec_rate_unc: float = 0.0,
                  cluster: np.ndarray | None = None, frames: str = "all frames",
-                 under_tension: bool | None = None, free: ev.Crossing | None = None) -> VelocityFit:
+                 under_tension: bool | None = None, free: ev.Crossing | None = None,
+                 slow: float = 0.0) -> VelocityFit:
     """The :class:`VelocityFit` of the base ``travel`` (F,) m at times ``t`` (F,) s crossing the
     ``stroke`` (m), over ``half`` (s) either side, with the model's acceleration ``jump``
     (m/s^2, standard uncertainty; None: none) and the codec offset's share of the velocity's
     uncertainty ``codec_rate_unc`` (m/s); ``cluster``: groups of samples sharing errors
     (:func:`pipeline.track.events.local_fit`); ``under_tension``: whether the model's jump is
     in tension with the travel, as another fit of the same motion found (None: this fit's own
-    finding); ``free``: the same crossing without the jump if already fitted."""
+    finding); ``free``: the same crossing without the jump if already fitted; ``slow`` (m): the
+    tracker's slow error level (:func:`slow_wander`), whose budget line is :data:`SLOW_FACTOR`
+    times it over the half window the velocity is read from."""
     if free is None:
         free = ev.crossing(t, travel, stroke, half, s0_unc, cluster=cluster)
     i_kink = free.fit.degree + 1  # the kink's jump of the second derivative is -2 x this coefficient
@@ -319,7 +343,8 @@ def velocity_fit(t: np.ndarray, travel: np.ndarray, stroke: float, half: float, 
     # bias where joints stick near separation) shows as a change of the value with the window:
     # each value read from a local fit carries the change when its window is widened by half
     wide = ev.crossing(t, travel, stroke, WIDER * v_half, s0_unc, jump=jump, cluster=cluster)
-    budget = dict(fit=fit.rate_unc, codec=codec_rate_unc, window=abs(wide.rate - fit.rate), tension=u_tension)
+    budget = dict(fit=fit.rate_unc, codec=codec_rate_unc, window=abs(wide.rate - fit.rate), tension=u_tension,
+                  slow=SLOW_FACTOR * slow / v_half)
     return VelocityFit(sep, fit, wide, v_half, jump_samples, float(tension), u_tension, budget, frames)
 
 
@@ -329,6 +354,36 @@ def velocity_fit(t: np.ndarray, travel: np.ndarray, stroke: float, half: float, 
 HEADING_KEYFRAMES = 6
 #: From how long after the push start (s) the links count as moving for that offset.
 HEADING_MOVING_AFTER = 0.010
+
+
+def slow_wander(t: np.ndarray, x: np.ndarray, z: np.ndarray, t_from: float, t_to: float) -> float:
+    """The tracker's slow error level (m) from the base's cross-rail coordinate ``x`` (F,) m at
+    times ``t`` (F,) s between ``t_from`` and ``t_to`` (s), while the rail holds it still and the
+    base moves along the rail coordinate ``z`` (F,) m: the residual about a straight line in
+    ``z`` (a rail not quite along the table's z axis), smoothed over +-:data:`SLOW_SMOOTH`
+    (Savitzky-Golay cubic), its standard deviation less what the frames' white noise leaves
+    through the smoothing. NaN where the stretch holds fewer than two smoothing windows.
+
+    Why: a local fit of the travel averages the frames' own noise, not an error that wanders
+    over tens of ms (a lossy codec's on moving markers: H.264 at crf 23 12-76 um, median 26,
+    MPEG-4 6-12 um, lossless footage 3-14 um, median 5), and the travel alone cannot tell such an
+    error from the motion. Across the rail the motion is known: none."""
+    t, x, z = (np.asarray(a, float) for a in (t, x, z))
+    sel = (t > t_from) & (t < t_to) & np.isfinite(x) & np.isfinite(z)
+    dt = float(t[1] - t[0]) if len(t) > 1 else math.inf
+    h = max(3, int(round(SLOW_SMOOTH / dt))) if math.isfinite(dt) else 3
+    if sel.sum() < 2 * (2 * h + 1):
+        return math.nan
+    A = np.column_stack([np.ones(sel.sum()), z[sel]])
+    res = np.full(len(t), np.nan)
+    res[sel] = x[sel] - A @ np.linalg.lstsq(A, x[sel], rcond=None)[0]
+    smoothed = ev.smooth(t, res, h)
+    if not np.isfinite(smoothed).any():
+        return math.nan
+    centre = np.linalg.pinv(np.arange(-h, h + 1.0)[:, None] ** np.arange(4)[None, :])[0]  # the cubic's value weights
+    gain = float(centre @ centre)  # the white noise's variance through the smoothing
+    white = ev.noise_level(res[sel])
+    return math.sqrt(max(float(np.nanvar(smoothed)) - gain * white**2, 0.0))
 
 
 def keyframe_footing(t: np.ndarray, headings: np.ndarray, key_headings: np.ndarray,
@@ -444,7 +499,10 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     # the base's acceleration jumps at separation (the rail lets go of x and yaw): the model
     # predicts the jump from the state there, a prior that frees the velocity fit of a term
     jump = separation_jump(am, groups, t, free, Q, rates, rate_noise, rate_floor)
-    vel = velocity_fit(t, travel, stroke, half_sep, s0_unc, jump, rc.codec_rate_unc, interval, free=free)
+    # the tracker's slow error, from the base's wander across the rail while the rail holds it
+    wander = slow_wander(t, base[:, 0], base[:, 1], t0 + SLOW_AFTER, free.t)
+    wander = wander if math.isfinite(wander) else 0.0
+    vel = velocity_fit(t, travel, stroke, half_sep, s0_unc, jump, rc.codec_rate_unc, interval, free=free, slow=wander)
     sep = vel.sep
     t_r = sep.t
     # the separation instant's fit with its window widened (the velocity's, where that is not
@@ -460,7 +518,8 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
         if keys.sum() >= KEYFRAME_FIT_MIN:
             try:
                 on_keys = velocity_fit(t, np.where(np.isfinite(keyframe_z), travel, np.nan), stroke, half_sep,
-                                       s0_unc, jump, 0.0, None, f"its {int(keys.sum())} keyframes", vel.u_tension > 0)
+                                       s0_unc, jump, 0.0, None, f"its {int(keys.sum())} keyframes", vel.u_tension > 0,
+                                       slow=wander)
             except ValueError:  # too few keyframes in one of its windows: no choice to make
                 on_keys = None
             if on_keys is not None and on_keys.unc < vel.unc:
@@ -557,7 +616,7 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
                  push_start=(t0, start.t0_unc), separation=(t_r, sep.t_unc), rest_travel=(s0, s0_unc),
                  push_clock=push_clock, separation_jump=jump, separation_jump_samples=vel.jump_samples,
                  separation_jump_tension=(vel.tension, vel.u_tension), velocity_window=v_half,
-                 velocity_budget=budget_v, velocity_fit=vel,
+                 velocity_budget=budget_v, velocity_fit=vel, slow_wander=wander,
                  pixel_locking=rc.locking, heading_locking=rc.heading, codec_offset=rc.codec,
                  heading_offsets={k: o for k, o in zip(groups.joints, heading_offsets) if o is not None},
                  stick_times={k: v for k, v in sticks.items()}, held_rest=held, attitude_from_frames=q_frames)
