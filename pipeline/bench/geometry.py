@@ -17,10 +17,10 @@ model and through the one-plane homography, against the render stage's truth:
 - ``...-h264``: ``sparse``, ``harsh`` and ``defocus`` through H.264 (libx264 at its default
   quality, crf 23, the scene's keyframe interval): the codec whose slow errors on soft markers
   are largest; ``...-h264-q18`` the same at crf 18, the quality a lab would keep footage at
-  (camera model only). The two tell the geometry's error from the codec's: at crf 23 a
-  marker's picture carries 0.02-0.03 px of the codec's own error (a keyframe's quantisation,
-  carried through the predicted frames; with the camera shaking, about 200 um of noise per
-  frame on the table), at crf 18 much less.
+  (camera model only). The two tell the geometry's error from the codec's: against the
+  lossless clip of the same seed, a marker's centre is 0.023 px off at rest (one keyframe's
+  quantisation, carried through the predicted frames) and scatters 0.034 px per frame in motion
+  at crf 23 (about 0.15 and 0.23 mm on the table); 0.013 and 0.024 px at crf 18.
 
 Every clip has camera shake after the push (``SHAKE_PX``), which the camera model takes out
 as a small turn of the camera per frame.
