@@ -99,11 +99,12 @@ TENSION_WINDOW = 0.6
 KEYFRAME_FIT_MIN = 12
 #: Rest left after the last stick for the clip to count as having reached the stable state (s).
 STABLE_CONFIRM = 0.080
-#: Half window (s) of the smoothing that leaves the slow part of the base's cross-rail wander
-#: during the push (:func:`slow_wander`): what the velocity's fit over +-0.1 s cannot average
-#: out (a cubic over +-35 ms passes below about 8 Hz; +-15 ms also passed the camera mount's
-#: 37 Hz, which that fit averages, and needed more inflation for the same coverage).
-SLOW_SMOOTH = 0.035
+#: Standard deviation (s) of the Gaussian smoothing that leaves the slow part of the base's
+#: cross-rail wander during the push (:func:`slow_wander`): what the velocity's fit over +-0.1 s
+#: cannot average out. It passes 5 Hz at 0.96 and the camera mount's 37 Hz at 0.002 (a
+#: Savitzky-Golay cubic over +-35 ms, tried first, let 10-15 % of 37 Hz through its side lobes:
+#: x1.72 on u(v) of the shaken rig's lossless clips for the same coverage, here x1.48).
+SLOW_SMOOTH = 0.015
 #: ... from this long after the push start (s): the base has left the frames at rest.
 SLOW_AFTER = 0.010
 #: The velocity's allowance for the tracker's slow error is this times the cross-rail wander
@@ -111,11 +112,11 @@ SLOW_AFTER = 0.010
 #: still, so its wander there is the tracker's slow error (a lossy codec's on moving markers,
 #: light and defocus effects, the shake's estimate), taken to act along the rail alike.
 #: Calibrated on the track bench and 12 more H.264 clips at keyframe intervals 20-250 (50
-#: values): within 2u at 45 of them with no allowance, 46 at 1-2, 48 at 2.5-3 (the two left:
-#: H.264 every 30 frames with three B-frames at attitude 1, +0.50 and +0.59 %), 49 at 4; 30
-#: geometry-bench clips within 2u throughout. At 2.5 the median u(v) grows x1.34 on H.264,
-#: x1.08 on the other writers and x1.34 on the geometry bench's shaken rig.
-SLOW_FACTOR = 2.5
+#: values): within 2u at 45 of them with no allowance, 46 at 2-3, 48 at 4-5 (the two left:
+#: H.264 every 30 frames with three B-frames at attitude 1, +0.50 and +0.59 %); 30
+#: geometry-bench clips within 2u throughout. At 4 the median u(v) grows x1.27 on H.264,
+#: x1.04 on the other writers and x1.48 on the geometry bench's shaken rig, lossless.
+SLOW_FACTOR = 4.0
 
 
 def rail_pixels(centres: np.ndarray, z: np.ndarray, stroke: float) -> np.ndarray | None:
@@ -360,30 +361,33 @@ def slow_wander(t: np.ndarray, x: np.ndarray, z: np.ndarray, t_from: float, t_to
     """The tracker's slow error level (m) from the base's cross-rail coordinate ``x`` (F,) m at
     times ``t`` (F,) s between ``t_from`` and ``t_to`` (s), while the rail holds it still and the
     base moves along the rail coordinate ``z`` (F,) m: the residual about a straight line in
-    ``z`` (a rail not quite along the table's z axis), smoothed over +-:data:`SLOW_SMOOTH`
-    (Savitzky-Golay cubic), its standard deviation less what the frames' white noise leaves
-    through the smoothing. NaN where the stretch holds fewer than two smoothing windows.
+    ``z`` (a rail not quite along the table's z axis), smoothed by a Gaussian of standard
+    deviation :data:`SLOW_SMOOTH` (where the kernel lies wholly inside the stretch; gaps
+    interpolated), its standard deviation less what the frames' white noise leaves through the
+    smoothing. NaN where the stretch is shorter than two kernels (+-3 standard deviations).
 
     Why: a local fit of the travel averages the frames' own noise, not an error that wanders
-    over tens of ms (a lossy codec's on moving markers: H.264 at crf 23 12-76 um, median 26,
-    MPEG-4 6-12 um, lossless footage 3-14 um, median 5), and the travel alone cannot tell such an
-    error from the motion. Across the rail the motion is known: none."""
+    over tens of ms (a lossy codec's on moving markers: H.264 at crf 23 3-64 um, median 14,
+    MPEG-4 up to 8 um, lossless footage up to 9 um, median 1), and the travel alone cannot tell
+    such an error from the motion. Across the rail the motion is known: none."""
     t, x, z = (np.asarray(a, float) for a in (t, x, z))
-    sel = (t > t_from) & (t < t_to) & np.isfinite(x) & np.isfinite(z)
+    inside = (t > t_from) & (t < t_to)
+    sel = inside & np.isfinite(x) & np.isfinite(z)
     dt = float(t[1] - t[0]) if len(t) > 1 else math.inf
-    h = max(3, int(round(SLOW_SMOOTH / dt))) if math.isfinite(dt) else 3
-    if sel.sum() < 2 * (2 * h + 1):
+    h = int(math.ceil(3 * SLOW_SMOOTH / dt)) if math.isfinite(dt) else 0
+    if h < 1 or sel.sum() < 2 * (2 * h + 1):
         return math.nan
     A = np.column_stack([np.ones(sel.sum()), z[sel]])
-    res = np.full(len(t), np.nan)
-    res[sel] = x[sel] - A @ np.linalg.lstsq(A, x[sel], rcond=None)[0]
-    smoothed = ev.smooth(t, res, h)
-    if not np.isfinite(smoothed).any():
-        return math.nan
-    centre = np.linalg.pinv(np.arange(-h, h + 1.0)[:, None] ** np.arange(4)[None, :])[0]  # the cubic's value weights
-    gain = float(centre @ centre)  # the white noise's variance through the smoothing
-    white = ev.noise_level(res[sel])
-    return math.sqrt(max(float(np.nanvar(smoothed)) - gain * white**2, 0.0))
+    res = x[sel] - A @ np.linalg.lstsq(A, x[sel], rcond=None)[0]
+    span = np.flatnonzero(inside)
+    span = span[(span >= np.flatnonzero(sel)[0]) & (span <= np.flatnonzero(sel)[-1])]
+    filled = np.interp(t[span], t[sel], res)  # a marker lost for a few frames leaves a gap
+    kernel = np.exp(-0.5 * (np.arange(-h, h + 1) * dt / SLOW_SMOOTH) ** 2)
+    kernel /= kernel.sum()
+    smoothed = np.convolve(filled, kernel, mode="valid")
+    white = ev.noise_level(res)
+    # the white noise's variance through the smoothing is its own times the kernel's sum of squares
+    return math.sqrt(max(float(np.var(smoothed)) - float(kernel @ kernel) * white**2, 0.0))
 
 
 def keyframe_footing(t: np.ndarray, headings: np.ndarray, key_headings: np.ndarray,

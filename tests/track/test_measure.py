@@ -155,8 +155,8 @@ def _wave(t, amplitude_m, seed):
 def test_slow_wander_reads_the_slow_part_of_the_cross_rail_coordinate():
     """The base held on a rail that runs 0.6 deg off the table's z axis, with 40 um of white noise
     across it: a slow error of 50 um rms is read to 15 %; white noise alone reads 3 um or less
-    on average over ten draws (it leaves about 7 um through the smoothing, which is taken out),
-    and a stretch shorter than two smoothing windows NaN."""
+    on average over ten draws (it leaves about 5.5 um through the smoothing, which is taken
+    out), and a stretch shorter than two smoothing kernels NaN."""
     t = np.arange(0.0, 0.3, 1e-3)
     z = 0.5 * 4.0 * t**2  # the push
     x = [0.01 * z + np.random.default_rng(s).normal(0, 40e-6, len(t)) for s in range(10)]
