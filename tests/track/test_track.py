@@ -383,6 +383,8 @@ def test_synthetic_clip_measured(synthetic, tmp_path, attitudes):
     # the velocity's u is the root sum square of its budget, the shake's line included
     budget = m["ejection_velocity_mm_s_budget"]
     assert set(budget) == {"fit", "codec", "window", "tension", "slow", "unconfirmed", "shake"}
+    # the slow line is said in the record where it holds anything
+    assert ("velocity_slow_error" in [f.code for f in r.findings]) == (budget["slow"] > 0)
     assert np.isclose(np.sqrt(sum(u**2 for u in budget.values())), m["ejection_velocity_mm_s_unc"], rtol=1e-9)
     assert [f.code for f in r.findings].count("camera_shake") == 1
     assert set(json.loads((tmp_path / "measured.json").read_text())) == set(m)
