@@ -504,9 +504,11 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     # predicts the jump from the state there, a prior that frees the velocity fit of a term
     jump = separation_jump(am, groups, t, free, Q, rates, rate_noise, rate_floor)
     # the tracker's slow error, from the base's wander across the rail while the rail holds it
+    # (NaN where the push is too short to read it: no allowance, and the record says so)
     wander = slow_wander(t, base[:, 0], base[:, 1], t0 + SLOW_AFTER, free.t)
-    wander = wander if math.isfinite(wander) else 0.0
-    vel = velocity_fit(t, travel, stroke, half_sep, s0_unc, jump, rc.codec_rate_unc, interval, free=free, slow=wander)
+    slow_level = wander if math.isfinite(wander) else 0.0
+    vel = velocity_fit(t, travel, stroke, half_sep, s0_unc, jump, rc.codec_rate_unc, interval, free=free,
+                       slow=slow_level)
     sep = vel.sep
     t_r = sep.t
     # the separation instant's fit with its window widened (the velocity's, where that is not
@@ -523,7 +525,7 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
             try:
                 on_keys = velocity_fit(t, np.where(np.isfinite(keyframe_z), travel, np.nan), stroke, half_sep,
                                        s0_unc, jump, 0.0, None, f"its {int(keys.sum())} keyframes", vel.u_tension > 0,
-                                       slow=wander)
+                                       slow=slow_level)
             except ValueError:  # too few keyframes in one of its windows: no choice to make
                 on_keys = None
             if on_keys is not None and on_keys.unc < vel.unc:

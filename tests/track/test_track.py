@@ -383,7 +383,7 @@ def test_synthetic_clip_measured(synthetic, tmp_path, attitudes):
     # the velocity's u is the root sum square of its budget, the shake's line included
     budget = m["ejection_velocity_mm_s_budget"]
     assert set(budget) == {"fit", "codec", "window", "tension", "slow", "unconfirmed", "shake"}
-    # the slow line is said in the record where it holds anything
+    # the slow line is said in the record where it holds anything (and where it could not be read)
     assert ("velocity_slow_error" in [f.code for f in r.findings]) == (budget["slow"] > 0)
     assert np.isclose(np.sqrt(sum(u**2 for u in budget.values())), m["ejection_velocity_mm_s_unc"], rtol=1e-9)
     assert [f.code for f in r.findings].count("camera_shake") == 1
@@ -573,3 +573,19 @@ def test_truncated_video_is_refused_in_one_line(sample_clip, tmp_path):
     with pytest.raises(InputError, match=r"cut\.mp4: cannot open as a video") as e:
         track_file(cut)
     assert "\n" not in str(e.value)
+
+
+def test_a_push_too_short_for_the_slow_error_is_said():
+    """Where the push is too short to read the tracker's slow error (slow_wander NaN), the record
+    warns that u(v) holds no allowance for it; where it was read, it says what u(v) holds."""
+    from types import SimpleNamespace
+
+    from pipeline.track import _correction_findings
+
+    vel = SimpleNamespace(other=None, budget={"slow": 2e-4})
+    short = _correction_findings(SimpleNamespace(extra={"velocity_fit": vel, "slow_wander": math.nan}), None)
+    said = [f for f in short if f.code == "velocity_slow_error"]
+    assert len(said) == 1 and said[0].severity == "warning" and "no allowance" in said[0].message
+    read = _correction_findings(SimpleNamespace(extra={"velocity_fit": vel, "slow_wander": 3e-5}), None)
+    said = [f for f in read if f.code == "velocity_slow_error"]
+    assert len(said) == 1 and said[0].severity == "info" and "30 um" in said[0].message and "0.20 mm/s" in said[0].message
