@@ -3,8 +3,8 @@ decoding alone, on the committed sample and on 41 freshly rendered clips (cached
 delete it after renderer changes).
 
 The clips cover every writer of :mod:`pipeline.render.writer` (mp4v, H.264 and mpeg4 at
-keyframe intervals 12, 20, 25, 30, 60 and 250, H.264 with B-frames, lossless FFV1, PNG and TIFF sequences,
-cine, mraw), capture rates of 500, 1000 and 2000 frames/s, recorder
+keyframe intervals 12, 20, 25, 30, 60 and 250, H.264 with B-frames, lossless FFV1, PNG and TIFF
+sequences, cine, mraw), capture rates of 500, 1000 and 2000 frames/s, recorder
 faults of every kind (lost captures, replaced and inserted repeats, with and without a
 frame_times file), the five attitudes, and degraded clips (noise x2, shake, a marker hidden
 50 ms) with faults, and a second camera (turned 25 deg about its axis, so that the rail

@@ -422,9 +422,8 @@ def _correction_findings(m, source) -> list[Finding]:
         from pipeline.track import measure as ms
 
         out.append(Finding("velocity_slow_error", "the push is too short to read the tracker's slow error from the "
-                           "base's wander across the rail (it takes two smoothing kernels, "
-                           f"{12 * ms.SLOW_SMOOTH + ms.SLOW_AFTER:.2f} s from the push start): u(v) holds no allowance "
-                           "for it", "warning"))
+                           f"base's wander across the rail (it takes {ms.slow_push_min():.2f} s from the push start): "
+                           "u(v) holds no allowance for it", "warning"))
     elif vel is not None and slow > 0:
         out.append(Finding("velocity_slow_error", f"the base wanders {slow * 1e6:.0f} um (rms, slow part) across the "
                            "rail during the push, where the rail holds it still: the tracker's slow error, which a "

@@ -38,6 +38,7 @@ __all__ = [
     "REST_MARGIN",
     "SLOW_AFTER",
     "SLOW_FACTOR",
+    "SLOW_KERNEL_SIGMAS",
     "SLOW_SMOOTH",
     "STABLE_CONFIRM",
     "Measurement",
@@ -51,6 +52,7 @@ __all__ = [
     "rate_change",
     "rest_corrections",
     "separation_jump",
+    "slow_push_min",
     "slow_wander",
     "velocity_fit",
 ]
@@ -107,6 +109,8 @@ STABLE_CONFIRM = 0.080
 SLOW_SMOOTH = 0.015
 #: ... from this long after the push start (s): the base has left the frames at rest.
 SLOW_AFTER = 0.010
+#: The smoothing kernel's half width in its standard deviations; the stretch must hold two.
+SLOW_KERNEL_SIGMAS = 3
 #: The velocity's allowance for the tracker's slow error is this times the cross-rail wander
 #: over the velocity fit's half window. The push's rail holds the base's cross-rail coordinate
 #: still, so its wander there is the tracker's slow error (a lossy codec's on moving markers,
@@ -357,6 +361,11 @@ HEADING_KEYFRAMES = 6
 HEADING_MOVING_AFTER = 0.010
 
 
+def slow_push_min() -> float:
+    """The shortest push (s from its start) whose rail-held stretch :func:`slow_wander` reads."""
+    return SLOW_AFTER + 2 * 2 * SLOW_KERNEL_SIGMAS * SLOW_SMOOTH
+
+
 def slow_wander(t: np.ndarray, x: np.ndarray, z: np.ndarray, t_from: float, t_to: float) -> float:
     """The tracker's slow error level (m) from the base's cross-rail coordinate ``x`` (F,) m at
     times ``t`` (F,) s between ``t_from`` and ``t_to`` (s), while the rail holds it still and the
@@ -365,23 +374,24 @@ def slow_wander(t: np.ndarray, x: np.ndarray, z: np.ndarray, t_from: float, t_to
     deviation :data:`SLOW_SMOOTH` (where the kernel lies wholly inside the stretch; gaps
     interpolated), its standard deviation less what the frames' white noise leaves through the
     smoothing. NaN where the stretch is shorter than two kernels (+-3 standard deviations).
+    Over a 0.28 s push it reads 0.6-1.0 of a slow error's rms at 6-9 Hz (0.3-1.0 at 4-6 Hz,
+    by phase): the line in z and the kernel take the rest, and :data:`SLOW_FACTOR` is
+    calibrated on what it reads.
 
     Why: a local fit of the travel averages the frames' own noise, not an error that wanders
     over tens of ms (a lossy codec's on moving markers: H.264 at crf 23 3-64 um, median 14,
     MPEG-4 up to 8 um, lossless footage up to 9 um, median 1), and the travel alone cannot tell
     such an error from the motion. Across the rail the motion is known: none."""
     t, x, z = (np.asarray(a, float) for a in (t, x, z))
-    inside = (t > t_from) & (t < t_to)
-    sel = inside & np.isfinite(x) & np.isfinite(z)
+    sel = (t > t_from) & (t < t_to) & np.isfinite(x) & np.isfinite(z)
     dt = float(t[1] - t[0]) if len(t) > 1 else math.inf
-    h = int(math.ceil(3 * SLOW_SMOOTH / dt)) if math.isfinite(dt) else 0
+    h = int(math.ceil(SLOW_KERNEL_SIGMAS * SLOW_SMOOTH / dt)) if math.isfinite(dt) else 0
     if h < 1 or sel.sum() < 2 * (2 * h + 1):
         return math.nan
     A = np.column_stack([np.ones(sel.sum()), z[sel]])
     res = x[sel] - A @ np.linalg.lstsq(A, x[sel], rcond=None)[0]
-    span = np.flatnonzero(inside)
-    span = span[(span >= np.flatnonzero(sel)[0]) & (span <= np.flatnonzero(sel)[-1])]
-    filled = np.interp(t[span], t[sel], res)  # a marker lost for a few frames leaves a gap
+    idx = np.flatnonzero(sel)
+    filled = np.interp(t[idx[0]:idx[-1] + 1], t[sel], res)  # a marker lost for a few frames leaves a gap
     kernel = np.exp(-0.5 * (np.arange(-h, h + 1) * dt / SLOW_SMOOTH) ** 2)
     kernel /= kernel.sum()
     smoothed = np.convolve(filled, kernel, mode="valid")

@@ -146,41 +146,45 @@ def test_keyframe_footing_takes_the_predicted_frames_heading_offset_out():
     assert offsets == [None, None] and np.array_equal(out, seen)
 
 
-def _wave(t, amplitude_m, seed):
-    """A slow error (F,) m: two sinusoids of 4 and 6 Hz at random phases, rms ``amplitude_m``."""
+def _wave(t, amplitude_m, seed, hz=(6.0, 9.0)):
+    """A slow error (F,) m: two sinusoids of ``hz`` at random phases, rms ``amplitude_m``."""
     ph = np.random.default_rng(seed).uniform(0, 2 * math.pi, 2)
-    return amplitude_m * (np.sin(2 * math.pi * 4 * t + ph[0]) + np.sin(2 * math.pi * 6 * t + ph[1]))
+    return amplitude_m * (np.sin(2 * math.pi * hz[0] * t + ph[0]) + np.sin(2 * math.pi * hz[1] * t + ph[1]))
 
 
 def test_slow_wander_reads_the_slow_part_of_the_cross_rail_coordinate():
     """The base held on a rail that runs 0.6 deg off the table's z axis, with 40 um of white noise
-    across it: a slow error of 50 um rms is read to 15 %; white noise alone reads 3 um or less
-    on average over ten draws (it leaves about 5.5 um through the smoothing, which is taken
-    out), and a stretch shorter than two smoothing kernels NaN."""
+    across it, over a 0.28 s push: a slow error is read as 0.6-1.0 of its rms, 0.79 on average
+    over 20 phases (the line in z and the kernel take the rest; SLOW_FACTOR is calibrated on
+    what it reads); white noise alone reads 1 um or less on average over ten draws (0.2-0.8 um
+    on four sets; it leaves about 5.5 um through the smoothing, which is taken out); a stretch
+    shorter than two smoothing kernels NaN."""
     t = np.arange(0.0, 0.3, 1e-3)
     z = 0.5 * 4.0 * t**2  # the push
-    x = [0.01 * z + np.random.default_rng(s).normal(0, 40e-6, len(t)) for s in range(10)]
-    slow = _wave(t, 50e-6, 6)
-    assert ms.slow_wander(t, x[0] + slow, z, 0.01, 0.29) == pytest.approx(float(np.std(slow[10:290])), rel=0.15)
-    assert np.mean([ms.slow_wander(t, xs, z, 0.01, 0.29) for xs in x]) < 3e-6
+    x = [0.01 * z + np.random.default_rng(s).normal(0, 40e-6, len(t)) for s in range(20)]
+    ratio = np.array([ms.slow_wander(t, x[s] + _wave(t, 50e-6, s), z, 0.01, 0.29)
+                      / np.std(_wave(t, 50e-6, s)[10:290]) for s in range(20)])
+    assert 0.7 < ratio.mean() < 0.9 and ratio.min() > 0.55 and ratio.max() < 1.05
+    assert np.mean([ms.slow_wander(t, xs, z, 0.01, 0.29) for xs in x[:10]]) < 1e-6
     assert math.isnan(ms.slow_wander(t, x[0], z, 0.01, 0.1))
 
 
 def test_a_slow_error_across_the_rail_enters_the_velocity_budget(clip, am):
-    """The same slow error along and across the rail on the base during the push (100 um rms):
-    the velocity's budget holds SLOW_FACTOR times the wander over the half window, and u(v)
-    covers the error it makes; without it (white noise alone) the line adds at most a tenth to
-    u(v) in quadrature (half the fit's noise)."""
+    """The same slow error along and across the rail on the base during the push (100 um rms at
+    4 and 6 Hz, slow enough to move the velocity by more than the fit's noise shows): the
+    velocity's budget holds SLOW_FACTOR times the wander over the half window, and u(v) covers
+    the error it makes (it does not with SLOW_FACTOR 0); without it (white noise alone) the line
+    adds at most a tenth to u(v) in quadrature (half the fit's noise)."""
     t, poses, sim, q0 = clip
     v_true = sim.characteristics.ejection_velocity
     plain = ms.analyse(t, _noisy(poses, 7), am, q0, push_clock=True)
     assert plain.extra["velocity_budget"]["slow"] < 0.5 * plain.extra["velocity_budget"]["fit"]
     wavy = _noisy(poses, 7)
-    wave = np.where(t > 0.0, _wave(t, 100e-6, 8), 0.0)
+    wave = np.where(t > 0.0, _wave(t, 100e-6, 8, (4.0, 6.0)), 0.0)
     wavy[:, 0, 0] += wave
     wavy[:, 0, 1] += wave
     m = ms.analyse(t, wavy, am, q0, push_clock=True)
     budget = m.extra["velocity_budget"]
     assert budget["slow"] == pytest.approx(ms.SLOW_FACTOR * m.extra["slow_wander"] / m.extra["velocity_window"])
-    assert m.extra["slow_wander"] == pytest.approx(100e-6, rel=0.3)
+    assert 0.3 * 100e-6 < m.extra["slow_wander"] < 1.05 * 100e-6  # 0.30-1.03 of the rms at 4 and 6 Hz
     assert abs(m.characteristics.ejection_velocity - v_true) < 2 * m.uncertainty["ejection_velocity"]
