@@ -59,7 +59,7 @@ import numpy as np
 
 from pipeline.common import DEG, MM
 
-__all__ = ["CACHE", "Case", "HEIGHTS_MM", "SEEDS", "SPARSE_REFERENCES_MM", "TARGETS", "bench", "default_cases",
+__all__ = ["CACHE", "Case", "H264_SEEDS", "HEIGHTS_MM", "SEEDS", "SPARSE_REFERENCES_MM", "TARGETS", "bench", "default_cases",
            "realism_of", "tilted_camera", "write_layout", "write_rig"]
 
 CACHE = Path(tempfile.gettempdir()) / "pipeline-geometry-bench"
@@ -76,8 +76,13 @@ GLINT_MARKER = 12
 SHAKE_PX = 1.5
 #: The rigs with a single effect on top of ``sparse``.
 SINGLE = ("flicker", "vignetting", "defocus", "glint")
-#: Seeds of the attitude 1 clips an effect's cost is measured on (the first also at attitudes 4 and 5).
-SEEDS = (41, 51, 52, 53)
+#: Seeds of the attitude 1 clips an effect's cost is measured on (the first also at attitudes 4
+#: and 5). Eight: on lossless footage the velocity errors are about 0.05 % rms, so over four
+#: clips one draw far out (a seed whose fit the tension rule narrows) made an effect's ratio
+#: x2 or x1 by itself.
+SEEDS = (41, 51, 52, 53, 54, 55, 56, 57)
+#: ... and those written through H.264 as well (the codec's error dominates there).
+H264_SEEDS = SEEDS[:4]
 
 
 @dataclass(frozen=True)
@@ -138,13 +143,13 @@ def default_cases() -> list[Case]:
     each single effect with attitude 1 and every seed of :data:`SEEDS`; sparse and each single
     effect once more written lossless (FFV1), which tells an effect's own cost from what it
     does to a lossy codec; sparse, harsh and defocus through H.264 at its default quality and
-    at crf 18."""
+    at crf 18 (:data:`H264_SEEDS`)."""
     first = [Case(r, a, s) for r in ("sparse", "heights", "harsh")
              for a, s in (("attitude1", SEEDS[0]), ("attitude4", 44), ("attitude5", 45))]
     seeded = [Case(r, "attitude1", s) for r in ("sparse", "harsh") + SINGLE for s in SEEDS]
     lossless = [Case(r, "attitude1", s, "ffv1") for r in ("sparse",) + SINGLE for s in SEEDS]
     h264 = [Case(r, "attitude1", s, "h264", q) for q in (None, 18.0) for r in ("sparse", "harsh", "defocus")
-            for s in SEEDS]
+            for s in H264_SEEDS]
     return list(dict.fromkeys(first + seeded + lossless + h264))
 
 

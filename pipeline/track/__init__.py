@@ -389,6 +389,8 @@ def _correction_findings(m, source) -> list[Finding]:
     at separation in the velocity fit, a velocity read from the keyframes alone, and a lossy
     video's offset of predicted frames (measured, or allowed for) in the travel and in the
     links' headings."""
+    from pipeline.track import measure as ms
+
     out = []
     lock, head, off = (m.extra.get(k) for k in ("pixel_locking", "heading_locking", "codec_offset"))
     if lock is not None and lock.axes:
@@ -410,17 +412,21 @@ def _correction_findings(m, source) -> list[Finding]:
         text = (f"ejection velocity fitted with the arm model's jump of the base acceleration at separation, "
                 f"{jump[0]:+.3f} +- {jump[1]:.3f} m/s^2 (the rail letting go of x and yaw); the travel alone gives "
                 f"{own[0]:+.3f} +- {own[1]:.3f} m/s^2")
-        if u_v:
-            text += (f", {z:+.1f} standard deviations off: something the fit does not model acts near separation "
-                     f"(a joint sticking just before it, a slow error in the positions), so the velocity is read "
-                     f"within +-{m.extra['velocity_window'] * 1e3:.0f} ms of it and u(v) holds the two fits' "
-                     f"difference, {u_v * 1e3:.2f} mm/s")
-        out.append(Finding("separation_jump", text, "warning" if u_v else "info", value=float(jump[0]), unit="m/s^2"))
+        weight = m.extra["velocity_fit"].weight
+        if weight > 0:
+            lo, hi = ms.JUMP_TENSION
+            text += (f", {z:+.1f} standard deviations off: something the fit does not model may act near "
+                     f"separation (a joint sticking just before it, a slow error in the positions); weighing that "
+                     f"at {weight:.2f} (0 up to {lo:g} deviations, 1 from {hi:g}), the velocity is read within "
+                     f"+-{m.extra['velocity_window'] * 1e3:.0f} ms of it and u(v) holds that share of the two "
+                     f"fits' difference, {u_v * 1e3:.2f} mm/s")
+        # a warning where the travel more likely than not disagrees with the model (the weight's
+        # midpoint), information below
+        out.append(Finding("separation_jump", text, "warning" if weight >= 0.5 else "info", value=float(jump[0]),
+                           unit="m/s^2"))
     vel = m.extra.get("velocity_fit")
     slow = m.extra.get("slow_wander", 0.0)
     if vel is not None and not math.isfinite(slow):
-        from pipeline.track import measure as ms
-
         out.append(Finding("velocity_slow_error", "the push is too short to read the tracker's slow error from the "
                            f"base's wander across the rail (it takes {ms.slow_push_min():.2f} s from the push start): "
                            "u(v) holds no allowance for it", "warning"))

@@ -54,6 +54,7 @@ __all__ = [
     "separation_jump",
     "slow_push_min",
     "slow_wander",
+    "tension_weight",
     "velocity_fit",
 ]
 
@@ -86,15 +87,19 @@ HELD_MAX = 0.300
 #: give 5-11 % (200 samples; attitude 2, the smallest jump, 11 %). What the fit itself does
 #: not model (a joint sticking near separation) is the tension rule's (JUMP_TENSION).
 JUMP_MODEL_REL = 0.12
-#: Beyond this many standard deviations between the model's jump and the travel's own, the
-#: velocity's u holds the difference between the fits with and without the model. (2 took
-#: attitude 5 at 500 frames/s for a fit the model holds, 1.82 deviations, +0.30 % at 3.4 u:
-#: with fewer frames the travel's own jump is less certain; at 1.5 it reads +0.21 % at 0.6 u.)
-JUMP_TENSION = 1.5
-#: ... and the velocity is read from a window this fraction of the usual: what the fit does not
-#: model acts within a few tens of ms of separation (attitude 5: joint 6 sticks 9 ms before
-#: it, joint 2 12 ms after). Noise-free simulated travel there reads +0.25 % over +-0.1 s,
-#: +0.06 % over +-0.06 s (+0.02 % over +-0.05 s, but twice the noise's share).
+#: Between these many standard deviations between the model's jump and the travel's own, the
+#: tension rule's weight rises from 0 to 1: the velocity's u holds that share of the difference
+#: between the fits with and without the model, and its window narrows by that share towards
+#: :data:`TENSION_WINDOW`. (A switch at one threshold made a small effect a large one: at 1.5,
+#: a flickering light took one geometry-bench clip from 1.43 to 1.77 deviations and its
+#: velocity from -0.09 % to -0.20 %. At 2, attitude 5 at 500 frames/s, a fit the model holds at
+#: 1.82 deviations, read +0.30 % at 3.4 u: with fewer frames the travel's own jump is less
+#: certain; in the narrow window +0.21 % at 0.6 u.)
+JUMP_TENSION = (1.0, 2.0)
+#: ... and the window the velocity is read from at full weight, as a fraction of the usual:
+#: what the fit does not model acts within a few tens of ms of separation (attitude 5: joint 6
+#: sticks 9 ms before it, joint 2 12 ms after). Noise-free simulated travel there reads +0.25 %
+#: over +-0.1 s, +0.06 % over +-0.06 s (+0.02 % over +-0.05 s, but twice the noise's share).
 TENSION_WINDOW = 0.6
 #: Fewest keyframes within the velocity's window for a fit to them alone (a cubic with the kink
 #: has six coefficients; fewer keyframes leave its noise level ill-determined).
@@ -288,10 +293,11 @@ class Measurement:
 class VelocityFit:
     """The ejection velocity read from the travel: ``sep`` the crossing of the stroke with the
     model's jump (at the usual half window), ``fit`` the one the velocity is read from (a
-    narrower window's under tension) over ``half`` (s) and ``wide`` the same over a window
+    narrower window's under tension, :func:`tension_weight`) over ``half`` (s) and ``wide`` the same over a window
     :data:`WIDER`; ``jump_samples`` the jump of the acceleration the travel alone gives
     (m/s^2, its standard uncertainty), ``tension`` its difference from the model's in standard
-    deviations and ``u_tension`` (m/s) what that adds; ``budget`` the velocity's standard
+    deviations, ``weight`` the tension rule's (:func:`tension_weight`) and ``u_tension`` (m/s)
+    what that adds; ``budget`` the velocity's standard
     uncertainty by source (m/s: the fit's noise, the codec's offset, the change with the
     window, the tension), ``frames`` which frames were fitted ("all frames", or "its N
     keyframes"), ``other`` the fit not taken (None: there was no choice)."""
@@ -302,6 +308,7 @@ class VelocityFit:
     half: float
     jump_samples: tuple[float, float]
     tension: float
+    weight: float
     u_tension: float
     budget: dict
     frames: str = "all frames"
@@ -316,15 +323,14 @@ class VelocityFit:
 def velocity_fit(t: np.ndarray, travel: np.ndarray, stroke: float, half: float, s0_unc: float,
                  jump: tuple[float, float] | None, codec_rate_unc: float = 0.0,
                  cluster: np.ndarray | None = None, frames: str = "all frames",
-                 under_tension: bool | None = None, free: ev.Crossing | None = None,
+                 weight: float | None = None, free: ev.Crossing | None = None,
                  slow: float = 0.0) -> VelocityFit:
     """The :class:`VelocityFit` of the base ``travel`` (F,) m at times ``t`` (F,) s crossing the
     ``stroke`` (m), over ``half`` (s) either side, with the model's acceleration ``jump``
     (m/s^2, standard uncertainty; None: none) and the codec offset's share of the velocity's
     uncertainty ``codec_rate_unc`` (m/s); ``cluster``: groups of samples sharing errors
-    (:func:`pipeline.track.events.local_fit`); ``under_tension``: whether the model's jump is
-    in tension with the travel, as another fit of the same motion found (None: this fit's own
-    finding); ``free``: the same crossing without the jump if already fitted; ``slow`` (m): the
+    (:func:`pipeline.track.events.local_fit`); ``weight``: the tension rule's weight (:func:`tension_weight`), as another fit of the
+    same motion found it (None: this fit's own); ``free``: the same crossing without the jump if already fitted; ``slow`` (m): the
     tracker's slow error level (:func:`slow_wander`), whose budget line is :data:`SLOW_FACTOR`
     times it over the half window the velocity is read from."""
     if free is None:
@@ -334,15 +340,15 @@ def velocity_fit(t: np.ndarray, travel: np.ndarray, stroke: float, half: float, 
     sep = ev.crossing(t, travel, stroke, half, s0_unc, jump=jump, cluster=cluster)
     # where the travel itself disagrees with the model's jump, something the fit does not model
     # acts near separation (a joint sticking just before it, a slow error in the positions):
-    # the velocity's u then holds the difference between the fits with and without the model,
-    # and the velocity is read from a narrower window (TENSION_WINDOW)
+    # the velocity's u then holds (a share of) the difference between the fits with and without
+    # the model, and the velocity is read from a narrower window (TENSION_WINDOW)
     tension = (jump_samples[0] - jump[0]) / math.hypot(jump[1], jump_samples[1]) if jump is not None else 0.0
-    if under_tension is None:
-        under_tension = abs(tension) > JUMP_TENSION
-    u_tension = abs(sep.rate - free.rate) if under_tension else 0.0
+    if weight is None:
+        weight = tension_weight(tension)
+    u_tension = weight * abs(sep.rate - free.rate)
     v_half, fit = half, sep
-    if under_tension:
-        v_half = TENSION_WINDOW * half
+    if weight > 0:
+        v_half = (1 - weight * (1 - TENSION_WINDOW)) * half
         fit = ev.crossing(t, travel, stroke, v_half, s0_unc, jump=jump, cluster=cluster)
     # what a local fit cannot see in its own residuals (a slow error it absorbs, its model's
     # bias where joints stick near separation) shows as a change of the value with the window:
@@ -350,7 +356,17 @@ def velocity_fit(t: np.ndarray, travel: np.ndarray, stroke: float, half: float, 
     wide = ev.crossing(t, travel, stroke, WIDER * v_half, s0_unc, jump=jump, cluster=cluster)
     budget = dict(fit=fit.rate_unc, codec=codec_rate_unc, window=abs(wide.rate - fit.rate), tension=u_tension,
                   slow=SLOW_FACTOR * slow / v_half)
-    return VelocityFit(sep, fit, wide, v_half, jump_samples, float(tension), u_tension, budget, frames)
+    return VelocityFit(sep, fit, wide, v_half, jump_samples, float(tension), float(weight), u_tension, budget,
+                       frames)
+
+
+def tension_weight(tension: float) -> float:
+    """The tension rule's weight (0-1) for the model's jump ``tension`` standard deviations off
+    the travel's own: 0 up to the first of :data:`JUMP_TENSION`, 1 from the second, linear
+    between (a weight rather than a switch, so that a small effect on the fit stays small on
+    the velocity)."""
+    lo, hi = JUMP_TENSION
+    return float(np.clip((abs(tension) - lo) / (hi - lo), 0.0, 1.0))
 
 
 #: Keyframes in motion it takes to measure the offset of a relative heading's predicted frames
@@ -534,7 +550,7 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
         if keys.sum() >= KEYFRAME_FIT_MIN:
             try:
                 on_keys = velocity_fit(t, np.where(np.isfinite(keyframe_z), travel, np.nan), stroke, half_sep,
-                                       s0_unc, jump, 0.0, None, f"its {int(keys.sum())} keyframes", vel.u_tension > 0,
+                                       s0_unc, jump, 0.0, None, f"its {int(keys.sum())} keyframes", vel.weight,
                                        slow=slow_level)
             except ValueError:  # too few keyframes in one of its windows: no choice to make
                 on_keys = None
