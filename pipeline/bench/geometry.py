@@ -342,8 +342,8 @@ def _verdicts(rows: list[Row]) -> list[str]:
                    f"{cam['v_pct']:.3f} % ({TARGETS['v_pct']}), joint change {cam['dq_deg']:.4f} deg "
                    f"({TARGETS['dq_deg']}): {'ok' if ok else 'MISSED'}; one-plane homography "
                    f"{hom['position_mm']:.2f} mm, {hom['v_pct']:.2f} %, {hom['dq_deg']:.4f} deg")
-    for coding in ("h264", "h264 crf 18"):
-        for rig_ in ("sparse", "harsh", "defocus"):
+    for coding in ("ffv1", "h264", "h264 crf 18"):
+        for rig_ in ("sparse", "harsh") + SINGLE:
             cam = _worst(rows, rig_, "camera model", coding)
             if cam:
                 ok = all(cam[k] <= TARGETS[k] for k in ("v_pct", "dq_deg", "position_mm"))

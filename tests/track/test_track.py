@@ -589,3 +589,23 @@ def test_a_push_too_short_for_the_slow_error_is_said():
     read = _correction_findings(SimpleNamespace(extra={"velocity_fit": vel, "slow_wander": 3e-5}), None)
     said = [f for f in read if f.code == "velocity_slow_error"]
     assert len(said) == 1 and said[0].severity == "info" and "30 um" in said[0].message and "0.20 mm/s" in said[0].message
+
+
+@pytest.mark.parametrize("weight, severity", [(0.0, "info"), (0.3, "info"), (0.5, "warning"), (1.0, "warning")])
+def test_the_tension_rules_weight_sets_the_findings_severity(weight, severity):
+    """The separation_jump finding gives the tension rule's weight and what u(v) holds for it
+    wherever the weight is above 0; it is a warning from weight 0.5 (the travel more likely
+    than not in disagreement with the model), information below."""
+    from types import SimpleNamespace
+
+    from pipeline.track import _correction_findings
+
+    vel = SimpleNamespace(other=None, budget={"slow": 0.0}, weight=weight)
+    extra = {"velocity_fit": vel, "slow_wander": 0.0, "separation_jump": (-1.2, 0.15),
+             "separation_jump_samples": (-0.7, 0.2), "separation_jump_tension": (2.0 * weight + 1.0, weight * 4e-4),
+             "velocity_window": 0.1 * (1 - 0.4 * weight)}
+    said = [f for f in _correction_findings(SimpleNamespace(extra=extra), None) if f.code == "separation_jump"]
+    assert len(said) == 1 and said[0].severity == severity
+    assert ("weighing that at" in said[0].message) == (weight > 0)
+    if weight > 0:
+        assert f"at {weight:.2f}" in said[0].message and f"{weight * 0.4:.2f} mm/s" in said[0].message
