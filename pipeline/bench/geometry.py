@@ -59,8 +59,8 @@ import numpy as np
 
 from pipeline.common import DEG, MM
 
-__all__ = ["CACHE", "Case", "H264_SEEDS", "HEIGHTS_MM", "SEEDS", "SPARSE_REFERENCES_MM", "TARGETS", "bench", "default_cases",
-           "realism_of", "tilted_camera", "write_layout", "write_rig"]
+__all__ = ["CACHE", "Case", "H264_SEEDS", "HEIGHTS_MM", "SEEDS", "SPARSE_REFERENCES_MM", "TARGETS", "bench",
+           "default_cases", "realism_of", "tilted_camera", "write_layout", "write_rig"]
 
 CACHE = Path(tempfile.gettempdir()) / "pipeline-geometry-bench"
 

@@ -293,14 +293,14 @@ class Measurement:
 class VelocityFit:
     """The ejection velocity read from the travel: ``sep`` the crossing of the stroke with the
     model's jump (at the usual half window), ``fit`` the one the velocity is read from (a
-    narrower window's under tension, :func:`tension_weight`) over ``half`` (s) and ``wide`` the same over a window
+    narrower window's under tension) over ``half`` (s) and ``wide`` the same over a window
     :data:`WIDER`; ``jump_samples`` the jump of the acceleration the travel alone gives
     (m/s^2, its standard uncertainty), ``tension`` its difference from the model's in standard
     deviations, ``weight`` the tension rule's (:func:`tension_weight`) and ``u_tension`` (m/s)
-    what that adds; ``budget`` the velocity's standard
-    uncertainty by source (m/s: the fit's noise, the codec's offset, the change with the
-    window, the tension), ``frames`` which frames were fitted ("all frames", or "its N
-    keyframes"), ``other`` the fit not taken (None: there was no choice)."""
+    what that adds; ``budget`` the velocity's standard uncertainty by source (m/s: the fit's
+    noise, the codec's offset, the change with the window, the tension, the tracker's slow
+    error), ``frames`` which frames were fitted ("all frames", or "its N keyframes"), ``other``
+    the fit not taken (None: there was no choice)."""
 
     sep: ev.Crossing
     fit: ev.Crossing
@@ -329,8 +329,9 @@ def velocity_fit(t: np.ndarray, travel: np.ndarray, stroke: float, half: float, 
     ``stroke`` (m), over ``half`` (s) either side, with the model's acceleration ``jump``
     (m/s^2, standard uncertainty; None: none) and the codec offset's share of the velocity's
     uncertainty ``codec_rate_unc`` (m/s); ``cluster``: groups of samples sharing errors
-    (:func:`pipeline.track.events.local_fit`); ``weight``: the tension rule's weight (:func:`tension_weight`), as another fit of the
-    same motion found it (None: this fit's own); ``free``: the same crossing without the jump if already fitted; ``slow`` (m): the
+    (:func:`pipeline.track.events.local_fit`); ``weight``: the tension rule's weight
+    (:func:`tension_weight`) as another fit of the same motion found it (None: this fit's own);
+    ``free``: the same crossing without the jump if already fitted; ``slow`` (m): the
     tracker's slow error level (:func:`slow_wander`), whose budget line is :data:`SLOW_FACTOR`
     times it over the half window the velocity is read from."""
     if free is None:
