@@ -64,7 +64,8 @@ _BUDGET_LINES = {
     "fit": "noise of the crossing fit (its residuals' scatter; in lossy video at least their keyframe intervals')",
     "codec": "offset of a lossy video's predicted frames from its keyframes",
     "window": "change of the value when the fit's window is widened by half",
-    "tension": "disagreement of the travel with the model's acceleration jump at separation",
+    "tension": "disagreement of the travel with the model's acceleration jump at separation (the fits' "
+               "difference with and without the model, weighted by how far they disagree)",
     "slow": "the tracker's slow error (the base's wander across the rail during the push, which the rail holds "
             "still), as it acts on the velocity's window",
     "unconfirmed": "captures that may have been lost unseen inside the fit's window",
