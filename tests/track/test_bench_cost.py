@@ -1,6 +1,7 @@
-"""The geometry bench's verdict on an effect's cost (pipeline.bench.geometry._cost): the
+"""The geometry bench's verdicts (pipeline.bench.geometry): an effect's cost (_cost), where the
 ratios of the errors and of the velocity fit's noise against the sparse rig on the same clips
-are judged; the stated totals are shown beside them."""
+are judged and the stated totals shown beside them; and each writer's worst errors against the
+issue's targets (_verdicts)."""
 
 from __future__ import annotations
 
@@ -30,3 +31,16 @@ def test_the_cost_is_judged_on_errors_and_the_fit_noise():
     wrong = [_row("defocus", s, 1.6e-3, 6e-4, 5e-4) for s in (1, 2)]  # the velocity error x1.6
     assert "target x1.5: MISSED" in _cost(base + wrong, "defocus", "ffv1")
     assert _cost(base, "glint", "ffv1") is None  # no clips of the effect
+
+
+def test_lossless_clips_get_their_own_verdict_against_the_targets():
+    """A lossless clip's worst error is judged against the issue's targets on its own line (an
+    effect's velocity over 0.2 % there was silent while only the MPEG-4 clips were judged)."""
+    from pipeline.bench.geometry import _verdicts
+
+    rows = [_row("sparse", s, 1e-3, 6e-4, 5e-4) for s in (1, 2)] + [_row("flicker", 1, 2.1e-3, 3e-3, 6e-4)]
+    lines = _verdicts(rows)
+    flicker = [x for x in lines if x.startswith("flicker (ffv1):")]
+    assert len(flicker) == 1 and flicker[0].endswith("MISSED") and "velocity 0.210 %" in flicker[0]
+    sparse = [x for x in lines if x.startswith("sparse (ffv1):")]
+    assert len(sparse) == 1 and sparse[0].endswith("ok")
