@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from pipeline.model.simulate import simulate
+from pipeline.track import events as ev
 from pipeline.track import measure as ms
 
 FPS = 1000.0
@@ -77,9 +78,8 @@ def test_travel_against_the_model_jump_widens_u_of_the_velocity(clip, am):
 
 def test_the_tension_rule_weighs_rather_than_switches(clip, am):
     """The tension rule's weight is 0 up to JUMP_TENSION[0] deviations, 1 from JUMP_TENSION[1]
-    and linear between; at half weight the velocity's window lies halfway to the narrow one and
-    u(v) holds half the fits' difference, so the velocity moves by a fraction of the full
-    rule's change rather than all of it."""
+    and linear between; at half weight the velocity is the crossing read over the window halfway
+    to the narrow one and u(v) holds half the fits' difference, rather than all or nothing."""
     lo, hi = ms.JUMP_TENSION
     assert ms.tension_weight(lo) == 0.0 and ms.tension_weight(-hi) == 1.0 and ms.tension_weight(5 * hi) == 1.0
     assert ms.tension_weight((lo + hi) / 2) == pytest.approx(0.5)
@@ -92,8 +92,8 @@ def test_the_tension_rule_weighs_rather_than_switches(clip, am):
     assert fits[0.5].half == pytest.approx((1 + ms.TENSION_WINDOW) / 2 * half)
     assert fits[0.0].budget["tension"] == 0.0 and fits[1.0].budget["tension"] > 0
     assert fits[0.5].budget["tension"] == pytest.approx(fits[1.0].budget["tension"] / 2)
-    v = {w: f.fit.rate for w, f in fits.items()}
-    assert min(v[0.0], v[1.0]) < v[0.5] < max(v[0.0], v[1.0])
+    halfway = ev.crossing(t, travel, stroke, (1 + ms.TENSION_WINDOW) / 2 * half, 0.0, jump=jump)
+    assert fits[0.5].fit.rate == halfway.rate and fits[0.5].fit.rate not in (fits[0.0].fit.rate, fits[1.0].fit.rate)
 
 
 def _coded(poses, t, every, shared_m, seed):
