@@ -12,12 +12,13 @@ per frame small; a marker missing from its window is looked for over the whole f
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import cv2
 import numpy as np
 
 __all__ = ["ECC_CRITERIA", "Finder", "MIN_CORRELATION", "Pattern", "Stack", "Template", "Templates",
-           "detect", "detector", "fit_batch", "pattern", "refine_ecc", "stack", "window"]
+           "corner_weight", "detect", "detector", "fit_batch", "pattern", "refine_ecc", "stack", "window"]
 
 Corners = dict[int, np.ndarray]  # marker id -> (4, 2) px
 
@@ -286,13 +287,10 @@ _SQH = np.vstack([_SQUARE.T, np.ones(4)])
 _NORMAL_INVERSES: dict[int, tuple[Stack, np.ndarray]] = {}
 
 
-def _normal_inverse(st: Stack) -> np.ndarray:
-    """Inverses (M, 10, 10) of the normal matrices of :func:`fit_batch` at unit gain: the
-    blocks [[S_ss, S_sT, S_s1], [S_sT, T.T, sum T], [S_s1, sum T, n]] of the stack (the gain g
-    scales the first eight rows and columns, which :func:`fit_batch` takes out of the step)."""
-    hit = _NORMAL_INVERSES.get(id(st))
-    if hit is not None and hit[0] is st:
-        return hit[1]
+def _normal_matrices(st: Stack) -> np.ndarray:
+    """The normal matrices (M, 10, 10) of :func:`fit_batch` at unit gain: the blocks
+    [[S_ss, S_sT, S_s1], [S_sT, T.T, sum T], [S_s1, sum T, n]] of the stack (the gain g scales
+    the first eight rows and columns, which :func:`fit_batch` takes out of the step)."""
     M = len(st.T)
     A = np.empty((M, 10, 10))
     A[:, :8, :8] = st.S_ss
@@ -301,7 +299,15 @@ def _normal_inverse(st: Stack) -> np.ndarray:
     A[:, 8, 8] = np.einsum("mp,mp->m", st.T, st.T)
     A[:, 8, 9] = A[:, 9, 8] = st.T.sum(axis=1)
     A[:, 9, 9] = st.w.sum(axis=1)
-    inv = np.linalg.inv(A)
+    return A
+
+
+def _normal_inverse(st: Stack) -> np.ndarray:
+    """Inverses (M, 10, 10) of :func:`_normal_matrices`, kept for the stacks seen last."""
+    hit = _NORMAL_INVERSES.get(id(st))
+    if hit is not None and hit[0] is st:
+        return hit[1]
+    inv = np.linalg.inv(_normal_matrices(st))
     if len(_NORMAL_INVERSES) >= 16:
         _NORMAL_INVERSES.clear()
     _NORMAL_INVERSES[id(st)] = (st, inv)
@@ -353,6 +359,37 @@ def fit_batch(img: np.ndarray, corners: np.ndarray, st: Stack, iterations: int =
     rho = np.einsum("mp,mp->m", Ic, T) / np.maximum(np.sqrt(np.einsum("mp,mp->m", Ic, Ic)), 1e-12)
     w = np.matmul(H, _SQH)  # (M, 3, 4)
     return (w[:, :2] / w[:, 2:]).transpose(0, 2, 1), rho
+
+
+@lru_cache(maxsize=None)
+def corner_weight(dictionary: str, marker_id: int) -> float:
+    """The share (dimensionless, ~0.5) of a marker's corner offsets from its centre with which
+    its four fitted corners should enter a rigid fit of corners, so that the marker's own turn
+    weighs as much as the template fit determines it, no more.
+
+    A rigid fit of corners takes them as independent points of equal error, which makes a
+    marker's turn as well known as its place is over the corners' radius r. The template fit's
+    corners are not independent (one homography), and its turn is known worse than that:
+    from the fit's covariance at the identity (the inverse normal matrix, noise-limited), the
+    share is sigma_centre / (sigma_turn r) = 0.49-0.56 over DICT_4X4_50's patterns; the same
+    from the scatter of fits to noisy drawn markers, and the pixel locking of a marker moved in
+    steps (turn 200-370 urad rms against 3 mpx for its centre at 27 px across) needs about as
+    much. Shrinking the offsets (layout and measured alike) by the share multiplies the turn's
+    weight by its square and leaves the centre's alone."""
+    A = np.linalg.inv(_normal_matrices(stack([pattern(dictionary, marker_id)]))[0])[:8, :8]
+    x, y = _SQUARE.T
+    # corner displacements (u0, v0, u1, v1, ...) under the 8 parameters of an update at the
+    # identity (columns as fit_batch's D: h00 h01 h02 h10 h11 h12 h20 h21)
+    J = np.zeros((8, 8))
+    J[0::2, 0], J[0::2, 1], J[0::2, 2], J[0::2, 6], J[0::2, 7] = x, y, 1.0, -x * x, -x * y
+    J[1::2, 3], J[1::2, 4], J[1::2, 5], J[1::2, 6], J[1::2, 7] = x, y, 1.0, -x * y, -y * y
+    C = J @ A @ J.T
+    centre = np.zeros((2, 8))
+    centre[0, 0::2] = centre[1, 1::2] = 0.25
+    turn = np.zeros(8)  # mean over the corners of (r x e) / |r|^2, |r|^2 = 2
+    turn[0::2], turn[1::2] = -y / 8, x / 8
+    var_centre = np.trace(centre @ C @ centre.T) / 2  # per axis
+    return float(np.sqrt(var_centre / (turn @ C @ turn)) / np.sqrt(2.0))
 
 
 @dataclass

@@ -624,12 +624,17 @@ OUTLIER_RATIO = 4.0
 OUTLIER_HALF = 5
 
 
-def _fit_seen(local: np.ndarray, Q: np.ndarray, seen: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _fit_seen(local: np.ndarray, Q: np.ndarray, seen: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Rigid fits of markers' layout corners ``local`` (K, 4, 2) m to their plane corners
     ``Q`` (F, K, 4, 2) m in the frames that see them (``seen`` (F, K)), frames with the same
-    markers together: poses (F, 3), rms residuals (F,) m, markers used (F,)."""
+    markers together, each marker's corner offsets from its centre taken at its ``weight``
+    (K,) (:func:`pipeline.track.detect.corner_weight`): poses (F, 3), rms residuals (F,) m of
+    the corners themselves, markers used (F,)."""
     from pipeline.track.poses import fit_rigid_batch
 
+    w = weight[:, None, None]
+    lc, Qc = local.mean(axis=1, keepdims=True), Q.mean(axis=2, keepdims=True)
+    local_w, Q_w = lc + w * (local - lc), Qc + w * (Q - Qc)
     F = len(Q)
     poses, res, used = np.full((F, 3), np.nan), np.full(F, np.nan), np.zeros(F, int)
     for pattern_ in np.unique(seen, axis=0):
@@ -637,7 +642,9 @@ def _fit_seen(local: np.ndarray, Q: np.ndarray, seen: np.ndarray) -> tuple[np.nd
             continue
         frames_ = np.flatnonzero(np.all(seen == pattern_, axis=1))
         k = np.flatnonzero(pattern_)
-        poses[frames_], res[frames_] = fit_rigid_batch(local[k].reshape(-1, 2), Q[np.ix_(frames_, k)].reshape(len(frames_), -1, 2))
+        poses[frames_], _ = fit_rigid_batch(local_w[k].reshape(-1, 2), Q_w[np.ix_(frames_, k)].reshape(len(frames_), -1, 2))
+        rms, _ = _offsets(local[k], Q[np.ix_(frames_, k)], poses[frames_])
+        res[frames_] = np.sqrt(4 * np.sum(rms**2, axis=1) / (8 * len(k) - 3))  # as fit_rigid's, 2N - 3 dof
         used[frames_] = len(k)
     return poses, res, used
 
@@ -652,7 +659,8 @@ def _offsets(local: np.ndarray, Q: np.ndarray, poses: np.ndarray) -> tuple[np.nd
     return np.sqrt(np.mean(np.sum(d**2, axis=-1), axis=-1)), d.mean(axis=2)
 
 
-def _left_out_offsets(local: np.ndarray, Q: np.ndarray, seen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _left_out_offsets(local: np.ndarray, Q: np.ndarray, seen: np.ndarray,
+                      weight: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """:func:`_offsets` of each marker against the rigid pose fitted to the other markers of
     its group seen in the frame (NaN where it is not seen or fewer than two others are). An
     outlier cannot pull that pose towards itself, as it does the fit it is part of (with four
@@ -664,7 +672,7 @@ def _left_out_offsets(local: np.ndarray, Q: np.ndarray, seen: np.ndarray) -> tup
         others[:, k] = False
         rows = np.flatnonzero(seen[:, k] & (others.sum(axis=1) >= 2))
         if len(rows):
-            p, _, _ = _fit_seen(local, Q[rows], others[rows])
+            p, _, _ = _fit_seen(local, Q[rows], others[rows], weight)
             r_, o_ = _offsets(local[k:k + 1], Q[rows][:, k:k + 1], p)
             rms[rows, k], offset[rows, k] = r_[:, 0], o_[:, 0]
     return rms, offset
@@ -714,7 +722,9 @@ def _outliers(inside: tuple[np.ndarray, np.ndarray], alone: tuple[np.ndarray, np
 
 def fit_groups(pp: PlanePoints, layout: Layout, names: tuple[str, ...]) -> GroupPoses:
     """Least-squares rigid fit of each group's layout corners to its measured plane corners,
-    every frame (all four corners of each marker seen); frames that see the same markers of
+    every frame (all four corners of each marker seen), each marker's turn weighed as its
+    template fit determines it (:func:`pipeline.track.detect.corner_weight`: its corners'
+    offsets from its centre shrunk by about half); frames that see the same markers of
     a group are fitted together. In a frame where one of three or more markers lies off the
     others' rigid pose (:data:`OUTLIER_RATIO`; its distance from the pose fitted to the others
     alone), the group is fitted again without it
@@ -731,15 +741,16 @@ def fit_groups(pp: PlanePoints, layout: Layout, names: tuple[str, ...]) -> Group
             continue
         local = np.stack([square_corners(by_id[pp.ids[i]].position, by_id[pp.ids[i]].angle, layout.side)
                           for i in cols])
+        weight = np.array([dt.corner_weight(layout.dictionary, pp.ids[i]) for i in cols])
         Q = pp.points[:, cols]
         seen = np.all(np.isfinite(Q), axis=(2, 3))  # (F, K)
-        poses[:, g], res[:, g], used[:, g] = _fit_seen(local, Q, seen)
+        poses[:, g], res[:, g], used[:, g] = _fit_seen(local, Q, seen, weight)
         if len(cols) < 3:
             continue
-        bad = _outliers(_offsets(local, Q, poses[:, g]), _left_out_offsets(local, Q, seen), seen)
+        bad = _outliers(_offsets(local, Q, poses[:, g]), _left_out_offsets(local, Q, seen, weight), seen)
         rows = np.flatnonzero(bad.any(axis=1))
         if rows.size:
-            p2, r2, u2 = _fit_seen(local, Q[rows], seen[rows] & ~bad[rows])
+            p2, r2, u2 = _fit_seen(local, Q[rows], seen[rows] & ~bad[rows], weight)
             poses[rows, g], res[rows, g], used[rows, g] = p2, r2, u2
             for k in np.flatnonzero(bad.any(axis=0)):
                 left_out[pp.ids[cols[k]]] = int(bad[:, k].sum())

@@ -69,3 +69,32 @@ def test_a_steady_small_offset_is_left_out_where_single_frames_hide_it():
         return np.mean(g.poses[100:140, 0, :2], axis=0) - pose[:2]
 
     assert np.hypot(*err(out)) < 0.5 * np.hypot(*err(single))
+
+
+def test_a_markers_own_turn_weighs_by_its_corner_weight_squared(monkeypatch):
+    """One base marker's corners turned by 1 mrad about its centre: the group's heading turns
+    by the share of the heading's information that marker's own turn carries, with its corner
+    offsets taken at detect.corner_weight (w): 4 (w r)^2 against the sum over markers of
+    4 (w r)^2 + 4 |c - c_mean|^2 (r the corners' radius); about a quarter of what equal corners
+    would give (no outlier test: noise-free, any offset would stand out)."""
+    from pipeline.track import detect
+
+    monkeypatch.setattr(mk, "OUTLIER_RATIO", np.inf)
+    layout = load_layout()
+    pp, ids = _plane(layout, np.zeros(3), 3, np.random.default_rng(1))
+    pp.points[...] = np.stack([square_corners(m.position, m.angle, layout.side)
+                               for m in layout.markers if m.body == "base"])
+    turn = 1e-3
+    c = pp.points[:, 1].mean(axis=1, keepdims=True)
+    d = pp.points[:, 1] - c
+    pp.points[:, 1] = c + d @ np.array([[np.cos(turn), np.sin(turn)], [-np.sin(turn), np.cos(turn)]])
+    out = mk.fit_groups(pp, layout, ("base",))
+    w = np.array([detect.corner_weight(layout.dictionary, i) for i in ids])
+    r2 = layout.side**2 / 2
+    centres = np.stack([m.position for m in layout.markers if m.body == "base"])
+    spread = 4 * np.sum((centres - centres.mean(axis=0)) ** 2)
+    share = 4 * w[1] ** 2 * r2 / (4 * np.sum(w**2) * r2 + spread)
+    assert 0.4 < w[1] < 0.6
+    assert abs(out.poses[0, 0, 2]) == pytest.approx(share * turn, rel=0.02)
+    equal = 4 * r2 / (4 * len(ids) * r2 + spread)
+    assert share < 0.4 * equal
