@@ -147,11 +147,13 @@ class Pattern:
     sd: np.ndarray
 
 
+@lru_cache(maxsize=256)
 def pattern(dictionary: str, marker_id: int, samples_per_cell: int = 4, margin_cells: float = 0.75,
             smooth_cells: float = 0.1) -> Pattern:
     """Template of marker ``marker_id``: its printed pattern (bits, black border, and
     ``margin_cells`` of the white quiet border) smoothed by a Gaussian of ``smooth_cells``
-    (cells), sampled ``samples_per_cell`` times per cell and axis."""
+    (cells), sampled ``samples_per_cell`` times per cell and axis (made once per process: the
+    tracking loop and :func:`corner_weight` read the same; treat its arrays as read-only)."""
     d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
     cells = d.markerSize + 2
     fine = 32  # fine pixels per cell
@@ -185,6 +187,8 @@ def pattern(dictionary: str, marker_id: int, samples_per_cell: int = 4, margin_c
     x, y = xy[:, 0], xy[:, 1]
     r = Tx * x + Ty * y
     sd = np.column_stack([Tx * x, Tx * y, Tx, Ty * x, Ty * y, Ty, -r * x, -r * y])
+    for a in (T, xy, sd):
+        a.setflags(write=False)  # shared by every caller (lru_cache)
     return Pattern(T, xy, sd)
 
 
