@@ -35,7 +35,8 @@ out), "max" the worst single frame, "rms" over all frames (mm); the ejection vel
 (deg) and its stated uncertainty; the ejection-time error (frames); the mapping's own
 accuracy statement (:class:`pipeline.track.markers.MappingInfo`). Targets (issue): camera
 model 0.5 mm, 0.2 %, 0.02 deg. The cost of an effect (target at most x1.5) compares the
-harder rig with ``sparse`` on the same attitude 1 clips, :data:`SEEDS` of them (one clip's
+harder rig with ``sparse`` on the same attitude 1 clips, :data:`SEEDS` of them
+(:data:`LOSSLESS_SEEDS` written lossless, :data:`H264_SEEDS` through H.264; one clip's
 velocity or joint-change error is one draw of the tracker's noise, so a ratio of two single
 draws says little): the ratio of the rms over the seeds of each error (position sys and rms,
 velocity, every joint's change; the separation instant's is shown beside them) and of the mean
@@ -59,7 +60,7 @@ import numpy as np
 
 from pipeline.common import DEG, MM
 
-__all__ = ["CACHE", "Case", "H264_SEEDS", "HEIGHTS_MM", "SEEDS", "SPARSE_REFERENCES_MM", "TARGETS", "bench",
+__all__ = ["CACHE", "Case", "H264_SEEDS", "HEIGHTS_MM", "LOSSLESS_SEEDS", "SEEDS", "SPARSE_REFERENCES_MM", "TARGETS", "bench",
            "default_cases", "realism_of", "tilted_camera", "write_layout", "write_rig"]
 
 CACHE = Path(tempfile.gettempdir()) / "pipeline-geometry-bench"
@@ -83,6 +84,10 @@ SINGLE = ("flicker", "vignetting", "defocus", "glint")
 SEEDS = (41, 51, 52, 53, 54, 55, 56, 57)
 #: ... and those written through H.264 as well (the codec's error dominates there).
 H264_SEEDS = SEEDS[:4]
+#: ... and those written lossless: sixteen. There the velocity errors are smallest (about 0.05 %
+#: rms) and one draw weighs most: flicker's cost on seeds 41-57 read x1.60, on seeds 58-65 x0.99
+#: (session 13; its fit's noise x1.22 and x1.13).
+LOSSLESS_SEEDS = SEEDS + (58, 59, 60, 61, 62, 63, 64, 65)
 
 
 @dataclass(frozen=True)
@@ -141,13 +146,13 @@ def default_cases() -> list[Case]:
     """sparse, heights and harsh with attitudes 1, 4 and 5 (two arm reaches, and the attitude whose
     joints stick nearest separation); sparse, harsh and
     each single effect with attitude 1 and every seed of :data:`SEEDS`; sparse and each single
-    effect once more written lossless (FFV1), which tells an effect's own cost from what it
-    does to a lossy codec; sparse, harsh and defocus through H.264 at its default quality and
+    effect once more written lossless (FFV1, :data:`LOSSLESS_SEEDS`), which tells an effect's
+    own cost from what it does to a lossy codec; sparse, harsh and defocus through H.264 at its default quality and
     at crf 18 (:data:`H264_SEEDS`)."""
     first = [Case(r, a, s) for r in ("sparse", "heights", "harsh")
              for a, s in (("attitude1", SEEDS[0]), ("attitude4", 44), ("attitude5", 45))]
     seeded = [Case(r, "attitude1", s) for r in ("sparse", "harsh") + SINGLE for s in SEEDS]
-    lossless = [Case(r, "attitude1", s, "ffv1") for r in ("sparse",) + SINGLE for s in SEEDS]
+    lossless = [Case(r, "attitude1", s, "ffv1") for r in ("sparse",) + SINGLE for s in LOSSLESS_SEEDS]
     h264 = [Case(r, "attitude1", s, "h264", q) for q in (None, 18.0) for r in ("sparse", "harsh", "defocus")
             for s in H264_SEEDS]
     return list(dict.fromkeys(first + seeded + lossless + h264))
