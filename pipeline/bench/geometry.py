@@ -60,8 +60,8 @@ import numpy as np
 
 from pipeline.common import DEG, MM
 
-__all__ = ["CACHE", "Case", "H264_SEEDS", "HEIGHTS_MM", "LOSSLESS_SEEDS", "SEEDS", "SPARSE_REFERENCES_MM", "TARGETS", "bench",
-           "default_cases", "realism_of", "tilted_camera", "write_layout", "write_rig"]
+__all__ = ["CACHE", "Case", "H264_SEEDS", "HEIGHTS_MM", "LOSSLESS_SEEDS", "SEEDS", "SPARSE_REFERENCES_MM", "TARGETS",
+           "bench", "default_cases", "realism_of", "tilted_camera", "write_layout", "write_rig"]
 
 CACHE = Path(tempfile.gettempdir()) / "pipeline-geometry-bench"
 
@@ -147,8 +147,8 @@ def default_cases() -> list[Case]:
     joints stick nearest separation); sparse, harsh and
     each single effect with attitude 1 and every seed of :data:`SEEDS`; sparse and each single
     effect once more written lossless (FFV1, :data:`LOSSLESS_SEEDS`), which tells an effect's
-    own cost from what it does to a lossy codec; sparse, harsh and defocus through H.264 at its default quality and
-    at crf 18 (:data:`H264_SEEDS`)."""
+    own cost from what it does to a lossy codec; sparse, harsh and defocus through H.264 at its
+    default quality and at crf 18 (:data:`H264_SEEDS`)."""
     first = [Case(r, a, s) for r in ("sparse", "heights", "harsh")
              for a, s in (("attitude1", SEEDS[0]), ("attitude4", 44), ("attitude5", 45))]
     seeded = [Case(r, "attitude1", s) for r in ("sparse", "harsh") + SINGLE for s in SEEDS]

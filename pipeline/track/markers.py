@@ -624,7 +624,8 @@ OUTLIER_RATIO = 4.0
 OUTLIER_HALF = 5
 
 
-def _fit_seen(local: np.ndarray, Q: np.ndarray, seen: np.ndarray, weight: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _fit_seen(local: np.ndarray, Q: np.ndarray, seen: np.ndarray,
+              weight: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Rigid fits of markers' layout corners ``local`` (K, 4, 2) m to their plane corners
     ``Q`` (F, K, 4, 2) m in the frames that see them (``seen`` (F, K)), frames with the same
     markers together, each marker's corner offsets from its centre taken at its ``weight``
