@@ -95,6 +95,6 @@ def test_a_markers_own_turn_weighs_by_its_corner_weight_squared(monkeypatch):
     spread = 4 * np.sum((centres - centres.mean(axis=0)) ** 2)
     share = 4 * w[1] ** 2 * r2 / (4 * np.sum(w**2) * r2 + spread)
     assert 0.4 < w[1] < 0.6
-    assert abs(out.poses[0, 0, 2]) == pytest.approx(share * turn, rel=0.02)
+    assert abs(out.poses[0, 0, 2]) == pytest.approx(share * turn, rel=1e-3)
     equal = 4 * r2 / (4 * len(ids) * r2 + spread)
     assert share < 0.4 * equal
