@@ -622,6 +622,9 @@ OUTLIER_RATIO = 4.0
 #: Frames either side over which a marker's offset from the others' pose is averaged for the
 #: steady outlier test (a glint that crosses a marker over tens of frames).
 OUTLIER_HALF = 5
+#: Kept frames between two frames a marker was left out of, at most this many, in which it is
+#: left out too (see :func:`_bridge`).
+OUTLIER_BRIDGE = 2 * OUTLIER_HALF + 1
 
 
 def _fit_seen(local: np.ndarray, Q: np.ndarray, seen: np.ndarray,
@@ -718,7 +721,27 @@ def _outliers(inside: tuple[np.ndarray, np.ndarray], alone: tuple[np.ndarray, np
         value = test[np.arange(F), worst]
         rows = np.flatnonzero((seen.sum(axis=1) >= 3) & (value > OUTLIER_RATIO * typical) & ~bad.any(axis=1))
         bad[rows, worst[rows]] = True
-    return bad & seen
+    return _bridge(bad & seen, seen)
+
+
+def _bridge(bad: np.ndarray, seen: np.ndarray) -> np.ndarray:
+    """``bad`` (F, K) with each marker also left out in the runs of up to
+    :data:`OUTLIER_BRIDGE` frames between two frames it was left out of, where it is seen, the
+    frame sees three markers or more and leaves out no other. A glint crossing a marker for tens
+    of frames does not leave it for a few: its offset dips below the test's threshold as the
+    glint crosses the marker's middle (bench: a glint at 3-4 times the typical corner distance
+    for 50 frames, below it for 7 in the middle); a marker that goes in and out of the fit moves
+    the pose by steps, which the frame-time decision would read as lost captures."""
+    out = bad.copy()
+    three = seen.sum(axis=1) >= 3
+    for k in range(bad.shape[1]):
+        idx = np.flatnonzero(bad[:, k])
+        for a, b in zip(idx[:-1], idx[1:]):
+            if 1 < b - a <= OUTLIER_BRIDGE + 1:
+                rows = np.arange(a + 1, b)
+                rows = rows[three[rows] & seen[rows, k] & ~out[rows].any(axis=1)]
+                out[rows, k] = True
+    return out
 
 
 def fit_groups(pp: PlanePoints, layout: Layout, names: tuple[str, ...]) -> GroupPoses:

@@ -71,6 +71,32 @@ def test_a_steady_small_offset_is_left_out_where_single_frames_hide_it():
     assert np.hypot(*err(out)) < 0.5 * np.hypot(*err(single))
 
 
+
+def test_a_glint_that_dips_below_the_test_for_a_few_frames_stays_left_out(monkeypatch):
+    """One base marker 0.3 mm off for 60 frames but only 0.05 mm in the middle 10 (a glint
+    crossing the marker's middle): the test alone lets it back into the fit for a few frames
+    there (each return a step of the pose); bridged, it is left out for one unbroken run."""
+    layout = load_layout()
+    rng = np.random.default_rng(4)
+    pose = np.array([0.01, 0.05, 0.02])
+    pp, ids = _plane(layout, pose, 300, rng)
+    pp.points[...] += rng.normal(0, 1e-4, pp.points.shape)
+    pp.points[100:160, 2] += [2.4e-4, 1.8e-4]
+    pp.points[125:135, 2] -= [2.0e-4, 1.5e-4]
+
+    def runs(g):
+        out = np.r_[0, (g.n_markers[:, 0] < len(ids)).astype(int), 0]
+        return np.flatnonzero(np.diff(out) == 1), np.flatnonzero(np.diff(out) == -1)
+
+    monkeypatch.setattr(mk, "OUTLIER_BRIDGE", 0)
+    starts, ends = runs(mk.fit_groups(pp, layout, ("base",)))
+    assert len(starts) >= 2 and any(125 <= e < 135 for e in ends)
+    monkeypatch.undo()
+    out = mk.fit_groups(pp, layout, ("base",))
+    starts, ends = runs(out)
+    assert set(out.left_out) == {ids[2]}
+    assert len(starts) == 1 and starts[0] <= 100 + mk.OUTLIER_HALF and ends[0] >= 160 - mk.OUTLIER_HALF
+
 def test_a_markers_own_turn_weighs_by_its_corner_weight_squared(monkeypatch):
     """One base marker's corners turned by 1 mrad about its centre: the group's heading turns
     by the share of the heading's information that marker's own turn carries, with its corner

@@ -60,6 +60,24 @@ def test_a_lost_capture_is_found_where_the_motion_confirms_it(at):
     assert at in timing.frames_affected()
 
 
+
+@pytest.mark.parametrize("frames", [2.5, 1.5])
+def test_a_position_step_that_is_no_whole_capture_moves_no_time(frames, monkeypatch):
+    """The base's picture moved for good by 2.5 (or 1.5) frames of motion at frame 150 (a
+    marker that leaves its group's fit, a glint): the step test measures it, it refutes a lost
+    capture as much as none, and the frames are taken as they come; with the fit check off
+    (:data:`timing.FIT_SIGMAS` infinite) the normal law's tails chose a whole capture."""
+    captures = np.arange(450)
+    s, change = clip(captures, seed=3)
+    v = (travel(np.array([0.151])) - travel(np.array([0.150])))[0]  # m per frame at frame 150
+    s[150:] += frames * v
+    timing = tm.infer(s, change, FPS)
+    assert np.array_equal(timing.capture, captures)
+    ev = [e for e in timing.events if e.frame == 150]
+    assert ev and abs(ev[0].step_frames - frames) < 0.5 and ev[0].shift == 0
+    monkeypatch.setattr(tm, "FIT_SIGMAS", np.inf)
+    assert not np.array_equal(tm.infer(s, change, FPS).capture, captures)
+
 def test_inserted_and_replaced_repeats_are_told_apart():
     inserted = np.insert(np.arange(450), 201, 200)  # an extra copy of capture 200
     replaced = np.arange(450)
