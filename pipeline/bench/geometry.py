@@ -82,8 +82,10 @@ SINGLE = ("flicker", "vignetting", "defocus", "glint")
 #: clips one draw far out (a seed whose fit the tension rule narrows) made an effect's ratio
 #: x2 or x1 by itself.
 SEEDS = (41, 51, 52, 53, 54, 55, 56, 57)
-#: ... and those written through H.264 as well (the codec's error dominates there).
-H264_SEEDS = SEEDS[:4]
+#: ... and those written through H.264 as well, at its default quality and at crf 18: all
+#: eight (four until session 14: defocus's cost on the position through crf 18 read x1.54 on
+#: four clips, each rig's rms over four draws of a codec's error being uncertain by about 35 %).
+H264_SEEDS = SEEDS
 #: ... and those written lossless: sixteen. There the velocity errors are smallest (about 0.05 %
 #: rms) and one draw weighs most: flicker's cost on seeds 41-57 read x1.60, on seeds 58-65 x0.99
 #: (session 13; its fit's noise x1.22 and x1.13).

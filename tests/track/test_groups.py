@@ -22,6 +22,17 @@ def _plane(layout, pose, F, rng):
     return mk.PlanePoints(ids, points, np.zeros(F), np.full(F, 4)), ids
 
 
+def _noisy(seed):
+    """The layout, the base's pose and its PlanePoints over 300 frames with 0.1 mm more noise
+    per corner (a harsh rig's), and the base marker ids."""
+    layout = load_layout()
+    rng = np.random.default_rng(seed)
+    pose = np.array([0.01, 0.05, 0.02])
+    pp, ids = _plane(layout, pose, 300, rng)
+    pp.points[...] += rng.normal(0, 1e-4, pp.points.shape)
+    return layout, pose, pp, ids
+
+
 def test_a_marker_off_its_group_is_left_out(monkeypatch):
     """One of the four base markers 0.5 mm off in ten frames: left out there, the pose stays
     right to 0.05 mm; with the check off it is pulled by about a quarter of the shift."""
@@ -48,11 +59,7 @@ def test_a_steady_small_offset_is_left_out_where_single_frames_hide_it():
     crossing it): too small to stand out in a single frame, but its offset from the others'
     pose averaged over 11 frames does; it is left out there (and at most a window's half
     beyond), and the pose error in those frames falls to under half of the pull."""
-    layout = load_layout()
-    rng = np.random.default_rng(8)
-    pose = np.array([0.01, 0.05, 0.02])
-    pp, ids = _plane(layout, pose, 300, rng)
-    pp.points[...] += rng.normal(0, 1e-4, pp.points.shape)
+    layout, pose, pp, ids = _noisy(8)
     pp.points[100:140, 2] += [1.2e-4, 0.9e-4]
     out = mk.fit_groups(pp, layout, ("base",))
     frames = np.flatnonzero(out.n_markers[:, 0] < len(ids))
@@ -76,11 +83,7 @@ def test_a_glint_that_dips_below_the_test_for_a_few_frames_stays_left_out(monkey
     """One base marker 0.3 mm off for 60 frames but only 0.05 mm in the middle 10 (a glint
     crossing the marker's middle): the test alone lets it back into the fit for a few frames
     there (each return a step of the pose); bridged, it is left out for one unbroken run."""
-    layout = load_layout()
-    rng = np.random.default_rng(4)
-    pose = np.array([0.01, 0.05, 0.02])
-    pp, ids = _plane(layout, pose, 300, rng)
-    pp.points[...] += rng.normal(0, 1e-4, pp.points.shape)
+    layout, _, pp, ids = _noisy(4)
     pp.points[100:160, 2] += [2.4e-4, 1.8e-4]
     pp.points[125:135, 2] -= [2.0e-4, 1.5e-4]
 
