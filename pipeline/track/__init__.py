@@ -240,7 +240,8 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
         findings.append(Finding("marker_outliers", f"markers left out of their group's fit where they lay off the "
                                 f"others' rigid pose by over {mk.OUTLIER_RATIO:g} times the typical distance, in the "
                                 f"frame or steadily over {2 * mk.OUTLIER_HALF + 1} frames (a glint, a partial "
-                                f"occlusion): {shown}", "info", value=float(sum(gp.left_out.values())), unit="frames"))
+                                f"occlusion), and in runs of up to {mk.OUTLIER_BRIDGE} frames between two such: "
+                                f"{shown}", "info", value=float(sum(gp.left_out.values())), unit="frames"))
     coding = _coding(source)
     timing, timing_findings = tm.decide(n, clip.fps, gp.poses[:, 0, 1], tracks.change,
                                         source_times=getattr(source, "timestamps", lambda: None)(),
