@@ -60,8 +60,8 @@ STEP_WINDOW = 40
 STEP_DEGREE = 4
 #: Posterior odds beyond which the motion decides an event (else it is undecided).
 DECISIVE_ODDS = 99.0
-#: A step further than this many standard uncertainties from the option it favours is no
-#: evidence for any (see :func:`_judge`).
+#: A step further than this many standard uncertainties from 0 and from the likeliest other
+#: option is no evidence for either (see :func:`_judge`).
 FIT_SIGMAS = 3.0
 #: Prior probability that a given frame of the push follows lost captures. Recorders lose a
 #: few frames in a thousand at most, but the step statistic has heavier tails than a normal
@@ -411,16 +411,19 @@ def _judge(step: float, unc: float, options: tuple[int, ...], prior: tuple[float
     among ``options`` (0 first: the frames as they come) with their prior probabilities.
     The most probable option is taken, one other than 0 only at posterior odds of at least
     ``odds`` against 0. Without evidence the prior decides; so it does where the step lies
-    over :data:`FIT_SIGMAS` standard uncertainties from the option the posterior favours: the
-    step refutes that option too, and the choice would rest on the tails of a normal law that
-    the step statistic does not follow (bench: a glint clip's base wandering 0.1 mm in the slow
-    start of the push measured a step of 2.4 +- 0.44 frames, which took a lost capture at 3.3
-    standard uncertainties against 5.6 for none)."""
+    over :data:`FIT_SIGMAS` standard uncertainties both from 0 and from the likeliest other
+    option: it refutes the frames as they come and the alternative alike, so the test's own
+    error model fails there, and a choice would rest on the tails of a normal law that the step
+    statistic does not follow (bench: a glint clip's base wandering 0.1 mm in the slow start of
+    the push measured a step of 2.4 +- 0.44 frames, which took a lost capture at 3.3 standard
+    uncertainties against 5.6 for none). A step between 0 and the alternative is evidence, and
+    its posterior's spread stays in the uncertainty."""
     h = np.array(options, float)
     logp = np.log(np.array(prior, float))
     if math.isfinite(step) and math.isfinite(unc) and unc > 0:
         fit = logp - 0.5 * ((step - h) / unc) ** 2
-        if abs(step - h[np.argmax(fit)]) <= FIT_SIGMAS * unc:
+        alt = 1 + int(np.argmax(fit[1:]))
+        if min(abs(step), abs(step - h[alt])) <= FIT_SIGMAS * unc:
             logp = fit
     p = np.exp(logp - logp.max())
     p /= p.sum()
