@@ -30,7 +30,7 @@ from pipeline.model.data import Manipulator
 __all__ = ["ArmModel", "Centroidal", "N_BASE", "RailResponse", "accelerations", "body_poses", "build",
            "centroidal", "chain_poses_batch", "configuration", "effective_mass", "effective_masses",
            "flight_dofs", "is_planar", "kinetic_energy", "mass_matrix", "named_effective_masses",
-           "planar_heading", "rail_dofs", "rail_inertia_batch", "rail_response_batch", "reference_axes", "separation_jump",
+           "planar_heading", "rail_dofs", "rail_inertia_batch", "rail_response_batch", "reference_axes", "separation_jump", "stick_jump",
            "stuck_at_start", "to_urdf"]
 
 N_BASE = 3  # x, z, yaw
@@ -380,23 +380,60 @@ def separation_jump(am: ArmModel, q: np.ndarray, v: np.ndarray, sliding: Iterabl
     other joint held. The rail force is zero on both sides; what changes is that the rail no
     longer holds base x and yaw, so the joints' reactions move the base along the rail
     differently (-0.07 to -0.27 m/s^2 at the paper's attitudes)."""
-    q, v = np.asarray(q, float), np.array(v, float)
+    v = np.array(v, float)
     v[[IX, IYAW]] = 0.0
-    data = am.model.createData()
-    M = mass_matrix(am, q, data)
-    nle = pin.nonLinearEffects(am.model, data, q, v)
-    fr = am.arm.friction
+    M, nle = _mass_and_bias(am, q, v)
     sliding = sorted(sliding)
+    flight = _rail_acceleration(am, M, nle, v, sliding, {}, True, 0.0)
+    rail = _rail_acceleration(am, M, nle, v, sliding, {}, False, 0.0)
+    return flight - rail
+
+
+def stick_jump(am: ArmModel, q: np.ndarray, v: np.ndarray, sliding: Iterable[int], joint: int,
+               direction: float, on_rail: bool = False, force: float = 0.0) -> float:
+    """Jump of the base's acceleration along the rail (m/s^2) when plane joint ``joint``
+    sticks (its rate reaches zero and static friction holds it): held minus sliding, at
+    coordinates ``q`` (nv,) and rates ``v`` (nv,), with ``joint``'s Coulomb friction opposing
+    the rate it had (``direction``: its sign) until it stops, and the other plane joints of
+    ``sliding`` feeling Coulomb and viscous friction. In free planar flight (default) or, with
+    ``on_rail``, on the rail (base x and yaw held) under the rail ``force`` (N). A joint that
+    stops within a few tens of ms of separation puts this kink into the base's travel beside
+    the separation's own (+0.06 to +0.17 m/s^2 for joint 2 at the paper's attitudes)."""
+    v = np.array(v, float)
+    if on_rail:
+        v[[IX, IYAW]] = 0.0
+    M, nle = _mass_and_bias(am, q, v)
+    before = sorted(set(sliding) | {joint})
+    after = [j for j in before if j != joint]
+    last = {joint: math.copysign(1.0, direction)}
+    a_before = _rail_acceleration(am, M, nle, v, before, last, not on_rail, force)
+    a_after = _rail_acceleration(am, M, nle, v, after, {}, not on_rail, force)
+    return a_after - a_before
+
+
+def _mass_and_bias(am: ArmModel, q: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Mass matrix (nv, nv) and nonlinear effects (nv,) at ``q``, ``v``."""
+    data = am.model.createData()
+    M = mass_matrix(am, np.asarray(q, float), data)
+    return M, pin.nonLinearEffects(am.model, data, np.asarray(q, float), v)
+
+
+def _rail_acceleration(am: ArmModel, M: np.ndarray, nle: np.ndarray, v: np.ndarray, sliding: list[int],
+                       stopping: dict[int, float], flight: bool, force: float) -> float:
+    """The base's acceleration along the rail (m/s^2) with the joints ``sliding`` free (Coulomb
+    friction opposing their rates, or the sign ``stopping`` gives for a joint at its stop, and
+    viscous damping) and the others held; in free planar flight or on the rail under ``force``
+    (N)."""
+    fr = am.arm.friction
     tau = np.zeros(am.nv)
+    tau[IZ] = force
     for j in sliding:
         i = am.joint_index(j)
-        tau[i] = -(fr.coulomb * math.copysign(1.0, v[i]) + fr.damping * v[i])
-    out = []
-    for moving in (rail_dofs(am, sliding), flight_dofs(am, sliding)):
-        held = [i for i in range(am.nv) if i not in moving]
-        a, _ = accelerations(M, nle, tau, moving, held)
-        out.append(float(a[moving.index(IZ)]))
-    return out[1] - out[0]
+        tau[i] = -(fr.coulomb * stopping.get(j, math.copysign(1.0, v[i])) + fr.damping * v[i])
+    moving = flight_dofs(am, sliding) if flight else rail_dofs(am, sliding)
+    held = [i for i in range(am.nv) if i not in moving]
+    a, _ = accelerations(M, nle, tau, moving, held)
+    return float(a[moving.index(IZ)])
 
 
 def stuck_at_start(am: ArmModel, q_joints: Sequence[float], free: Iterable[int], force: float,

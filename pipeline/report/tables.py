@@ -68,6 +68,8 @@ _BUDGET_LINES = {
                "difference with and without the model, weighted by how far they disagree)",
     "slow": "the tracker's slow error (the base's wander across the rail during the push, which the rail holds "
             "still), as it acts on the velocity's window",
+    "stick": "where a joint sticks within the fit's window, the travel's kink there (fitted with the model's "
+             "jump): change of the value when the stick's measured instant moves by its uncertainty",
     "unconfirmed": "captures that may have been lost unseen inside the fit's window",
     "shake": "change of the value with the camera shake taken the other way (per frame or held)",
 }

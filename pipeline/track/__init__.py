@@ -304,7 +304,7 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
     half = m.extra["velocity_window"]
     late = tm.blind_frames(timing, t_r - t[0] - half, t_r - t[0] + half)
     effects = ms.lost_capture_rates(t, m.signals["travel"], am.arm.esd.compression, half, capture[late],
-                                    m.extra["separation_jump"])
+                                    m.extra["separation_jump"], m.extra["stick_knots"])
     blind_v, u_blind_v = tm.unconfirmed_velocity(late, effects, m.characteristics.ejection_velocity)
     findings += blind_v
     # the camera shake taken the other way, where the footage could not say which is right
@@ -350,7 +350,8 @@ def _shake_rate_change(pp, layout, groups, gp, capture, repeated, t, m, am, half
     delta = np.interp(np.arange(K), np.flatnonzero(ok), delta[ok])
     rest = t < m.extra["push_start"][0]
     delta -= float(np.mean(delta[rest])) if rest.any() else float(delta[0])
-    return ms.rate_change(t, m.signals["travel"], delta, am.arm.esd.compression, half, m.extra["separation_jump"])
+    return ms.rate_change(t, m.signals["travel"], delta, am.arm.esd.compression, half, m.extra["separation_jump"],
+                          m.extra["stick_knots"])
 
 
 def _moving_surrounds(kept: dict, tracks, layout, kind: str) -> tuple[frozenset[int], list[Finding]]:
@@ -425,6 +426,13 @@ def _correction_findings(m, source) -> list[Finding]:
         # midpoint), information below
         out.append(Finding("separation_jump", text, "warning" if weight >= 0.5 else "info", value=float(jump[0]),
                            unit="m/s^2"))
+    for k in m.extra.get("stick_knots", ()):
+        t_r = m.extra["separation"][0]
+        out.append(Finding("velocity_stick_kink", f"joint {k.joint} sticks {(k.at - t_r) * 1e3:+.1f} +- "
+                           f"{k.at_unc * 1e3:.1f} ms from separation, inside the velocity's fit window: the travel is "
+                           f"fitted with a further kink there, the arm model's jump of the base acceleration "
+                           f"{k.jump:+.3f} +- {k.jump_unc:.3f} m/s^2 as its prior; u(v) holds the change when the "
+                           "instant moves by its uncertainty", "info", value=float(k.at - t_r), unit="s"))
     vel = m.extra.get("velocity_fit")
     slow = m.extra.get("slow_wander", 0.0)
     if vel is not None and not math.isfinite(slow):

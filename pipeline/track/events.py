@@ -27,13 +27,14 @@ from pipeline.common.lsq import least_squares, parabolic_minimum
 __all__ = ["LocalFit", "Start", "Crossing", "START_WINDOW", "MAX_LAG_FRACTION", "KNOT_ITERATIONS", "CLUSTER_MIN",
            "correlation_factor", "cluster_cov", "psd_max", "student_factor",
            "noise_level", "local_fit", "smooth", "savgol", "motion_start", "rest_level", "crossing", "rest_value",
-           "held_scatter", "held_until", "held_value", "STICK_EVIDENCE", "STICK_TRAVEL", "stick_time", "locking", "Locking", "slope"]
+           "held_scatter", "held_until", "held_value", "STICK_EVIDENCE", "STICK_TRAVEL", "KNOT_SAMPLES", "stick_time", "locking", "Locking", "slope"]
 
 
 @dataclass(frozen=True)
 class LocalFit:
     """A fitted local polynomial: coefficients (k,), their covariance (k, k), centre tc (s),
-    residual rms (signal units), degree, whether it carries the kink term, frames used."""
+    residual rms (signal units), degree, whether it carries the kink term, frames used, and
+    the instants (s) of its further kinks (:func:`local_fit`'s ``knots``)."""
 
     coef: np.ndarray
     cov: np.ndarray
@@ -42,6 +43,7 @@ class LocalFit:
     degree: int
     kink: bool
     n: int
+    knots: tuple[float, ...] = ()
 
     def basis(self, t: float, deriv: int = 0) -> np.ndarray:
         """Row (k,) mapping coefficients to the ``deriv``-th derivative at time ``t``."""
@@ -53,6 +55,9 @@ class LocalFit:
             neg = 1.0 if tau < 0 else 0.0
             row.append([m**2, 2 * m, 2.0 * neg, 0.0][deriv] if deriv <= 3 else 0.0)
             row.append([m**3, 3 * m**2, 6 * m, 6.0 * neg][deriv] if deriv <= 3 else 0.0)
+        for s in self.knots:
+            m = max(t - s, 0.0) if s > self.tc else min(t - s, 0.0)
+            row.append([m**2, 2 * m, 2.0 * (m != 0.0), 0.0][deriv] if deriv <= 3 else 0.0)
         return np.array(row)
 
     def at(self, t: float, deriv: int = 0) -> tuple[float, float]:
@@ -163,18 +168,32 @@ def noise_level(y: np.ndarray) -> float:
 
 def local_fit(t: np.ndarray, y: np.ndarray, tc: float, half: float, degree: int = 3,
               kink: bool = False, jump: tuple[float, float] | None = None,
-              cluster: np.ndarray | None = None) -> LocalFit:
+              cluster: np.ndarray | None = None, knots=()) -> LocalFit:
     """Least-squares polynomial (plus the kink term) to the finite samples within ``half`` of
     ``tc``; raises ValueError if too few samples. ``jump`` (value, standard uncertainty), in
     signal units per s^2: a prior on the kink's jump of the second derivative at ``tc``
     (after minus before), combined with the samples' own estimate of it. ``cluster`` (F,):
     groups of samples whose errors may be shared (labels); the covariance is then at least
-    the cluster-robust one (:func:`cluster_cov`, :func:`psd_max`)."""
+    the cluster-robust one (:func:`cluster_cov`, :func:`psd_max`). ``knots``: further kinks,
+    each (instant s, jump of the second derivative there, its standard uncertainty; inf:
+    free), a term (t - s)^2 on the side of the instant away from ``tc`` (zero between them,
+    so the value and rate at ``tc`` keep their meaning); one with fewer than
+    :data:`KNOT_SAMPLES` samples beyond it in the window is left out."""
     sel = (np.abs(t - tc) <= half) & np.isfinite(y)
     tau = t[sel] - tc
     cols = [tau**p for p in range(degree + 1)]
     if kink:
         cols += [np.minimum(tau, 0.0) ** 2, np.minimum(tau, 0.0) ** 3]
+    priors = [(degree + 1, -0.5 * jump[0], 0.5 * jump[1])] if kink and jump is not None else []
+    used = []
+    for s, value, unc in knots:
+        m = np.maximum(tau - (s - tc), 0.0) if s > tc else np.minimum(tau - (s - tc), 0.0)
+        if np.count_nonzero(m) < KNOT_SAMPLES:
+            continue
+        used.append(float(s))
+        # the term's coefficient is half the jump (after minus before) beyond tc, minus half before it
+        priors.append((len(cols), (0.5 if s > tc else -0.5) * value, 0.5 * unc))
+        cols.append(m**2)
     A = np.column_stack(cols)
     k = A.shape[1]
     if len(tau) < k + 3:
@@ -189,9 +208,13 @@ def local_fit(t: np.ndarray, y: np.ndarray, tc: float, half: float, degree: int 
     if shared is not None:
         cov = psd_max(cov, shared)
     cov = cov * student_factor(len(tau) - k) ** 2  # the noise level from few residuals
-    if kink and jump is not None:
-        coef, cov = _with_prior(coef, cov, degree + 1, -0.5 * jump[0], 0.5 * jump[1])
-    return LocalFit(coef, cov, tc, sigma, degree, kink, len(tau))
+    for i, value, unc in priors:
+        coef, cov = _with_prior(coef, cov, i, value, unc)
+    return LocalFit(coef, cov, tc, sigma, degree, kink, len(tau), tuple(used))
+
+
+#: Fewest samples beyond a further kink (:func:`local_fit`'s ``knots``) for its term to be fitted.
+KNOT_SAMPLES = 5
 
 
 def _with_prior(coef: np.ndarray, cov: np.ndarray, i: int, value: float, unc: float) -> tuple[np.ndarray, np.ndarray]:
@@ -426,13 +449,13 @@ KNOT_ITERATIONS = 8
 
 def crossing(t: np.ndarray, y: np.ndarray, level: float, half: float, level_unc: float = 0.0,
              kink: bool = True, jump: tuple[float, float] | None = None,
-             cluster: np.ndarray | None = None) -> Crossing:
+             cluster: np.ndarray | None = None, knots=()) -> Crossing:
     """First instant ``y`` reaches ``level`` (rising), refined by a local fit solved for the
     level; with ``kink`` the fit carries the kink term at the crossing instant itself (refitted
     until it stays put: the force vanishes there, not at a sample), and ``jump`` is a prior on
-    its jump of the second derivative and ``cluster`` groups of samples sharing errors
-    (:func:`local_fit`). ``level_unc`` is the uncertainty of the level itself (e.g. of the rest
-    value it is measured from)."""
+    its jump of the second derivative, ``cluster`` groups of samples sharing errors and
+    ``knots`` further kinks (:func:`local_fit`). ``level_unc`` is the uncertainty of the level
+    itself (e.g. of the rest value it is measured from)."""
     above = np.flatnonzero(np.isfinite(y) & (y >= level))
     if len(above) == 0:
         raise ValueError(f"the signal never reaches {level}")
@@ -441,7 +464,7 @@ def crossing(t: np.ndarray, y: np.ndarray, level: float, half: float, level_unc:
     # the kink belongs at the crossing itself (there the force vanishes), which lies between
     # samples: refit with the kink at each new estimate until it stays put
     for _ in range(KNOT_ITERATIONS if kink else 1):
-        f = local_fit(t, y, tc, half, 3, kink, jump, cluster)
+        f = local_fit(t, y, tc, half, 3, kink, jump, cluster, knots)
         knot = tc
         for _ in range(20):
             val, _ = f.at(tc)

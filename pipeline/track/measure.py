@@ -41,6 +41,8 @@ __all__ = [
     "SLOW_KERNEL_SIGMAS",
     "SLOW_SMOOTH",
     "STABLE_CONFIRM",
+    "KNOT_GAP",
+    "StickKnot",
     "Measurement",
     "RestCorrections",
     "VelocityFit",
@@ -54,6 +56,8 @@ __all__ = [
     "separation_jump",
     "slow_push_min",
     "slow_wander",
+    "stick_instants",
+    "stick_knots",
     "tension_weight",
     "velocity_fit",
 ]
@@ -324,7 +328,7 @@ def velocity_fit(t: np.ndarray, travel: np.ndarray, stroke: float, half: float, 
                  jump: tuple[float, float] | None, codec_rate_unc: float = 0.0,
                  cluster: np.ndarray | None = None, frames: str = "all frames",
                  weight: float | None = None, free: ev.Crossing | None = None,
-                 slow: float = 0.0) -> VelocityFit:
+                 slow: float = 0.0, sticks: tuple = ()) -> VelocityFit:
     """The :class:`VelocityFit` of the base ``travel`` (F,) m at times ``t`` (F,) s crossing the
     ``stroke`` (m), over ``half`` (s) either side, with the model's acceleration ``jump``
     (m/s^2, standard uncertainty; None: none) and the codec offset's share of the velocity's
@@ -333,16 +337,20 @@ def velocity_fit(t: np.ndarray, travel: np.ndarray, stroke: float, half: float, 
     (:func:`tension_weight`) as another fit of the same motion found it (None: this fit's own);
     ``free``: the same crossing without the jump if already fitted; ``slow`` (m): the
     tracker's slow error level (:func:`slow_wander`), whose budget line is :data:`SLOW_FACTOR`
-    times it over the half window the velocity is read from."""
+    times it over the half window the velocity is read from; ``sticks``: the travel's kinks
+    where joints stick (:class:`StickKnot`), fitted with the model's jumps as priors; the
+    change of the velocity when each instant moves by its uncertainty is the budget's
+    ``stick`` line."""
+    knots = _knots(sticks)
     if free is None:
-        free = ev.crossing(t, travel, stroke, half, s0_unc, cluster=cluster)
+        free = ev.crossing(t, travel, stroke, half, s0_unc, cluster=cluster, knots=knots)
     i_kink = free.fit.degree + 1  # the kink's jump of the second derivative is -2 x this coefficient
     jump_samples = (-2 * float(free.fit.coef[i_kink]), 2 * math.sqrt(max(float(free.fit.cov[i_kink, i_kink]), 0.0)))
-    sep = ev.crossing(t, travel, stroke, half, s0_unc, jump=jump, cluster=cluster)
+    sep = ev.crossing(t, travel, stroke, half, s0_unc, jump=jump, cluster=cluster, knots=knots)
     # where the travel itself disagrees with the model's jump, something the fit does not model
-    # acts near separation (a joint sticking just before it, a slow error in the positions):
-    # the velocity's u then holds (a share of) the difference between the fits with and without
-    # the model, and the velocity is read from a narrower window (TENSION_WINDOW)
+    # acts near separation (a slow error in the positions, a joint's stick the tracker did not
+    # see): the velocity's u then holds (a share of) the difference between the fits with and
+    # without the model, and the velocity is read from a narrower window (TENSION_WINDOW)
     tension = (jump_samples[0] - jump[0]) / math.hypot(jump[1], jump_samples[1]) if jump is not None else 0.0
     if weight is None:
         weight = tension_weight(tension)
@@ -350,13 +358,20 @@ def velocity_fit(t: np.ndarray, travel: np.ndarray, stroke: float, half: float, 
     v_half, fit = half, sep
     if weight > 0:
         v_half = (1 - weight * (1 - TENSION_WINDOW)) * half
-        fit = ev.crossing(t, travel, stroke, v_half, s0_unc, jump=jump, cluster=cluster)
+        fit = ev.crossing(t, travel, stroke, v_half, s0_unc, jump=jump, cluster=cluster, knots=knots)
     # what a local fit cannot see in its own residuals (a slow error it absorbs, its model's
     # bias where joints stick near separation) shows as a change of the value with the window:
     # each value read from a local fit carries the change when its window is widened by half
-    wide = ev.crossing(t, travel, stroke, WIDER * v_half, s0_unc, jump=jump, cluster=cluster)
+    wide = ev.crossing(t, travel, stroke, WIDER * v_half, s0_unc, jump=jump, cluster=cluster, knots=knots)
+    # a stick's instant is measured from the joint's angle to a few ms: the velocity's larger
+    # change when each moves by its uncertainty either way
+    def moved(n: int, sign: float) -> float:
+        shifted = _knots(sticks, n, sign * sticks[n].at_unc)
+        return ev.crossing(t, travel, stroke, v_half, s0_unc, jump=jump, cluster=cluster, knots=shifted).rate - fit.rate
+
+    u_stick = math.sqrt(sum(max(abs(moved(n, -1.0)), abs(moved(n, 1.0))) ** 2 for n in range(len(sticks))))
     budget = dict(fit=fit.rate_unc, codec=codec_rate_unc, window=abs(wide.rate - fit.rate), tension=u_tension,
-                  slow=SLOW_FACTOR * slow / v_half)
+                  slow=SLOW_FACTOR * slow / v_half, stick=u_stick)
     return VelocityFit(sep, fit, wide, v_half, jump_samples, float(tension), float(weight), u_tension, budget,
                        frames)
 
@@ -448,6 +463,84 @@ def keyframe_footing(t: np.ndarray, headings: np.ndarray, key_headings: np.ndarr
     return headings, offsets
 
 
+def stick_instants(t: np.ndarray, changes: np.ndarray, joints: tuple[int, ...], t_from: float,
+                   dt: float) -> dict[int, tuple[float, float]]:
+    """The instants (s, standard uncertainty) at which the joints' changes ``changes`` (F, J)
+    rad come to rest after ``t_from`` (s) (:func:`pipeline.track.events.stick_time`), by joint
+    number; a joint that does not stick is absent."""
+    sticks = {}
+    half = max(HALF_STICK, 20 * dt)
+    for i, k in enumerate(joints):
+        s = ev.stick_time(t, changes[:, i], t_from, half)
+        if s is not None:
+            # the hinge's shape is not the joint's deceleration: the instant moves with the
+            # window, and that change is part of its uncertainty (as for the local fits)
+            s_wide = ev.stick_time(t, changes[:, i], t_from, WIDER * half)
+            shift = abs(s_wide[0] - s[0]) if s_wide is not None else 0.0
+            sticks[k] = (s[0], math.hypot(s[1], shift))
+    return sticks
+
+
+#: A stick closer than this to separation (s; or three frames) is not fitted as a kink of its own.
+KNOT_GAP = 0.003
+
+
+@dataclass(frozen=True)
+class StickKnot:
+    """A kink of the base travel where ``joint`` sticks: its instant ``at`` (s) and that
+    instant's standard uncertainty ``at_unc`` (s), the model's jump of the base's rail
+    acceleration there ``jump`` (m/s^2) and its standard uncertainty ``jump_unc``."""
+
+    joint: int
+    at: float
+    at_unc: float
+    jump: float
+    jump_unc: float
+
+    def knot(self, shift: float = 0.0) -> tuple[float, float, float]:
+        """The kink as :func:`pipeline.track.events.local_fit` takes it, its instant moved by
+        ``shift`` (s)."""
+        return (self.at + shift, self.jump, self.jump_unc)
+
+
+def _knots(sticks, moved: int = -1, shift: float = 0.0) -> tuple:
+    """The :class:`StickKnot` ``sticks`` as local-fit knots, the one at index ``moved`` shifted
+    by ``shift`` (s)."""
+    return tuple(k.knot(shift if i == moved else 0.0) for i, k in enumerate(sticks))
+
+
+def stick_knots(am: ArmModel, groups, t: np.ndarray, t_sep: float, half: float, sticks: dict, Q: np.ndarray,
+                V: np.ndarray, rate_floor: np.ndarray, travel: np.ndarray, lead: float) -> tuple[StickKnot, ...]:
+    """The base travel's kinks (:class:`StickKnot`) where joints stick within ``half`` (s) of
+    separation ``t_sep`` (s), with the model's jump of the rail acceleration
+    (:func:`pipeline.model.dynamics.stick_jump`; its uncertainty :data:`JUMP_MODEL_REL`), for
+    the ``sticks`` ({joint: (instant, unc)} s) of joints seen sliding ``lead`` (s) before
+    (their smoothed rate there above ``rate_floor`` (G-1,)), at the state measured at the
+    instant (smoothed coordinates ``Q`` (F, nv), rates ``V`` (F, nv); the stopping joint's rate
+    zero, its friction opposing the rate it had). On the rail (before ``t_sep``) under the
+    rail force at the ``travel`` (F,) m there. A stick within :data:`KNOT_GAP` (or three
+    frames) of separation is left to the separation's own kink."""
+    gap = max(KNOT_GAP, 3 * float(t[1] - t[0]))
+    out = []
+    for k, (s, s_unc) in sorted(sticks.items()):
+        if not gap <= abs(s - t_sep) < half:
+            continue
+        i = int(np.argmin(np.abs(t - s)))
+        i_before = int(np.argmin(np.abs(t - (s - lead))))
+        c, ji = groups.joints.index(k), am.joint_index(k)
+        direction = V[i_before, ji]
+        if not (np.all(np.isfinite(Q[i])) and np.all(np.isfinite(V[i])) and abs(direction) > rate_floor[c]):
+            continue
+        v = V[i].copy()
+        v[ji] = 0.0
+        sliding = [j for n, j in enumerate(groups.joints) if j != k and abs(v[am.joint_index(j)]) > rate_floor[n]]
+        on_rail = s < t_sep
+        force = am.arm.esd.force(float(travel[i])) if on_rail else 0.0
+        value = dynamics.stick_jump(am, Q[i], v, sliding, k, direction, on_rail, force)
+        out.append(StickKnot(k, float(s), float(s_unc), value, JUMP_MODEL_REL * abs(value)))
+    return tuple(out)
+
+
 def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | None,
             push_clock: bool = False, rail_px: np.ndarray | None = None,
             keyframe_z: np.ndarray | None = None, keyframe_headings: np.ndarray | None = None) -> Measurement:
@@ -530,18 +623,29 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     # the base's acceleration jumps at separation (the rail lets go of x and yaw): the model
     # predicts the jump from the state there, a prior that frees the velocity fit of a term
     jump = separation_jump(am, groups, t, free, Q, rates, rate_noise, rate_floor)
+    # ... and again where a joint sticks within the window (joint 2 12-45 ms after separation
+    # at the paper's attitudes, a jump of +0.06 to +0.17 m/s^2 beside the separation's -0.07 to
+    # -0.26): each is a further kink of the travel, with the model's jump there as its prior
+    V = np.zeros_like(Q)
+    V[:, :3] = np.column_stack([ev.smooth(t, x, hf, deriv=1) for x in (poses[:, 0, 0], poses[:, 0, 1], headings[:, 0])])
+    for i, k in enumerate(groups.joints):
+        V[:, am.joint_index(k)] = rates[:, i]
+    sticks = stick_instants(t, changes, groups.joints, free.t - half_sep, dt)
+    knots = stick_knots(am, groups, t, free.t, half_sep, sticks, Q, V, rate_floor, travel, hf * dt)
+    if knots:
+        free = ev.crossing(t, travel, stroke, half_sep, s0_unc, cluster=interval, knots=_knots(knots))
     # the tracker's slow error, from the base's wander across the rail while the rail holds it
     # (NaN where the push is too short to read it: no allowance, and the record says so)
     wander = slow_wander(t, base[:, 0], base[:, 1], t0 + SLOW_AFTER, free.t)
     slow_level = wander if math.isfinite(wander) else 0.0
     vel = velocity_fit(t, travel, stroke, half_sep, s0_unc, jump, rc.codec_rate_unc, interval, free=free,
-                       slow=slow_level)
+                       slow=slow_level, sticks=knots)
     sep = vel.sep
     t_r = sep.t
     # the separation instant's fit with its window widened (the velocity's, where that is not
     # narrowed under tension)
     wide = vel.wide if vel.half == half_sep else ev.crossing(t, travel, stroke, WIDER * half_sep, s0_unc, jump=jump,
-                                                             cluster=interval)
+                                                             cluster=interval, knots=_knots(knots))
     # ... and its keyframes alone, each coded on its own (their errors independent): where
     # keyframes are dense they may read the velocity better than all frames do. Whether the
     # model's jump is in tension with the travel is all frames' finding (the keyframes alone
@@ -552,7 +656,7 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
             try:
                 on_keys = velocity_fit(t, np.where(np.isfinite(keyframe_z), travel, np.nan), stroke, half_sep,
                                        s0_unc, jump, 0.0, None, f"its {int(keys.sum())} keyframes", vel.weight,
-                                       slow=slow_level)
+                                       slow=slow_level, sticks=knots)
             except ValueError:  # too few keyframes in one of its windows: no choice to make
                 on_keys = None
             if on_keys is not None and on_keys.unc < vel.unc:
@@ -575,17 +679,7 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
         change_sep_unc[k] = math.sqrt(unc**2 + rest[i, 1] ** 2 + f.sigma**2 + (rate * sep.t_unc) ** 2 + window**2
                                       + slow**2 + codec_u**2)
 
-    # stick instants
     velocity = ev.smooth(t, travel, hf, deriv=1)
-    sticks = {}
-    for i, k in enumerate(groups.joints):
-        s = ev.stick_time(t, changes[:, i], t_r - half_sep, max(HALF_STICK, 20 * dt))
-        if s is not None:
-            # the hinge's shape is not the joint's deceleration: the instant moves with the
-            # window, and that change is part of its uncertainty (as for the local fits)
-            s_wide = ev.stick_time(t, changes[:, i], t_r - half_sep, WIDER * max(HALF_STICK, 20 * dt))
-            shift = abs(s_wide[0] - s[0]) if s_wide is not None else 0.0
-            sticks[k] = (s[0], math.hypot(s[1], shift))
     t_end = float(t[np.isfinite(travel)][-1])
     moving_at_end = [k for i, k in enumerate(groups.joints)
                      if np.nanmax(np.abs(rates[t > t_end - STABLE_CONFIRM, i]), initial=0.0) > rate_floor[i]]
@@ -604,10 +698,6 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
             stable_time = stable_unc = None
 
     # whole-arm motion after separation: angular momentum about the centre of mass
-    V = np.zeros_like(Q)
-    V[:, :3] = np.column_stack([ev.smooth(t, x, hf, deriv=1) for x in (poses[:, 0, 0], poses[:, 0, 1], headings[:, 0])])
-    for i, k in enumerate(groups.joints):
-        V[:, am.joint_index(k)] = rates[:, i]
     after = (t > t_r + 2 * hf * dt) & np.all(np.isfinite(Q), axis=1) & np.all(np.isfinite(V), axis=1)
     L, vcom = jt.centroidal_series(am, Q[after], V[after])
     n_eff = max(after.sum() / (2 * hf + 1), 1.0)
@@ -652,30 +742,32 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
                  velocity_budget=budget_v, velocity_fit=vel, slow_wander=wander,
                  pixel_locking=rc.locking, heading_locking=rc.heading, codec_offset=rc.codec,
                  heading_offsets={k: o for k, o in zip(groups.joints, heading_offsets) if o is not None},
-                 stick_times={k: v for k, v in sticks.items()}, held_rest=held, attitude_from_frames=q_frames)
+                 stick_times={k: v for k, v in sticks.items()}, stick_knots=knots, held_rest=held, attitude_from_frames=q_frames)
     return Measurement(ch, unc, t0, signals, groups.joints,
                        None if q0 is None else np.asarray(q0, float)[[k - 1 for k in groups.joints]],
                        measured_plane, rest[:, 1], extra)
 
 
 def rate_change(t: np.ndarray, travel: np.ndarray, delta: np.ndarray, stroke: float, half: float,
-                jump: tuple[float, float] | None = None) -> float:
+                jump: tuple[float, float] | None = None, sticks: tuple = ()) -> float:
     """How far (m/s) the ejection velocity read from ``travel`` (F,) m at times ``t`` (F,) s
-    (the crossing of the spring ``stroke`` m over +-``half`` s with the ``jump`` prior, as in
-    :func:`analyse`) moves when the travel is read as ``travel + delta`` (F,) m instead: the
-    other reading minus this one; NaN where the other reading has no crossing to fit."""
+    (the crossing of the spring ``stroke`` m over +-``half`` s with the ``jump`` prior and the
+    kinks of the joints' ``sticks`` (:func:`stick_knots`), as in :func:`analyse`) moves when the
+    travel is read as ``travel + delta`` (F,) m instead: the other reading minus this one; NaN
+    where the other reading has no crossing to fit."""
+    knots = _knots(sticks)
     try:
-        other = ev.crossing(t, travel + delta, stroke, half, jump=jump).rate
+        other = ev.crossing(t, travel + delta, stroke, half, jump=jump, knots=knots).rate
     except ValueError:  # it never reaches the level, or too few samples around it
         return math.nan
-    return float(other - ev.crossing(t, travel, stroke, half, jump=jump).rate)
+    return float(other - ev.crossing(t, travel, stroke, half, jump=jump, knots=knots).rate)
 
 
 def lost_capture_rates(t: np.ndarray, travel: np.ndarray, stroke: float, half: float, after: np.ndarray,
-                       jump: tuple[float, float] | None = None) -> np.ndarray:
+                       jump: tuple[float, float] | None = None, sticks: tuple = ()) -> np.ndarray:
     """How far (m/s) the ejection velocity read from ``travel`` (F,) m at times ``t`` (F,) s
-    (the crossing of the spring ``stroke`` m, fitted over +-``half`` s with the ``jump`` prior,
-    as in :func:`analyse`) would be off were one capture lost unseen just before each of the
+    (the crossing of the spring ``stroke`` m, fitted over +-``half`` s with the ``jump`` prior
+    and the joints' ``sticks``, as in :func:`analyse`) would be off were one capture lost unseen just before each of the
     indices ``after`` (n,): the frames from there on were then taken a frame later than ``t``
     says, so the fit is redone on the times so moved, and the change is the value read minus
     that one (n,). Zero for a place outside the window (a capture lost before it moves every
@@ -684,9 +776,10 @@ def lost_capture_rates(t: np.ndarray, travel: np.ndarray, stroke: float, half: f
     if not len(after):
         return out
     dt = float(t[1] - t[0])
-    read = ev.crossing(t, travel, stroke, half, jump=jump)
+    knots = _knots(sticks)
+    read = ev.crossing(t, travel, stroke, half, jump=jump, knots=knots)
     for i, b in enumerate(np.asarray(after, int)):
         if abs(t[b] - read.t) < half:
             moved = t + dt * (np.arange(len(t)) >= b)
-            out[i] = read.rate - ev.crossing(moved, travel, stroke, half, jump=jump).rate
+            out[i] = read.rate - ev.crossing(moved, travel, stroke, half, jump=jump, knots=knots).rate
     return out

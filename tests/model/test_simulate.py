@@ -324,3 +324,26 @@ def test_separation_jump_is_the_simulated_acceleration_jump(am, sims, name):
     model = dynamics.separation_jump(am, s.q[1], s.v[1], sliding)
     assert abs(model - sampled) < 1e-3
     assert abs(model) > 0.05
+
+
+@pytest.mark.parametrize("name", ["attitude1", "attitude5"])
+def test_stick_jump_is_the_simulated_acceleration_jump(am, sims, name):
+    """dynamics.stick_jump at the simulated state where a joint sticks (in flight, within 0.1 s
+    of separation) equals the jump of the simulated base acceleration along the rail there
+    (one-sided differences of the sampled rate, h = 1e-6 s), to 1e-3 m/s^2 and not zero; with
+    the joint's friction taken the wrong way it does not."""
+    sim = sims[name]
+    tr, h = sim.separation_time, 1e-6
+    sticks = [(t, int(d.split()[1])) for t, d in sim.events if d.endswith("sticks") and tr < t < tr + 0.1]
+    assert sticks, sim.events
+    ts, joint = sticks[0]
+    s = sim.sample(np.array([ts - 2 * h, ts - h, ts + h, ts + 2 * h]))
+    sampled = (s.v[3, 1] - s.v[2, 1]) / h - (s.v[1, 1] - s.v[0, 1]) / h
+    i = am.joint_index(joint)
+    direction = s.v[0, i]  # the rate it had just before it stopped
+    sliding = [j for j in am.arm.plane_joints if j != joint and abs(s.v[1, am.joint_index(j)]) > 1e-9]
+    model = dynamics.stick_jump(am, s.q[1], s.v[1], sliding, joint, direction)
+    assert abs(model - sampled) < 1e-3
+    assert abs(model) > 0.05
+    wrong = dynamics.stick_jump(am, s.q[1], s.v[1], sliding, joint, -direction)
+    assert abs(wrong - sampled) > 0.05

@@ -210,3 +210,26 @@ def test_a_slow_error_across_the_rail_enters_the_velocity_budget(clip, am):
     assert budget["slow"] == pytest.approx(ms.SLOW_FACTOR * m.extra["slow_wander"] / m.extra["velocity_window"])
     assert 0.3 * 100e-6 < m.extra["slow_wander"] < 1.05 * 100e-6  # 0.30-1.03 of the rms at 4 and 6 Hz
     assert abs(m.characteristics.ejection_velocity - v_true) < 2 * m.uncertainty["ejection_velocity"]
+
+
+def test_a_joint_that_sticks_after_separation_is_fitted_as_a_kink(clip, am, monkeypatch):
+    """Attitude 1's joint 2 sticks 31 ms after separation (the simulation's event), and the
+    base's rail acceleration jumps there again. The noise-free poses: the tracker's knot sits
+    within twice its stated uncertainty of the simulated instant, its model jump within 3 % of
+    the simulated jump, and the velocity is right to 0.015 %; without the knot (stick_knots
+    returning none) the cubic absorbs the kink: off by more than 0.025 %."""
+    t, poses, sim, q0 = clip
+    v_true = sim.characteristics.ejection_velocity
+    stick = next(ts for ts, what in sim.events if what == "joint 2 sticks")
+    h = 1e-6
+    s = sim.sample(np.array([stick - 2 * h, stick - h, stick + h, stick + 2 * h]))
+    sampled = (s.v[3, 1] - s.v[2, 1]) / h - (s.v[1, 1] - s.v[0, 1]) / h
+    m = ms.analyse(t, poses, am, q0, push_clock=True)
+    (knot,) = m.extra["stick_knots"]
+    assert knot.joint == 2 and abs(knot.at - stick) < 2 * knot.at_unc
+    assert knot.jump == pytest.approx(sampled, rel=0.03) and knot.jump_unc > 0
+    assert abs(m.characteristics.ejection_velocity / v_true - 1) < 1.5e-4
+    assert m.extra["velocity_budget"]["stick"] > 0
+    monkeypatch.setattr(ms, "stick_knots", lambda *a, **k: ())
+    plain = ms.analyse(t, poses, am, q0, push_clock=True)
+    assert abs(plain.characteristics.ejection_velocity / v_true - 1) > 2.5e-4

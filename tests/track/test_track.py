@@ -317,6 +317,39 @@ def test_acceleration_jump_prior_at_separation():
     assert rms["prior"] < 0.6 * rms["free"]
 
 
+def test_a_joint_stick_after_separation_is_a_kink_of_its_own():
+    """A push whose acceleration jumps by -0.21 m/s^2 at separation (the spring's force
+    falling linearly to zero before it: a cubic), and 12 ms after separation a joint sticks:
+    the acceleration jumps again, by +0.17 m/s^2 (attitude 5's joint 2). Noise-free, over
+    +-0.1 s: with the second kink as a knot (its jump known to 12 %) the crossing's rate is
+    exact to 1e-6 and the fit follows the signal beyond the knot; without it the cubic absorbs
+    the kink and the rate is off by more than 0.03 %; with the knot placed 5 ms late, in
+    between."""
+    fps, l, w, jump, stick, j2 = 1000.0, 0.086, 5.8, -0.21, 0.012, 0.17
+    t = np.arange(0.0, 0.6, 1 / fps)
+    t_sep = math.pi / 2 / w
+    tau = t - t_sep
+    s = np.where(tau < 0, l + l * w * tau + l * w**3 * tau**3 / 6,
+                 l + l * w * tau + 0.5 * jump * tau**2 + 0.5 * j2 * np.maximum(tau - stick, 0.0) ** 2)
+    s = s + np.random.default_rng(4).normal(0, 1e-9, len(t))  # residuals not exactly zero
+    prior = (jump, 0.12 * abs(jump))
+    knot = ((t_sep + stick, j2, 0.12 * j2),)
+    with_knot = events.crossing(t, s, l, 0.1, jump=prior, knots=knot)
+    without = events.crossing(t, s, l, 0.1, jump=prior)
+    late = events.crossing(t, s, l, 0.1, jump=prior, knots=((t_sep + stick + 0.005, j2, 0.12 * j2),))
+    v = l * w
+    assert abs(with_knot.rate / v - 1) < 1e-6
+    assert abs(without.rate / v - 1) > 3e-4
+    assert abs(with_knot.rate / v - 1) < abs(late.rate / v - 1) < abs(without.rate / v - 1)
+    assert with_knot.fit.knots == (t_sep + stick,)
+    i = int(np.argmin(np.abs(t - (t_sep + 0.08))))
+    assert with_knot.fit.at(t[i])[0] == pytest.approx(s[i], abs=1e-8)
+    assert with_knot.fit.at(t[i], 2)[0] == pytest.approx(jump + j2, abs=1e-4)
+    # a knot with too few samples beyond it in the window is left out
+    edge = events.crossing(t, s, l, 0.1, jump=prior, knots=((t_sep + 0.098, j2, 0.12 * j2),))
+    assert edge.fit.knots == ()
+
+
 def test_start_needs_a_push():
     t = np.arange(0, 0.2, 1e-3)
     with pytest.raises(ValueError, match="never travels"):
@@ -573,6 +606,21 @@ def test_truncated_video_is_refused_in_one_line(sample_clip, tmp_path):
     with pytest.raises(InputError, match=r"cut\.mp4: cannot open as a video") as e:
         track_file(cut)
     assert "\n" not in str(e.value)
+
+
+def test_a_stick_fitted_as_a_kink_is_said():
+    """Each joint stick the velocity's fit carries as a kink is one information finding naming
+    the joint, its instant from separation and the model's jump."""
+    from types import SimpleNamespace
+
+    from pipeline.track import _correction_findings
+    from pipeline.track.measure import StickKnot
+
+    knot = StickKnot(2, 0.3020, 0.005, 0.1297, 0.0156)
+    extra = {"stick_knots": (knot,), "separation": (0.2730, 1e-4)}
+    said = [f for f in _correction_findings(SimpleNamespace(extra=extra), None) if f.code == "velocity_stick_kink"]
+    assert len(said) == 1 and said[0].severity == "info"
+    assert "joint 2 sticks +29.0 +- 5.0 ms" in said[0].message and "+0.130 +- 0.016 m/s^2" in said[0].message
 
 
 def test_a_push_too_short_for_the_slow_error_is_said():
