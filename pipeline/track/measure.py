@@ -102,8 +102,9 @@ JUMP_MODEL_REL = 0.12
 JUMP_TENSION = (1.0, 2.0)
 #: ... and the window the velocity is read from at full weight, as a fraction of the usual:
 #: what the fit does not model acts within a few tens of ms of separation (attitude 5: joint 6
-#: sticks 9 ms before it, joint 2 12 ms after). Noise-free simulated travel there reads +0.25 %
-#: over +-0.1 s, +0.06 % over +-0.06 s (+0.02 % over +-0.05 s, but twice the noise's share).
+#: sticks 9 ms before it, joint 2 12 ms after). The simulation's noise-free poses there read
+#: -0.103 % over +-0.1 s and -0.059 % over +-0.06 s without the sticks' kinks (stick_knots),
+#: -0.044 and -0.052 % with them.
 TENSION_WINDOW = 0.6
 #: Fewest keyframes within the velocity's window for a fit to them alone (a cubic with the kink
 #: has six coefficients; fewer keyframes leave its noise level ill-determined).
