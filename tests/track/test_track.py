@@ -415,9 +415,11 @@ def test_synthetic_clip_measured(synthetic, tmp_path, attitudes):
     assert abs(m["angular_velocity_deg_s"]) < TARGETS["w_deg_s"]
     # the velocity's u is the root sum square of its budget, the shake's line included
     budget = m["ejection_velocity_mm_s_budget"]
-    assert set(budget) == {"fit", "codec", "window", "tension", "slow", "unconfirmed", "shake"}
+    assert set(budget) == {"fit", "codec", "window", "tension", "slow", "stick", "unconfirmed", "shake"}
     # the slow line is said in the record where it holds anything (and where it could not be read)
     assert ("velocity_slow_error" in [f.code for f in r.findings]) == (budget["slow"] > 0)
+    # ... and the stick line where a stick is fitted as a kink
+    assert ("velocity_stick_kink" in [f.code for f in r.findings]) == (budget["stick"] > 0)
     assert np.isclose(np.sqrt(sum(u**2 for u in budget.values())), m["ejection_velocity_mm_s_unc"], rtol=1e-9)
     assert [f.code for f in r.findings].count("camera_shake") == 1
     assert set(json.loads((tmp_path / "measured.json").read_text())) == set(m)
