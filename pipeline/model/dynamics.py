@@ -30,8 +30,8 @@ from pipeline.model.data import Manipulator
 __all__ = ["ArmModel", "Centroidal", "N_BASE", "RailResponse", "accelerations", "body_poses", "build",
            "centroidal", "chain_poses_batch", "configuration", "effective_mass", "effective_masses",
            "flight_dofs", "is_planar", "kinetic_energy", "mass_matrix", "named_effective_masses",
-           "planar_heading", "rail_dofs", "rail_inertia_batch", "rail_response_batch", "reference_axes", "separation_jump", "stick_jump",
-           "stuck_at_start", "to_urdf"]
+           "planar_heading", "rail_dofs", "rail_inertia_batch", "rail_response_batch", "reference_axes",
+           "separation_jump", "stick_jump", "stuck_at_start", "to_urdf"]
 
 N_BASE = 3  # x, z, yaw
 IX, IZ, IYAW = 0, 1, 2

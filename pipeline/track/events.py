@@ -27,7 +27,8 @@ from pipeline.common.lsq import least_squares, parabolic_minimum
 __all__ = ["LocalFit", "Start", "Crossing", "START_WINDOW", "MAX_LAG_FRACTION", "KNOT_ITERATIONS", "CLUSTER_MIN",
            "correlation_factor", "cluster_cov", "psd_max", "student_factor",
            "noise_level", "local_fit", "smooth", "savgol", "motion_start", "rest_level", "crossing", "rest_value",
-           "held_scatter", "held_until", "held_value", "STICK_EVIDENCE", "STICK_TRAVEL", "KNOT_SAMPLES", "stick_time", "locking", "Locking", "slope"]
+           "held_scatter", "held_until", "held_value", "STICK_EVIDENCE", "STICK_TRAVEL", "KNOT_SAMPLES", "stick_time",
+           "locking", "Locking", "slope"]
 
 
 @dataclass(frozen=True)

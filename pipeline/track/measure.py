@@ -743,7 +743,8 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
                  velocity_budget=budget_v, velocity_fit=vel, slow_wander=wander,
                  pixel_locking=rc.locking, heading_locking=rc.heading, codec_offset=rc.codec,
                  heading_offsets={k: o for k, o in zip(groups.joints, heading_offsets) if o is not None},
-                 stick_times={k: v for k, v in sticks.items()}, stick_knots=knots, held_rest=held, attitude_from_frames=q_frames)
+                 stick_times={k: v for k, v in sticks.items()}, stick_knots=knots, held_rest=held,
+                 attitude_from_frames=q_frames)
     return Measurement(ch, unc, t0, signals, groups.joints,
                        None if q0 is None else np.asarray(q0, float)[[k - 1 for k in groups.joints]],
                        measured_plane, rest[:, 1], extra)
