@@ -624,7 +624,7 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     # the base's acceleration jumps at separation (the rail lets go of x and yaw): the model
     # predicts the jump from the state there, a prior that frees the velocity fit of a term
     jump = separation_jump(am, groups, t, free, Q, rates, rate_noise, rate_floor)
-    # ... and again where a joint sticks within the window (joint 2 12-45 ms after separation
+    # ... and again where a joint sticks within the window (joint 2 12-46 ms after separation
     # at the paper's attitudes, a jump of +0.06 to +0.17 m/s^2 beside the separation's -0.07 to
     # -0.26): each is a further kink of the travel, with the model's jump there as its prior
     V = np.zeros_like(Q)
