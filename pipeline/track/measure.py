@@ -769,10 +769,10 @@ def lost_capture_rates(t: np.ndarray, travel: np.ndarray, stroke: float, half: f
                        jump: tuple[float, float] | None = None, sticks: tuple = ()) -> np.ndarray:
     """How far (m/s) the ejection velocity read from ``travel`` (F,) m at times ``t`` (F,) s
     (the crossing of the spring ``stroke`` m, fitted over +-``half`` s with the ``jump`` prior
-    and the joints' ``sticks``, as in :func:`analyse`) would be off were one capture lost unseen just before each of the
-    indices ``after`` (n,): the frames from there on were then taken a frame later than ``t``
-    says, so the fit is redone on the times so moved, and the change is the value read minus
-    that one (n,). Zero for a place outside the window (a capture lost before it moves every
+    and the joints' ``sticks``, as in :func:`analyse`) would be off were one capture lost
+    unseen just before each of the indices ``after`` (n,): the frames from there on were then
+    taken a frame later than ``t`` says, so the fit is redone on the times so moved, and the
+    change is the value read minus that one (n,). Zero for a place outside the window (a capture lost before it moves every
     sample alike)."""
     out = np.zeros(len(after))
     if not len(after):

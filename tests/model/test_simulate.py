@@ -311,15 +311,20 @@ def test_planar3_frictionless_energy(planar3):
     assert sim.segments[-1].mode.phase == FLIGHT
 
 
+def _rail_acceleration_jump(sim, at: float, h: float = 1e-6):
+    """The simulation sampled at ``at`` -2h, -h, +h, +2h (s), and the jump there of the base's
+    acceleration along the rail (m/s^2; one-sided differences of the sampled rate)."""
+    s = sim.sample(np.array([at - 2 * h, at - h, at + h, at + 2 * h]))
+    return s, (s.v[3, 1] - s.v[2, 1]) / h - (s.v[1, 1] - s.v[0, 1]) / h
+
+
 @pytest.mark.parametrize("name", ["attitude1", "attitude4", "attitude5"])
 def test_separation_jump_is_the_simulated_acceleration_jump(am, sims, name):
     """dynamics.separation_jump at the simulated state at separation equals the jump of the
     simulated base acceleration along the rail there (one-sided differences of the sampled
     rate, h = 1e-6 s), to 1e-3 m/s^2; it is not zero (the rail held x and yaw)."""
     sim = sims[name]
-    tr, h = sim.separation_time, 1e-6
-    s = sim.sample(np.array([tr - 2 * h, tr - h, tr + h, tr + 2 * h]))
-    sampled = (s.v[3, 1] - s.v[2, 1]) / h - (s.v[1, 1] - s.v[0, 1]) / h
+    s, sampled = _rail_acceleration_jump(sim, sim.separation_time)
     sliding = [j for j in am.arm.plane_joints if abs(s.v[1, am.joint_index(j)]) > 1e-9]
     model = dynamics.separation_jump(am, s.q[1], s.v[1], sliding)
     assert abs(model - sampled) < 1e-3
@@ -333,12 +338,11 @@ def test_stick_jump_is_the_simulated_acceleration_jump(am, sims, name):
     (one-sided differences of the sampled rate, h = 1e-6 s), to 1e-3 m/s^2 and not zero; with
     the joint's friction taken the wrong way it does not."""
     sim = sims[name]
-    tr, h = sim.separation_time, 1e-6
+    tr = sim.separation_time
     sticks = [(t, int(d.split()[1])) for t, d in sim.events if d.endswith("sticks") and tr < t < tr + 0.1]
     assert sticks, sim.events
     ts, joint = sticks[0]
-    s = sim.sample(np.array([ts - 2 * h, ts - h, ts + h, ts + 2 * h]))
-    sampled = (s.v[3, 1] - s.v[2, 1]) / h - (s.v[1, 1] - s.v[0, 1]) / h
+    s, sampled = _rail_acceleration_jump(sim, ts)
     i = am.joint_index(joint)
     direction = s.v[0, i]  # the rate it had just before it stopped
     sliding = [j for j in am.arm.plane_joints if j != joint and abs(s.v[1, am.joint_index(j)]) > 1e-9]

@@ -215,7 +215,7 @@ def test_a_slow_error_across_the_rail_enters_the_velocity_budget(clip, am):
 def test_a_joint_that_sticks_after_separation_is_fitted_as_a_kink(clip, am, monkeypatch):
     """Attitude 1's joint 2 sticks 31 ms after separation (the simulation's event), and the
     base's rail acceleration jumps there again. The noise-free poses: the tracker's knot sits
-    within twice its stated uncertainty of the simulated instant, its model jump within 3 % of
+    within twice its stated uncertainty of the simulated instant, its model jump within 1 % of
     the simulated jump, and the velocity is right to 0.015 %; without the knot (stick_knots
     returning none) the cubic absorbs the kink: off by more than 0.025 %."""
     t, poses, sim, q0 = clip
@@ -227,7 +227,7 @@ def test_a_joint_that_sticks_after_separation_is_fitted_as_a_kink(clip, am, monk
     m = ms.analyse(t, poses, am, q0, push_clock=True)
     (knot,) = m.extra["stick_knots"]
     assert knot.joint == 2 and abs(knot.at - stick) < 2 * knot.at_unc
-    assert knot.jump == pytest.approx(sampled, rel=0.03) and knot.jump_unc > 0
+    assert knot.jump == pytest.approx(sampled, rel=0.01) and knot.jump_unc > 0
     assert abs(m.characteristics.ejection_velocity / v_true - 1) < 1.5e-4
     assert m.extra["velocity_budget"]["stick"] > 0
     monkeypatch.setattr(ms, "stick_knots", lambda *a, **k: ())
