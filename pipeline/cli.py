@@ -239,8 +239,9 @@ def _parser() -> argparse.ArgumentParser:
     lc.set_defaults(func=_cmd_layout_check)
 
     b = sub.add_parser("bench", help="benchmarks that print measured figures")
-    b.add_argument("stage", choices=["model", "render", "track", "geometry", "calibrate", "uncertainty", "design",
-                                     "theory-gap"])
+    from pipeline.bench import BENCHES  # names only: the benches' modules load when run
+
+    b.add_argument("stage", choices=list(BENCHES))
     b.set_defaults(func=_cmd_bench)
     return p
 

@@ -13,7 +13,8 @@ __all__ = ["BENCHES", "run"]
 
 #: command-line name -> module of pipeline.bench
 BENCHES = {"model": "model", "render": "render", "track": "track", "geometry": "geometry",
-           "calibrate": "calibrate", "uncertainty": "uncertainty", "design": "design", "theory-gap": "theory_gap"}
+           "calibrate": "calibrate", "uncertainty": "uncertainty", "design": "design", "theory-gap": "theory_gap",
+           "tension": "tension"}
 
 
 def run(name: str) -> dict | None:
