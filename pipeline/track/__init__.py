@@ -419,9 +419,8 @@ def _correction_findings(m, source) -> list[Finding]:
             lo, hi = ms.JUMP_TENSION
             text += (f", {z:+.1f} standard deviations off: something the fit does not model may act near "
                      f"separation (a joint sticking just before it, a slow error in the positions); weighing that "
-                     f"at {weight:.2f} (0 up to {lo:g} deviations, 1 from {hi:g}), the velocity is read within "
-                     f"+-{m.extra['velocity_window'] * 1e3:.0f} ms of it and u(v) holds that share of the two "
-                     f"fits' difference, {u_v * 1e3:.2f} mm/s")
+                     f"at {weight:.2f} (0 up to {lo:g} deviations, 1 from {hi:g}), u(v) holds that share of the "
+                     f"two fits' difference, {u_v * 1e3:.2f} mm/s")
         # a warning where the travel more likely than not disagrees with the model (the weight's
         # midpoint), information below
         out.append(Finding("separation_jump", text, "warning" if weight >= 0.5 else "info", value=float(jump[0]),

@@ -34,7 +34,6 @@ __all__ = [
     "HEADING_KEYFRAMES",
     "HEADING_MOVING_AFTER",
     "KEYFRAME_FIT_MIN",
-    "TENSION_WINDOW",
     "REST_MARGIN",
     "SLOW_AFTER",
     "SLOW_FACTOR",
@@ -93,19 +92,14 @@ HELD_MAX = 0.300
 JUMP_MODEL_REL = 0.12
 #: Between these many standard deviations between the model's jump and the travel's own, the
 #: tension rule's weight rises from 0 to 1: the velocity's u holds that share of the difference
-#: between the fits with and without the model, and its window narrows by that share towards
-#: :data:`TENSION_WINDOW`. (A switch at one threshold made a small effect a large one: at 1.5,
-#: a flickering light took one geometry-bench clip from 1.43 to 1.77 deviations and its
-#: velocity from -0.09 % to -0.20 %. At 2, attitude 5 at 500 frames/s, a fit the model holds at
-#: 1.82 deviations, read +0.30 % at 3.4 u: with fewer frames the travel's own jump is less
-#: certain; in the narrow window +0.21 % at 0.6 u.)
+#: between the fits with and without the model. (A switch at one threshold made a small effect
+#: a large one: at 1.5, a flickering light took one geometry-bench clip from 1.43 to 1.77
+#: deviations and its velocity from -0.09 % to -0.20 %.) Until session 16 the velocity's window
+#: also narrowed by that share towards +-0.06 s; with the stick kinks in the fit the narrowing
+#: only added noise: on 164 bench clips' analyse inputs, replayed, the rms velocity error went
+#: 0.141 -> 0.133 % without it at the same coverage (lossless flicker 0.131 -> 0.058 %, harsh
+#: rig through H.264 0.234 -> 0.162 %; attitude 5 0.194 -> 0.214 %).
 JUMP_TENSION = (1.0, 2.0)
-#: ... and the window the velocity is read from at full weight, as a fraction of the usual:
-#: what the fit does not model acts within a few tens of ms of separation (attitude 5: joint 6
-#: sticks 9 ms before it, joint 2 12 ms after). The simulation's noise-free poses there read
-#: -0.103 % over +-0.1 s and -0.059 % over +-0.06 s without the sticks' kinks (stick_knots),
-#: -0.044 and -0.052 % with them.
-TENSION_WINDOW = 0.6
 #: Fewest keyframes within the velocity's window for a fit to them alone (a cubic with the kink
 #: has six coefficients; fewer keyframes leave its noise level ill-determined).
 KEYFRAME_FIT_MIN = 12
@@ -297,9 +291,8 @@ class Measurement:
 @dataclass(frozen=True)
 class VelocityFit:
     """The ejection velocity read from the travel: ``sep`` the crossing of the stroke with the
-    model's jump (at the usual half window), ``fit`` the one the velocity is read from (a
-    narrower window's under tension) over ``half`` (s) and ``wide`` the same over a window
-    :data:`WIDER`; ``jump_samples`` the jump of the acceleration the travel alone gives
+    model's jump over ``half`` (s) either side, ``fit`` the one the velocity is read from (the
+    same) and ``wide`` the same over a window :data:`WIDER`; ``jump_samples`` the jump of the acceleration the travel alone gives
     (m/s^2, its standard uncertainty), ``tension`` its difference from the model's in standard
     deviations, ``weight`` the tension rule's (:func:`tension_weight`) and ``u_tension`` (m/s)
     what that adds; ``budget`` the velocity's standard uncertainty by source (m/s: the fit's
@@ -351,15 +344,12 @@ def velocity_fit(t: np.ndarray, travel: np.ndarray, stroke: float, half: float, 
     # where the travel itself disagrees with the model's jump, something the fit does not model
     # acts near separation (a slow error in the positions, a joint's stick the tracker did not
     # see): the velocity's u then holds (a share of) the difference between the fits with and
-    # without the model, and the velocity is read from a narrower window (TENSION_WINDOW)
+    # without the model
     tension = (jump_samples[0] - jump[0]) / math.hypot(jump[1], jump_samples[1]) if jump is not None else 0.0
     if weight is None:
         weight = tension_weight(tension)
     u_tension = weight * abs(sep.rate - free.rate)
     v_half, fit = half, sep
-    if weight > 0:
-        v_half = (1 - weight * (1 - TENSION_WINDOW)) * half
-        fit = ev.crossing(t, travel, stroke, v_half, s0_unc, jump=jump, cluster=cluster, knots=knots)
     # what a local fit cannot see in its own residuals (a slow error it absorbs, its model's
     # bias where joints stick near separation) shows as a change of the value with the window:
     # each value read from a local fit carries the change when its window is widened by half
@@ -643,10 +633,7 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
                        slow=slow_level, sticks=knots)
     sep = vel.sep
     t_r = sep.t
-    # the separation instant's fit with its window widened (the velocity's, where that is not
-    # narrowed under tension)
-    wide = vel.wide if vel.half == half_sep else ev.crossing(t, travel, stroke, WIDER * half_sep, s0_unc, jump=jump,
-                                                             cluster=interval, knots=_knots(knots))
+    wide = vel.wide  # the separation instant's fit with its window widened
     # ... and its keyframes alone, each coded on its own (their errors independent): where
     # keyframes are dense they may read the velocity better than all frames do. Whether the
     # model's jump is in tension with the travel is all frames' finding (the keyframes alone

@@ -59,8 +59,7 @@ def test_travel_against_the_model_jump_widens_u_of_the_velocity(clip, am):
     """The model's jump is used as a prior: the velocity is right to 0.03 % (its u is 0.037 %
     here). A travel whose acceleration after separation is 0.5 m/s^2 off the model's disagrees
     with it by more than the tension rule's full weight (JUMP_TENSION[1] standard deviations):
-    the velocity is then read from the narrower window, and u(v) holds the difference of the
-    fits and covers the error."""
+    u(v) then holds the difference of the fits and covers the error, over the usual window."""
     t, poses, sim, q0 = clip
     v_true = sim.characteristics.ejection_velocity
     good = ms.analyse(t, _noisy(poses, 2), am, q0, push_clock=True)
@@ -72,14 +71,15 @@ def test_travel_against_the_model_jump_widens_u_of_the_velocity(clip, am):
     m = ms.analyse(t, _noisy(bent, 2), am, q0, push_clock=True)
     z, u_extra = m.extra["separation_jump_tension"]
     assert abs(z) > ms.JUMP_TENSION[1] and u_extra > 0
-    assert m.extra["velocity_window"] == pytest.approx(ms.TENSION_WINDOW * good.extra["velocity_window"])
+    assert m.extra["velocity_window"] == good.extra["velocity_window"]
+    assert m.extra["velocity_budget"]["tension"] == pytest.approx(u_extra)
     assert abs(m.characteristics.ejection_velocity - v_true) < 2 * m.uncertainty["ejection_velocity"]
 
 
 def test_the_tension_rule_weighs_rather_than_switches(clip, am):
     """The tension rule's weight is 0 up to JUMP_TENSION[0] deviations, 1 from JUMP_TENSION[1]
-    and linear between; at half weight the velocity is the crossing read over the window halfway
-    to the narrow one and u(v) holds half the fits' difference, rather than all or nothing."""
+    and linear between; at half weight u(v) holds half the fits' difference, rather than all or
+    nothing, and the velocity is read from the same fit over the same window at every weight."""
     lo, hi = ms.JUMP_TENSION
     assert ms.tension_weight(lo) == 0.0 and ms.tension_weight(-hi) == 1.0 and ms.tension_weight(5 * hi) == 1.0
     assert ms.tension_weight((lo + hi) / 2) == pytest.approx(0.5)
@@ -88,12 +88,11 @@ def test_the_tension_rule_weighs_rather_than_switches(clip, am):
     stroke, half = am.arm.esd.compression, ms.HALF_SEPARATION
     jump = (0.5, 0.05)  # far from this travel's own
     fits = {w: ms.velocity_fit(t, travel, stroke, half, 0.0, jump, weight=w) for w in (0.0, 0.5, 1.0)}
-    assert fits[0.0].half == half and fits[1.0].half == pytest.approx(ms.TENSION_WINDOW * half)
-    assert fits[0.5].half == pytest.approx((1 + ms.TENSION_WINDOW) / 2 * half)
+    assert all(f.half == half for f in fits.values())
     assert fits[0.0].budget["tension"] == 0.0 and fits[1.0].budget["tension"] > 0
     assert fits[0.5].budget["tension"] == pytest.approx(fits[1.0].budget["tension"] / 2)
-    halfway = ev.crossing(t, travel, stroke, (1 + ms.TENSION_WINDOW) / 2 * half, 0.0, jump=jump)
-    assert fits[0.5].fit.rate == halfway.rate and fits[0.5].fit.rate not in (fits[0.0].fit.rate, fits[1.0].fit.rate)
+    assert fits[1.0].budget["tension"] == pytest.approx(abs(fits[1.0].sep.rate - ev.crossing(t, travel, stroke, half, 0.0).rate))
+    assert fits[0.5].fit.rate == fits[0.0].fit.rate == fits[1.0].fit.rate
 
 
 def _coded(poses, t, every, shared_m, seed):
