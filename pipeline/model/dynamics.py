@@ -30,8 +30,8 @@ from pipeline.model.data import Manipulator
 __all__ = ["ArmModel", "Centroidal", "N_BASE", "RailResponse", "accelerations", "body_poses", "build",
            "centroidal", "chain_poses_batch", "configuration", "effective_mass", "effective_masses",
            "flight_dofs", "is_planar", "kinetic_energy", "mass_matrix", "named_effective_masses",
-           "planar_heading", "rail_dofs", "rail_inertia_batch", "rail_response_batch", "reference_axes",
-           "separation_jump", "stick_jump", "stuck_at_start", "to_urdf"]
+           "planar_heading", "rail_dofs", "rail_inertia_batch", "rail_push", "rail_response_batch",
+           "reference_axes", "separation_jump", "stick_jerk", "stick_jump", "stuck_at_start", "to_urdf"]
 
 N_BASE = 3  # x, z, yaw
 IX, IZ, IYAW = 0, 1, 2
@@ -389,6 +389,51 @@ def separation_jump(am: ArmModel, q: np.ndarray, v: np.ndarray, sliding: Iterabl
     return flight - rail
 
 
+def rail_push(am: ArmModel, q: np.ndarray, v: np.ndarray, sliding: Iterable[int], travel: float,
+              times: np.ndarray) -> np.ndarray:
+    """The base's acceleration along the rail (m/s^2) at ``times`` (s from the given state, any
+    sign) on the rail: the motion from coordinates ``q`` (nv,) and rates ``v`` (nv,) at the
+    base ``travel`` (m from the push's start), integrated both ways under the rail force with
+    the joints ``sliding`` (Coulomb friction keeping the sign of their rate at the state) and
+    the others held: how the push's acceleration bends about a measured state. Raises
+    ValueError where the integration fails."""
+    from scipy.integrate import solve_ivp  # here: the rest of the model does without it
+
+    v = np.array(v, float)
+    v[[IX, IYAW]] = 0.0
+    q = np.asarray(q, float)
+    sliding = sorted(sliding)
+    signs = {j: math.copysign(1.0, v[am.joint_index(j)]) for j in sliding}
+    esd = am.arm.esd
+    nv = am.nv
+
+    def accel(y):
+        qq, vv = y[:nv], y[nv:]
+        M, nle = _mass_and_bias(am, qq, vv)
+        return _accelerations(am, M, nle, vv, sliding, signs, False, esd.force(travel + qq[IZ] - q[IZ]))
+
+    def rhs(_, y):
+        return np.concatenate([y[nv:], accel(y)])
+
+    y0 = np.concatenate([q, v])
+    times = np.asarray(times, float)
+    out = np.full(len(times), accel(y0)[IZ])  # at the state itself
+    for side in (times < 0, times > 0):
+        if not side.any():
+            continue
+        ts = times[side]
+        end = float(ts.min() if ts.min() < 0 else ts.max())
+        order = np.argsort(-ts if end < 0 else ts)
+        sol = solve_ivp(rhs, (0.0, end), y0, t_eval=ts[order], rtol=1e-8, atol=1e-10)
+        if not sol.success or sol.y.shape[1] != len(ts):
+            raise ValueError(f"the push could not be integrated from the state: {sol.message}")
+        vals = np.array([accel(sol.y[:, k])[IZ] for k in range(sol.y.shape[1])])
+        res = np.empty(len(ts))
+        res[order] = vals
+        out[side] = res
+    return out
+
+
 def stick_jump(am: ArmModel, q: np.ndarray, v: np.ndarray, sliding: Iterable[int], joint: int,
                direction: float, on_rail: bool = False, force: float = 0.0) -> float:
     """Jump of the base's acceleration along the rail (m/s^2) when plane joint ``joint``
@@ -424,6 +469,13 @@ def _rail_acceleration(am: ArmModel, M: np.ndarray, nle: np.ndarray, v: np.ndarr
     friction opposing their rates, or the sign ``stopping`` gives for a joint at its stop, and
     viscous damping) and the others held; in free planar flight or on the rail under ``force``
     (N)."""
+    return float(_accelerations(am, M, nle, v, sliding, stopping, flight, force)[IZ])
+
+
+def _accelerations(am: ArmModel, M: np.ndarray, nle: np.ndarray, v: np.ndarray, sliding: list[int],
+                   stopping: dict[int, float], flight: bool, force: float) -> np.ndarray:
+    """Every coordinate's acceleration (nv,) as :func:`_rail_acceleration` states it (zero for
+    the held ones)."""
     fr = am.arm.friction
     tau = np.zeros(am.nv)
     tau[IZ] = force
@@ -433,7 +485,49 @@ def _rail_acceleration(am: ArmModel, M: np.ndarray, nle: np.ndarray, v: np.ndarr
     moving = flight_dofs(am, sliding) if flight else rail_dofs(am, sliding)
     held = [i for i in range(am.nv) if i not in moving]
     a, _ = accelerations(M, nle, tau, moving, held)
-    return float(a[moving.index(IZ)])
+    out = np.zeros(am.nv)
+    out[moving] = a
+    return out
+
+
+#: Step (s) of the central difference along the motion for the base's rail jerk.
+JERK_STEP = 1e-3
+
+
+def _rail_jerk(am: ArmModel, q: np.ndarray, v: np.ndarray, sliding: list[int], stopping: dict[int, float],
+               flight: bool, force: float, force_rate: float, h: float = JERK_STEP) -> float:
+    """The rate of change (m/s^3) of :func:`_rail_acceleration` along the motion it drives: a
+    central difference over +-``h`` (s) of the state carried by its own accelerations, the rail
+    force changing at ``force_rate`` (N/s)."""
+    M, nle = _mass_and_bias(am, q, v)
+    a = _accelerations(am, M, nle, v, sliding, stopping, flight, force)
+
+    def along(s: float) -> float:
+        qs, vs = q + s * v + 0.5 * s * s * a, v + s * a
+        Ms, nles = _mass_and_bias(am, qs, vs)
+        return _rail_acceleration(am, Ms, nles, vs, sliding, stopping, flight, force + s * force_rate)
+
+    return (along(h) - along(-h)) / (2 * h)
+
+
+def stick_jerk(am: ArmModel, q: np.ndarray, v: np.ndarray, sliding: Iterable[int], joint: int,
+               direction: float, on_rail: bool = False, force: float = 0.0, force_rate: float = 0.0) -> float:
+    """Jump of the base's rail jerk (m/s^3; held minus sliding) where plane joint ``joint``
+    sticks, in the state and with the arguments of :func:`stick_jump`; ``force_rate`` (N/s) is
+    the rail force's rate there (on the rail). While a joint slides, the base's acceleration in
+    flight drifts with the joint's deceleration (+2 to +3.4 m/s^3 for joint 2 at the paper's
+    attitudes); once it is held the drift stops, so the travel's kink there is one of the
+    jerk as well as of the acceleration."""
+    v = np.array(v, float)
+    if on_rail:
+        v[[IX, IYAW]] = 0.0
+    q = np.asarray(q, float)
+    before = sorted(set(sliding) | {joint})
+    after = [j for j in before if j != joint]
+    last = {joint: math.copysign(1.0, direction)}
+    j_before = _rail_jerk(am, q, v, before, last, not on_rail, force, force_rate)
+    j_after = _rail_jerk(am, q, v, after, {}, not on_rail, force, force_rate)
+    return j_after - j_before
 
 
 def stuck_at_start(am: ArmModel, q_joints: Sequence[float], free: Iterable[int], force: float,

@@ -304,7 +304,7 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
     half = m.extra["velocity_window"]
     late = tm.blind_frames(timing, t_r - t[0] - half, t_r - t[0] + half)
     effects = ms.lost_capture_rates(t, m.signals["travel"], am.arm.esd.compression, half, capture[late],
-                                    m.extra["separation_jump"], m.extra["stick_knots"])
+                                    m.extra["separation_jump"], m.extra["stick_knots"], m.extra.get("push_bend"))
     blind_v, u_blind_v = tm.unconfirmed_velocity(late, effects, m.characteristics.ejection_velocity)
     findings += blind_v
     # the camera shake taken the other way, where the footage could not say which is right
@@ -351,7 +351,7 @@ def _shake_rate_change(pp, layout, groups, gp, capture, repeated, t, m, am, half
     rest = t < m.extra["push_start"][0]
     delta -= float(np.mean(delta[rest])) if rest.any() else float(delta[0])
     return ms.rate_change(t, m.signals["travel"], delta, am.arm.esd.compression, half, m.extra["separation_jump"],
-                          m.extra["stick_knots"])
+                          m.extra["stick_knots"], m.extra.get("push_bend"))
 
 
 def _moving_surrounds(kept: dict, tracks, layout, kind: str) -> tuple[frozenset[int], list[Finding]]:

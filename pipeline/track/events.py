@@ -35,7 +35,9 @@ __all__ = ["LocalFit", "Start", "Crossing", "START_WINDOW", "MAX_LAG_FRACTION", 
 class LocalFit:
     """A fitted local polynomial: coefficients (k,), their covariance (k, k), centre tc (s),
     residual rms (signal units), degree, whether it carries the kink term, frames used, and
-    the instants (s) of its further kinks (:func:`local_fit`'s ``knots``)."""
+    the instants (s) of its further kinks (:func:`local_fit`'s ``knots``), those of them that
+    carry a jump of the third derivative as well, and whether the kink's side before tc
+    carries the push's bend (:func:`local_fit`'s ``bend``)."""
 
     coef: np.ndarray
     cov: np.ndarray
@@ -45,6 +47,8 @@ class LocalFit:
     kink: bool
     n: int
     knots: tuple[float, ...] = ()
+    knot_jerks: tuple[float, ...] = ()
+    bend: bool = False
 
     def basis(self, t: float, deriv: int = 0) -> np.ndarray:
         """Row (k,) mapping coefficients to the ``deriv``-th derivative at time ``t``."""
@@ -56,9 +60,15 @@ class LocalFit:
             neg = 1.0 if tau < 0 else 0.0
             row.append([m**2, 2 * m, 2.0 * neg, 0.0][deriv] if deriv <= 3 else 0.0)
             row.append([m**3, 3 * m**2, 6 * m, 6.0 * neg][deriv] if deriv <= 3 else 0.0)
+            if self.bend:
+                row.append([m**4, 4 * m**3, 12 * m**2, 24 * m][deriv] if deriv <= 3 else 0.0)
+                row.append([m**5, 5 * m**4, 20 * m**3, 60 * m**2][deriv] if deriv <= 3 else 0.0)
         for s in self.knots:
             m = max(t - s, 0.0) if s > self.tc else min(t - s, 0.0)
             row.append([m**2, 2 * m, 2.0 * (m != 0.0), 0.0][deriv] if deriv <= 3 else 0.0)
+        for s in self.knot_jerks:
+            m = max(t - s, 0.0) if s > self.tc else min(t - s, 0.0)
+            row.append([m**3, 3 * m**2, 6 * m, 6.0 * (m != 0.0)][deriv] if deriv <= 3 else 0.0)
         return np.array(row)
 
     def at(self, t: float, deriv: int = 0) -> tuple[float, float]:
@@ -169,7 +179,7 @@ def noise_level(y: np.ndarray) -> float:
 
 def local_fit(t: np.ndarray, y: np.ndarray, tc: float, half: float, degree: int = 3,
               kink: bool = False, jump: tuple[float, float] | None = None,
-              cluster: np.ndarray | None = None, knots=()) -> LocalFit:
+              cluster: np.ndarray | None = None, knots=(), bend: tuple | None = None) -> LocalFit:
     """Least-squares polynomial (plus the kink term) to the finite samples within ``half`` of
     ``tc``; raises ValueError if too few samples. ``jump`` (value, standard uncertainty), in
     signal units per s^2: a prior on the kink's jump of the second derivative at ``tc``
@@ -179,39 +189,61 @@ def local_fit(t: np.ndarray, y: np.ndarray, tc: float, half: float, degree: int 
     each (instant s, jump of the second derivative there, its standard uncertainty; inf:
     free), a term (t - s)^2 on the side of the instant away from ``tc`` (zero between them,
     so the value and rate at ``tc`` keep their meaning); one with fewer than
-    :data:`KNOT_SAMPLES` samples beyond it in the window is left out."""
+    :data:`KNOT_SAMPLES` samples beyond it in the window is left out. A knot given as (instant,
+    jump, unc, jump of the third derivative, its unc) carries a term (t - s)^3 as well, with
+    that prior. ``bend`` (c4, unc, c5, unc): with the kink, the side before ``tc`` carries the
+    terms (t - tc)^4 and (t - tc)^5 with these priors on their coefficients (a 24th of the
+    signal's fourth derivative there, a 120th of its fifth)."""
     sel = (np.abs(t - tc) <= half) & np.isfinite(y)
     tau = t[sel] - tc
     cols = [tau**p for p in range(degree + 1)]
     if kink:
         cols += [np.minimum(tau, 0.0) ** 2, np.minimum(tau, 0.0) ** 3]
     priors = [(degree + 1, -0.5 * jump[0], 0.5 * jump[1])] if kink and jump is not None else []
+    bent = kink and bend is not None
+    if bent:
+        b4, u4, b5, u5 = bend
+        priors += [(len(cols), b4, u4), (len(cols) + 1, b5, u5)]
+        cols += [np.minimum(tau, 0.0) ** 4, np.minimum(tau, 0.0) ** 5]
     used = []
-    for s, value, unc in knots:
+    jerks = []
+    for knot in knots:
+        s, value, unc = knot[:3]
         m = np.maximum(tau - (s - tc), 0.0) if s > tc else np.minimum(tau - (s - tc), 0.0)
         if np.count_nonzero(m) < KNOT_SAMPLES:
             continue
         used.append(float(s))
         # the term's coefficient is half the jump (after minus before) beyond tc, minus half before it
-        priors.append((len(cols), (0.5 if s > tc else -0.5) * value, 0.5 * unc))
+        sign = 1.0 if s > tc else -1.0
+        priors.append((len(cols), sign * 0.5 * value, 0.5 * unc))
         cols.append(m**2)
+        if len(knot) > 3:
+            # its coefficient is a sixth of the third derivative's jump, signed as above
+            jerks.append((s, m**3, sign * knot[3] / 6, knot[4] / 6))
+    for s, m3, value, unc in jerks:
+        priors.append((len(cols), value, unc))
+        cols.append(m3)
     A = np.column_stack(cols)
     k = A.shape[1]
     if len(tau) < k + 3:
         raise ValueError(f"only {len(tau)} samples in the window around t = {tc:.4f} s")
+    # solved and combined with the priors in columns scaled to unit size: the terms' sizes span
+    # many decades (tau^3 over 0.1 s is 1e-3), which an unscaled normal matrix loses
     scale = np.maximum(np.abs(A).max(axis=0), 1e-300)
-    coef, *_ = np.linalg.lstsq(A / scale, y[sel], rcond=None)
-    coef = coef / scale
-    res = y[sel] - A @ coef
+    As = A / scale
+    coef, *_ = np.linalg.lstsq(As, y[sel], rcond=None)
+    res = y[sel] - As @ coef
     sigma = float(np.sqrt(np.sum(res**2) / (len(tau) - k)))
-    cov = sigma**2 * correlation_factor(res, _frame_index(t[sel])) * np.linalg.pinv(A.T @ A)
-    shared = cluster_cov(A, res, np.asarray(cluster)[sel]) if cluster is not None else None
+    cov = sigma**2 * correlation_factor(res, _frame_index(t[sel])) * np.linalg.pinv(As.T @ As)
+    shared = cluster_cov(As, res, np.asarray(cluster)[sel]) if cluster is not None else None
     if shared is not None:
         cov = psd_max(cov, shared)
     cov = cov * student_factor(len(tau) - k) ** 2  # the noise level from few residuals
     for i, value, unc in priors:
-        coef, cov = _with_prior(coef, cov, i, value, unc)
-    return LocalFit(coef, cov, tc, sigma, degree, kink, len(tau), tuple(used))
+        coef, cov = _with_prior(coef, cov, i, value * scale[i], unc * scale[i])
+    coef, cov = coef / scale, cov / np.outer(scale, scale)
+    return LocalFit(coef, cov, tc, sigma, degree, kink, len(tau), tuple(used),
+                    tuple(j[0] for j in jerks), bent)
 
 
 #: Fewest samples beyond a further kink (:func:`local_fit`'s ``knots``) for its term to be fitted.
@@ -450,13 +482,14 @@ KNOT_ITERATIONS = 8
 
 def crossing(t: np.ndarray, y: np.ndarray, level: float, half: float, level_unc: float = 0.0,
              kink: bool = True, jump: tuple[float, float] | None = None,
-             cluster: np.ndarray | None = None, knots=()) -> Crossing:
+             cluster: np.ndarray | None = None, knots=(), bend: tuple | None = None) -> Crossing:
     """First instant ``y`` reaches ``level`` (rising), refined by a local fit solved for the
     level; with ``kink`` the fit carries the kink term at the crossing instant itself (refitted
     until it stays put: the force vanishes there, not at a sample), and ``jump`` is a prior on
     its jump of the second derivative, ``cluster`` groups of samples sharing errors and
-    ``knots`` further kinks (:func:`local_fit`). ``level_unc`` is the uncertainty of the level
-    itself (e.g. of the rest value it is measured from)."""
+    ``knots`` further kinks and ``bend`` the push's bend before it (:func:`local_fit`).
+    ``level_unc`` is the uncertainty of the level itself (e.g. of the rest value it is measured
+    from)."""
     above = np.flatnonzero(np.isfinite(y) & (y >= level))
     if len(above) == 0:
         raise ValueError(f"the signal never reaches {level}")
@@ -465,7 +498,7 @@ def crossing(t: np.ndarray, y: np.ndarray, level: float, half: float, level_unc:
     # the kink belongs at the crossing itself (there the force vanishes), which lies between
     # samples: refit with the kink at each new estimate until it stays put
     for _ in range(KNOT_ITERATIONS if kink else 1):
-        f = local_fit(t, y, tc, half, 3, kink, jump, cluster, knots)
+        f = local_fit(t, y, tc, half, 3, kink, jump, cluster, knots, bend)
         knot = tc
         for _ in range(20):
             val, _ = f.at(tc)

@@ -29,6 +29,8 @@ __all__ = [
     "HELD_MAX",
     "HELD_REST",
     "HELD_SPAN",
+    "BEND_MODEL_REL",
+    "JERK_MODEL_REL",
     "JUMP_MODEL_REL",
     "JUMP_TENSION",
     "HEADING_KEYFRAMES",
@@ -56,6 +58,7 @@ __all__ = [
     "slow_push_min",
     "slow_wander",
     "stick_instants",
+    "push_bend",
     "stick_knots",
     "tension_weight",
     "velocity_fit",
@@ -90,6 +93,9 @@ HELD_MAX = 0.300
 #: give 5-11 % (200 samples; attitude 2, the smallest jump, 11 %). What the fit itself does
 #: not model (a joint sticking near separation) is the tension rule's (JUMP_TENSION).
 JUMP_MODEL_REL = 0.12
+#: ... and of its jump of the rail jerk where a joint sticks (dynamics.stick_jerk: joint 2's
+#: deceleration in flight drives it; what the damping B's uncertainty moves most).
+JERK_MODEL_REL = 0.25
 #: Between these many standard deviations between the model's jump and the travel's own, the
 #: tension rule's weight rises from 0 to 1: the velocity's u holds that share of the difference
 #: between the fits with and without the model. (A switch at one threshold made a small effect
@@ -322,7 +328,7 @@ def velocity_fit(t: np.ndarray, travel: np.ndarray, stroke: float, half: float, 
                  jump: tuple[float, float] | None, codec_rate_unc: float = 0.0,
                  cluster: np.ndarray | None = None, frames: str = "all frames",
                  weight: float | None = None, free: ev.Crossing | None = None,
-                 slow: float = 0.0, sticks: tuple = ()) -> VelocityFit:
+                 slow: float = 0.0, sticks: tuple = (), bend: tuple | None = None) -> VelocityFit:
     """The :class:`VelocityFit` of the base ``travel`` (F,) m at times ``t`` (F,) s crossing the
     ``stroke`` (m), over ``half`` (s) either side, with the model's acceleration ``jump``
     (m/s^2, standard uncertainty; None: none) and the codec offset's share of the velocity's
@@ -337,10 +343,10 @@ def velocity_fit(t: np.ndarray, travel: np.ndarray, stroke: float, half: float, 
     ``stick`` line."""
     knots = _knots(sticks)
     if free is None:
-        free = ev.crossing(t, travel, stroke, half, s0_unc, cluster=cluster, knots=knots)
+        free = ev.crossing(t, travel, stroke, half, s0_unc, cluster=cluster, knots=knots, bend=bend)
     i_kink = free.fit.degree + 1  # the kink's jump of the second derivative is -2 x this coefficient
     jump_samples = (-2 * float(free.fit.coef[i_kink]), 2 * math.sqrt(max(float(free.fit.cov[i_kink, i_kink]), 0.0)))
-    sep = ev.crossing(t, travel, stroke, half, s0_unc, jump=jump, cluster=cluster, knots=knots)
+    sep = ev.crossing(t, travel, stroke, half, s0_unc, jump=jump, cluster=cluster, knots=knots, bend=bend)
     # where the travel itself disagrees with the model's jump, something the fit does not model
     # acts near separation (a slow error in the positions, a joint's stick the tracker did not
     # see): the velocity's u then holds (a share of) the difference between the fits with and
@@ -353,12 +359,14 @@ def velocity_fit(t: np.ndarray, travel: np.ndarray, stroke: float, half: float, 
     # what a local fit cannot see in its own residuals (a slow error it absorbs, its model's
     # bias where joints stick near separation) shows as a change of the value with the window:
     # each value read from a local fit carries the change when its window is widened by half
-    wide = ev.crossing(t, travel, stroke, WIDER * v_half, s0_unc, jump=jump, cluster=cluster, knots=knots)
+    wide = ev.crossing(t, travel, stroke, WIDER * v_half, s0_unc, jump=jump, cluster=cluster, knots=knots,
+                       bend=bend)
     # a stick's instant is measured from the joint's angle to a few ms: the velocity's larger
     # change when each moves by its uncertainty either way
     def moved(n: int, sign: float) -> float:
         shifted = _knots(sticks, n, sign * sticks[n].at_unc)
-        return ev.crossing(t, travel, stroke, v_half, s0_unc, jump=jump, cluster=cluster, knots=shifted).rate - fit.rate
+        return ev.crossing(t, travel, stroke, v_half, s0_unc, jump=jump, cluster=cluster, knots=shifted,
+                           bend=bend).rate - fit.rate
 
     u_stick = math.sqrt(sum(max(abs(moved(n, -1.0)), abs(moved(n, 1.0))) ** 2 for n in range(len(sticks))))
     budget = dict(fit=fit.rate_unc, codec=codec_rate_unc, window=abs(wide.rate - fit.rate), tension=u_tension,
@@ -480,17 +488,22 @@ KNOT_GAP = 0.003
 class StickKnot:
     """A kink of the base travel where ``joint`` sticks: its instant ``at`` (s) and that
     instant's standard uncertainty ``at_unc`` (s), the model's jump of the base's rail
-    acceleration there ``jump`` (m/s^2) and its standard uncertainty ``jump_unc``."""
+    acceleration there ``jump`` (m/s^2) and its standard uncertainty ``jump_unc``, and of the
+    rail jerk ``jerk`` (m/s^3; NaN: not fitted) with ``jerk_unc``."""
 
     joint: int
     at: float
     at_unc: float
     jump: float
     jump_unc: float
+    jerk: float = math.nan
+    jerk_unc: float = math.nan
 
-    def knot(self, shift: float = 0.0) -> tuple[float, float, float]:
+    def knot(self, shift: float = 0.0) -> tuple:
         """The kink as :func:`pipeline.track.events.local_fit` takes it, its instant moved by
         ``shift`` (s)."""
+        if math.isfinite(self.jerk):
+            return (self.at + shift, self.jump, self.jump_unc, self.jerk, self.jerk_unc)
         return (self.at + shift, self.jump, self.jump_unc)
 
 
@@ -498,6 +511,40 @@ def _knots(sticks, moved: int = -1, shift: float = 0.0) -> tuple:
     """The :class:`StickKnot` ``sticks`` as local-fit knots, the one at index ``moved`` shifted
     by ``shift`` (s)."""
     return tuple(k.knot(shift if i == moved else 0.0) for i, k in enumerate(sticks))
+
+
+def push_bend(am: ArmModel, groups, t: np.ndarray, t_sep: float, half: float, Q: np.ndarray, V: np.ndarray,
+              rate_floor: np.ndarray, travel: np.ndarray) -> tuple[float, float, float, float] | None:
+    """The model's bend of the base's rail acceleration over the ``half`` (s) of the push
+    before separation ``t_sep`` (s), as priors on the travel fit's terms (t - t_sep)^4 and ^5
+    (:func:`pipeline.track.events.local_fit`'s ``bend``): (c4, unc, c5, unc), or None where the
+    state at separation is not measured. The model's push
+    (:func:`pipeline.model.dynamics.rail_push`) through the state measured at the frame nearest
+    separation (smoothed coordinates ``Q`` (F, nv), rates ``V`` (F, nv), the joints sliding whose
+    rate exceeds ``rate_floor`` (G-1,), the rail force at the ``travel`` (F,) m), integrated back
+    over the window, is fitted by a cubic in time whose second and third derivatives the
+    travel's fourth and fifth are. (Through each frame's own measured state instead, the
+    states' noise bends it: attitude 1's c4 read -2.4..+1.9 against -0.53.)"""
+    i = int(np.argmin(np.abs(t - t_sep)))
+    if not (np.all(np.isfinite(Q[i])) and np.all(np.isfinite(V[i])) and math.isfinite(travel[i])):
+        return None
+    sliding = [j for c, j in enumerate(groups.joints) if abs(V[i, am.joint_index(j)]) > rate_floor[c]]
+    rel = np.linspace(t_sep - half, t_sep, BEND_SAMPLES) - t[i]  # s from the state
+    try:
+        acc = dynamics.rail_push(am, Q[i], V[i], sliding, float(travel[i]), rel)
+    except ValueError:  # the integration failed (an unphysical measured state)
+        return None
+    a3, a2, _, _ = np.polyfit(rel + t[i] - t_sep, acc, 3)
+    c4, c5 = float(a2 / 12), float(a3 / 20)
+    return c4, BEND_MODEL_REL * abs(c4), c5, BEND_MODEL_REL * abs(c5)
+
+
+#: Relative standard uncertainty of the model's bend of the push (push_bend): on the bench
+#: clips' measured states at attitude 1, c4 -0.42..-0.50 and c5 +4.0..+4.4 against the
+#: simulation's own -0.53 and +4.0 (one H.264 clip -0.12).
+BEND_MODEL_REL = 0.3
+#: Instants over the window at which the model's push is sampled for its cubic.
+BEND_SAMPLES = 48
 
 
 def stick_knots(am: ArmModel, groups, t: np.ndarray, t_sep: float, half: float, sticks: dict, Q: np.ndarray,
@@ -528,7 +575,10 @@ def stick_knots(am: ArmModel, groups, t: np.ndarray, t_sep: float, half: float, 
         on_rail = s < t_sep
         force = am.arm.esd.force(float(travel[i])) if on_rail else 0.0
         value = dynamics.stick_jump(am, Q[i], v, sliding, k, direction, on_rail, force)
-        out.append(StickKnot(k, float(s), float(s_unc), value, JUMP_MODEL_REL * abs(value)))
+        rate = -am.arm.esd.rail_stiffness * v[1] if on_rail and force > 0 else 0.0  # the rail force's (N/s)
+        jerk = dynamics.stick_jerk(am, Q[i], v, sliding, k, direction, on_rail, force, rate)
+        out.append(StickKnot(k, float(s), float(s_unc), value, JUMP_MODEL_REL * abs(value), jerk,
+                             JERK_MODEL_REL * abs(jerk)))
     return tuple(out)
 
 
@@ -623,14 +673,17 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
         V[:, am.joint_index(k)] = rates[:, i]
     sticks = stick_instants(t, changes, groups.joints, free.t - half_sep, dt)
     knots = stick_knots(am, groups, t, free.t, half_sep, sticks, Q, V, rate_floor, travel, hf * dt)
-    if knots:
-        free = ev.crossing(t, travel, stroke, half_sep, s0_unc, cluster=interval, knots=_knots(knots))
+    # ... and the push's acceleration bends as the springs ease off (its fourth and fifth
+    # derivatives, which a cubic before separation lacks): the model's bend is a prior there
+    bend = push_bend(am, groups, t, free.t, half_sep, Q, V, rate_floor, travel)
+    if knots or bend is not None:
+        free = ev.crossing(t, travel, stroke, half_sep, s0_unc, cluster=interval, knots=_knots(knots), bend=bend)
     # the tracker's slow error, from the base's wander across the rail while the rail holds it
     # (NaN where the push is too short to read it: no allowance, and the record says so)
     wander = slow_wander(t, base[:, 0], base[:, 1], t0 + SLOW_AFTER, free.t)
     slow_level = wander if math.isfinite(wander) else 0.0
     vel = velocity_fit(t, travel, stroke, half_sep, s0_unc, jump, rc.codec_rate_unc, interval, free=free,
-                       slow=slow_level, sticks=knots)
+                       slow=slow_level, sticks=knots, bend=bend)
     sep = vel.sep
     t_r = sep.t
     wide = vel.wide  # the separation instant's fit with its window widened
@@ -644,7 +697,7 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
             try:
                 on_keys = velocity_fit(t, np.where(np.isfinite(keyframe_z), travel, np.nan), stroke, half_sep,
                                        s0_unc, jump, 0.0, None, f"its {int(keys.sum())} keyframes", vel.weight,
-                                       slow=slow_level, sticks=knots)
+                                       slow=slow_level, sticks=knots, bend=bend)
             except ValueError:  # too few keyframes in one of its windows: no choice to make
                 on_keys = None
             if on_keys is not None and on_keys.unc < vel.unc:
@@ -730,7 +783,7 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
                  velocity_budget=budget_v, velocity_fit=vel, slow_wander=wander,
                  pixel_locking=rc.locking, heading_locking=rc.heading, codec_offset=rc.codec,
                  heading_offsets={k: o for k, o in zip(groups.joints, heading_offsets) if o is not None},
-                 stick_times={k: v for k, v in sticks.items()}, stick_knots=knots, held_rest=held,
+                 stick_times={k: v for k, v in sticks.items()}, stick_knots=knots, push_bend=bend, held_rest=held,
                  attitude_from_frames=q_frames)
     return Measurement(ch, unc, t0, signals, groups.joints,
                        None if q0 is None else np.asarray(q0, float)[[k - 1 for k in groups.joints]],
@@ -738,7 +791,7 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
 
 
 def rate_change(t: np.ndarray, travel: np.ndarray, delta: np.ndarray, stroke: float, half: float,
-                jump: tuple[float, float] | None = None, sticks: tuple = ()) -> float:
+                jump: tuple[float, float] | None = None, sticks: tuple = (), bend: tuple | None = None) -> float:
     """How far (m/s) the ejection velocity read from ``travel`` (F,) m at times ``t`` (F,) s
     (the crossing of the spring ``stroke`` m over +-``half`` s with the ``jump`` prior and the
     kinks of the joints' ``sticks`` (:func:`stick_knots`), as in :func:`analyse`) moves when the
@@ -746,14 +799,15 @@ def rate_change(t: np.ndarray, travel: np.ndarray, delta: np.ndarray, stroke: fl
     where the other reading has no crossing to fit."""
     knots = _knots(sticks)
     try:
-        other = ev.crossing(t, travel + delta, stroke, half, jump=jump, knots=knots).rate
+        other = ev.crossing(t, travel + delta, stroke, half, jump=jump, knots=knots, bend=bend).rate
     except ValueError:  # it never reaches the level, or too few samples around it
         return math.nan
-    return float(other - ev.crossing(t, travel, stroke, half, jump=jump, knots=knots).rate)
+    return float(other - ev.crossing(t, travel, stroke, half, jump=jump, knots=knots, bend=bend).rate)
 
 
 def lost_capture_rates(t: np.ndarray, travel: np.ndarray, stroke: float, half: float, after: np.ndarray,
-                       jump: tuple[float, float] | None = None, sticks: tuple = ()) -> np.ndarray:
+                       jump: tuple[float, float] | None = None, sticks: tuple = (),
+                       bend: tuple | None = None) -> np.ndarray:
     """How far (m/s) the ejection velocity read from ``travel`` (F,) m at times ``t`` (F,) s
     (the crossing of the spring ``stroke`` m, fitted over +-``half`` s with the ``jump`` prior
     and the joints' ``sticks``, as in :func:`analyse`) would be off were one capture lost
@@ -766,9 +820,9 @@ def lost_capture_rates(t: np.ndarray, travel: np.ndarray, stroke: float, half: f
         return out
     dt = float(t[1] - t[0])
     knots = _knots(sticks)
-    read = ev.crossing(t, travel, stroke, half, jump=jump, knots=knots)
+    read = ev.crossing(t, travel, stroke, half, jump=jump, knots=knots, bend=bend)
     for i, b in enumerate(np.asarray(after, int)):
         if abs(t[b] - read.t) < half:
             moved = t + dt * (np.arange(len(t)) >= b)
-            out[i] = read.rate - ev.crossing(moved, travel, stroke, half, jump=jump, knots=knots).rate
+            out[i] = read.rate - ev.crossing(moved, travel, stroke, half, jump=jump, knots=knots, bend=bend).rate
     return out

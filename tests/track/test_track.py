@@ -350,6 +350,41 @@ def test_a_joint_stick_after_separation_is_a_kink_of_its_own():
     assert edge.fit.knots == ()
 
 
+def test_the_push_bend_and_a_stick_s_jerk_are_terms_of_their_own():
+    """A push whose acceleration bends before separation (fourth and fifth derivatives -6 and
+    +480 m/s^4, /s^5: attitude 1's), whose jerk is +3 m/s^3 after separation until a joint
+    sticks 31 ms later and zero from then on (the acceleration jumping by +0.13 m/s^2 there),
+    and where another joint sticks 9 ms before separation (+0.055 m/s^2, +0.2 m/s^3; attitude
+    5's joint 6). Noise-free, over +-0.1 s: with the bend and both knots' jerks as priors (at
+    their values, 30 % and 25 %) the travel's own jump of the acceleration at separation is
+    exact to 1e-4 m/s^2 and the rate to 1e-6; without them the jump is misread by more than
+    0.01 m/s^2. (The knots' cubic terms beside the kink's own are why the fit is solved in
+    scaled columns.)"""
+    fps, l, v, jump = 1000.0, 0.086, 0.5, -0.21
+    a0, j0, c4, c5 = 0.1, -17.0, -6.0 / 24, 480.0 / 120
+    s1, k1, r1 = 0.031, 0.13, -3.0  # after separation: acceleration and jerk jumps at the stick
+    s0, k0, r0 = -0.009, 0.055, 0.2  # before it
+    t = np.arange(0.0, 0.6, 1 / fps)
+    t_sep = 0.273
+    tau = t - t_sep
+    m = np.minimum(tau, 0.0)
+    after = np.maximum(tau - s1, 0.0)
+    before = np.minimum(tau - s0, 0.0)
+    z = (l + v * tau + 0.5 * a0 * m**2 + j0 * m**3 / 6 + c4 * m**4 + c5 * m**5
+         + np.where(tau > 0, 0.5 * (a0 + jump) * tau**2 + 3.0 * tau**3 / 6, 0.0)
+         + 0.5 * k1 * after**2 + r1 * after**3 / 6 - 0.5 * k0 * before**2 - r0 * before**3 / 6)
+    z = z + np.random.default_rng(5).normal(0, 1e-9, len(t))
+    bend = (c4, 0.3 * abs(c4), c5, 0.3 * abs(c5))
+    knots = ((t_sep + s1, k1, 0.12 * k1, r1, 0.25 * abs(r1)), (t_sep + s0, k0, 0.12 * k0, r0, 0.25 * abs(r0)))
+    full = events.crossing(t, z, l, 0.1, knots=knots, bend=bend)
+    assert full.t == pytest.approx(t_sep, abs=1e-7)
+    assert full.rate == pytest.approx(v, rel=1e-6)
+    assert -2 * full.fit.coef[full.fit.degree + 1] == pytest.approx(jump, abs=1e-4)
+    assert full.fit.bend and full.fit.knot_jerks == (t_sep + s1, t_sep + s0)
+    plain = events.crossing(t, z, l, 0.1, knots=tuple(k[:3] for k in knots))
+    assert abs(-2 * plain.fit.coef[plain.fit.degree + 1] - jump) > 0.01
+
+
 def test_start_needs_a_push():
     t = np.arange(0, 0.2, 1e-3)
     with pytest.raises(ValueError, match="never travels"):
