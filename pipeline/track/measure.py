@@ -298,13 +298,14 @@ class Measurement:
 class VelocityFit:
     """The ejection velocity read from the travel: ``sep`` the crossing of the stroke with the
     model's jump over ``half`` (s) either side, ``fit`` the one the velocity is read from (the
-    same) and ``wide`` the same over a window :data:`WIDER`; ``jump_samples`` the jump of the acceleration the travel alone gives
-    (m/s^2, its standard uncertainty), ``tension`` its difference from the model's in standard
-    deviations, ``weight`` the tension rule's (:func:`tension_weight`) and ``u_tension`` (m/s)
-    what that adds; ``budget`` the velocity's standard uncertainty by source (m/s: the fit's
-    noise, the codec's offset, the change with the window, the tension, the tracker's slow
-    error), ``frames`` which frames were fitted ("all frames", or "its N keyframes"), ``other``
-    the fit not taken (None: there was no choice)."""
+    same) and ``wide`` the same over a window :data:`WIDER`; ``jump_samples`` the jump of the
+    acceleration the travel alone gives (m/s^2, its standard uncertainty), ``tension`` its
+    difference from the model's in standard deviations, ``weight`` the tension rule's
+    (:func:`tension_weight`) and ``u_tension`` (m/s) what that adds; ``budget`` the velocity's
+    standard uncertainty by source (m/s: the fit's noise, the codec's offset, the change with
+    the window, the tension, the tracker's slow error), ``frames`` which frames were fitted
+    ("all frames", or "its N keyframes"), ``other`` the fit not taken (None: there was no
+    choice)."""
 
     sep: ev.Crossing
     fit: ev.Crossing
@@ -340,7 +341,7 @@ def velocity_fit(t: np.ndarray, travel: np.ndarray, stroke: float, half: float, 
     times it over the half window the velocity is read from; ``sticks``: the travel's kinks
     where joints stick (:class:`StickKnot`), fitted with the model's jumps as priors; the
     change of the velocity when each instant moves by its uncertainty is the budget's
-    ``stick`` line."""
+    ``stick`` line; ``bend``: the push's bend before separation (:func:`push_bend`)."""
     knots = _knots(sticks)
     if free is None:
         free = ev.crossing(t, travel, stroke, half, s0_unc, cluster=cluster, knots=knots, bend=bend)
@@ -794,7 +795,8 @@ def rate_change(t: np.ndarray, travel: np.ndarray, delta: np.ndarray, stroke: fl
                 jump: tuple[float, float] | None = None, sticks: tuple = (), bend: tuple | None = None) -> float:
     """How far (m/s) the ejection velocity read from ``travel`` (F,) m at times ``t`` (F,) s
     (the crossing of the spring ``stroke`` m over +-``half`` s with the ``jump`` prior and the
-    kinks of the joints' ``sticks`` (:func:`stick_knots`), as in :func:`analyse`) moves when the
+    kinks of the joints' ``sticks`` (:func:`stick_knots`) and the push's ``bend``
+    (:func:`push_bend`), as in :func:`analyse`) moves when the
     travel is read as ``travel + delta`` (F,) m instead: the other reading minus this one; NaN
     where the other reading has no crossing to fit."""
     knots = _knots(sticks)
@@ -809,8 +811,8 @@ def lost_capture_rates(t: np.ndarray, travel: np.ndarray, stroke: float, half: f
                        jump: tuple[float, float] | None = None, sticks: tuple = (),
                        bend: tuple | None = None) -> np.ndarray:
     """How far (m/s) the ejection velocity read from ``travel`` (F,) m at times ``t`` (F,) s
-    (the crossing of the spring ``stroke`` m, fitted over +-``half`` s with the ``jump`` prior
-    and the joints' ``sticks``, as in :func:`analyse`) would be off were one capture lost
+    (the crossing of the spring ``stroke`` m, fitted over +-``half`` s with the ``jump`` prior,
+    the joints' ``sticks`` and the push's ``bend``, as in :func:`analyse`) would be off were one capture lost
     unseen just before each of the indices ``after`` (n,): the frames from there on were then
     taken a frame later than ``t`` says, so the fit is redone on the times so moved, and the
     change is the value read minus that one (n,). Zero for a place outside the window (a capture lost before it moves every

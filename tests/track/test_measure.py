@@ -92,7 +92,8 @@ def test_the_tension_rule_weighs_rather_than_switches(clip, am):
     assert all(f.half == half for f in fits.values())
     assert fits[0.0].budget["tension"] == 0.0 and fits[1.0].budget["tension"] > 0
     assert fits[0.5].budget["tension"] == pytest.approx(fits[1.0].budget["tension"] / 2)
-    assert fits[1.0].budget["tension"] == pytest.approx(abs(fits[1.0].sep.rate - ev.crossing(t, travel, stroke, half, 0.0).rate))
+    free = ev.crossing(t, travel, stroke, half, 0.0)
+    assert fits[1.0].budget["tension"] == pytest.approx(abs(fits[1.0].sep.rate - free.rate))
     assert fits[0.5].fit.rate == fits[0.0].fit.rate == fits[1.0].fit.rate
 
 
