@@ -395,10 +395,9 @@ def rail_push(am: ArmModel, q: np.ndarray, v: np.ndarray, sliding: Iterable[int]
     sign) on the rail: the motion from coordinates ``q`` (nv,) and rates ``v`` (nv,) at the
     base ``travel`` (m from the push's start), integrated both ways under the rail force with
     the joints ``sliding`` (Coulomb friction keeping the sign of their rate at the state) and
-    the others held: how the push's acceleration bends about a measured state. Raises
-    ValueError where the integration fails."""
-    from scipy.integrate import solve_ivp  # here: the rest of the model does without it
-
+    the others held: how the push's acceleration bends about a measured state. Classical
+    Runge-Kutta steps of at most :data:`PUSH_STEP` (the push is smooth over them; scipy's
+    integrators would cost the track stage 0.2-0.4 s of import for a 0.1 s stretch)."""
     v = np.array(v, float)
     v[[IX, IYAW]] = 0.0
     q = np.asarray(q, float)
@@ -412,26 +411,30 @@ def rail_push(am: ArmModel, q: np.ndarray, v: np.ndarray, sliding: Iterable[int]
         M, nle = _mass_and_bias(am, qq, vv)
         return _accelerations(am, M, nle, vv, sliding, signs, False, esd.force(travel + qq[IZ] - q[IZ]))
 
-    def rhs(_, y):
+    def rhs(y):
         return np.concatenate([y[nv:], accel(y)])
 
     y0 = np.concatenate([q, v])
     times = np.asarray(times, float)
-    out = np.full(len(times), accel(y0)[IZ])  # at the state itself
-    for side in (times < 0, times > 0):
-        if not side.any():
-            continue
-        ts = times[side]
-        end = float(ts.min() if ts.min() < 0 else ts.max())
-        order = np.argsort(-ts if end < 0 else ts)
-        sol = solve_ivp(rhs, (0.0, end), y0, t_eval=ts[order], rtol=1e-8, atol=1e-10)
-        if not sol.success or sol.y.shape[1] != len(ts):
-            raise ValueError(f"the push could not be integrated from the state: {sol.message}")
-        vals = np.array([accel(sol.y[:, k])[IZ] for k in range(sol.y.shape[1])])
-        res = np.empty(len(ts))
-        res[order] = vals
-        out[side] = res
+    out = np.empty(len(times))
+    for side in (times <= 0, times > 0):
+        now, y = 0.0, y0
+        for k in sorted(np.flatnonzero(side), key=lambda k: abs(times[k])):
+            n = max(1, math.ceil(abs(times[k] - now) / PUSH_STEP - 1e-9))
+            h = (times[k] - now) / n
+            for _ in range(n):
+                k1 = rhs(y)
+                k2 = rhs(y + 0.5 * h * k1)
+                k3 = rhs(y + 0.5 * h * k2)
+                k4 = rhs(y + h * k3)
+                y = y + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            now = times[k]
+            out[k] = accel(y)[IZ]
     return out
+
+
+#: Longest step (s) of :func:`rail_push`'s integration.
+PUSH_STEP = 5e-3
 
 
 def stick_jump(am: ArmModel, q: np.ndarray, v: np.ndarray, sliding: Iterable[int], joint: int,

@@ -516,36 +516,38 @@ def _knots(sticks, moved: int = -1, shift: float = 0.0) -> tuple:
 
 def push_bend(am: ArmModel, groups, t: np.ndarray, t_sep: float, half: float, Q: np.ndarray, V: np.ndarray,
               rate_floor: np.ndarray, travel: np.ndarray) -> tuple[float, float, float, float] | None:
-    """The model's bend of the base's rail acceleration over the ``half`` (s) of the push
-    before separation ``t_sep`` (s), as priors on the travel fit's terms (t - t_sep)^4 and ^5
-    (:func:`pipeline.track.events.local_fit`'s ``bend``): (c4, unc, c5, unc), or None where the
-    state at separation is not measured. The model's push
+    """The model's bend of the base's rail acceleration over the ``half`` (s) of the push before
+    separation ``t_sep`` (s), as priors on the travel fit's terms (t - t_sep)^4 and ^5
+    (:func:`pipeline.track.events.local_fit`'s ``bend``): (c4, unc, c5, unc). The model's push
     (:func:`pipeline.model.dynamics.rail_push`) through the state measured at the frame nearest
-    separation (smoothed coordinates ``Q`` (F, nv), rates ``V`` (F, nv), the joints sliding whose
-    rate exceeds ``rate_floor`` (G-1,), the rail force at the ``travel`` (F,) m), integrated back
-    over the window, is fitted by a cubic in time whose second and third derivatives the
-    travel's fourth and fifth are. (Through each frame's own measured state instead, the
-    states' noise bends it: attitude 1's c4 read -2.4..+1.9 against -0.53.)"""
+    separation (smoothed coordinates ``Q`` (F, nv), rates ``V`` (F, nv), the joints sliding
+    whose rate exceeds ``rate_floor`` (G-1,), the rail force at the ``travel`` (F,) m),
+    integrated back over the window, is fitted by the cubic in time nearest it (least squares
+    over the window) whose second and third derivatives the travel's fourth and fifth are.
+    (Through each frame's own measured state instead, the states' noise bends it: attitude 1's
+    c4 read -2.4..+1.9 against -0.53.) Where the state at separation is not measured, None."""
     i = int(np.argmin(np.abs(t - t_sep)))
     if not (np.all(np.isfinite(Q[i])) and np.all(np.isfinite(V[i])) and math.isfinite(travel[i])):
         return None
     sliding = [j for c, j in enumerate(groups.joints) if abs(V[i, am.joint_index(j)]) > rate_floor[c]]
-    rel = np.linspace(t_sep - half, t_sep, BEND_SAMPLES) - t[i]  # s from the state
-    try:
-        acc = dynamics.rail_push(am, Q[i], V[i], sliding, float(travel[i]), rel)
-    except ValueError:  # the integration failed (an unphysical measured state)
+    # the cubic nearest the model's acceleration over the window (least squares over the
+    # whole stretch, by Gauss-Legendre quadrature: the cubic does not depend on a sample grid)
+    x, w = np.polynomial.legendre.leggauss(BEND_NODES)
+    tau = (x - 1.0) * half / 2  # s from separation, over -half..0
+    acc = dynamics.rail_push(am, Q[i], V[i], sliding, float(travel[i]), tau + t_sep - t[i])
+    if not np.all(np.isfinite(acc)):
         return None
-    a3, a2, _, _ = np.polyfit(rel + t[i] - t_sep, acc, 3)
+    a3, a2, _, _ = np.polyfit(tau, acc, 3, w=np.sqrt(w))
     c4, c5 = float(a2 / 12), float(a3 / 20)
     return c4, BEND_MODEL_REL * abs(c4), c5, BEND_MODEL_REL * abs(c5)
 
 
 #: Relative standard uncertainty of the model's bend of the push (push_bend): on the bench
-#: clips' measured states at attitude 1, c4 -0.42..-0.50 and c5 +4.0..+4.4 against the
-#: simulation's own -0.53 and +4.0 (one H.264 clip -0.12).
+#: clips' measured states at attitude 1 (43 clips) c4 -0.41..-0.55 and c5 +3.8..+4.2 against
+#: the simulation's own -0.53 and +4.0; attitude 4's -1.24 and +4.44 against -1.33 and +4.36.
 BEND_MODEL_REL = 0.3
-#: Instants over the window at which the model's push is sampled for its cubic.
-BEND_SAMPLES = 48
+#: Gauss-Legendre nodes over the window at which the model's push is evaluated for its cubic.
+BEND_NODES = 8
 
 
 def stick_knots(am: ArmModel, groups, t: np.ndarray, t_sep: float, half: float, sticks: dict, Q: np.ndarray,
