@@ -12,6 +12,7 @@ import pytest
 
 from pipeline.model.simulate import simulate
 from pipeline.track import events as ev
+from pipeline.track import joints as jt
 from pipeline.track import measure as ms
 
 FPS = 1000.0
@@ -256,3 +257,19 @@ def test_on_a_perfect_clip_the_travel_agrees_with_the_model_s_jump(clip, am, mon
     monkeypatch.setattr(ms, "stick_knots", lambda *a, **k: tuple(replace(x, jerk=math.nan) for x in knots(*a, **k)))
     plain = ms.analyse(t, poses, am, q0, push_clock=True)
     assert abs(plain.extra["separation_jump_samples"][0] - sampled) > 0.02
+
+
+def test_the_push_bend_needs_the_state_at_separation(clip, am):
+    """push_bend reads the model's bend from the state measured at the frame nearest separation
+    (attitude 1: c4 -0.53 and c5 +4.0 from the simulation's own state, the priors 30 % of them);
+    where that frame's state is not measured (NaN) there is no bend, rather than a guess."""
+    t, poses, sim, q0 = clip
+    groups = jt.groups_at(am, q0)
+    s = sim.sample(t)
+    floor = np.full(len(groups.joints), 1e-9)
+    c4, u4, c5, u5 = ms.push_bend(am, groups, t, sim.separation_time, 0.1, s.q, s.v, floor, s.travel)
+    assert c4 == pytest.approx(-0.53, abs=0.03) and c5 == pytest.approx(4.0, abs=0.2)
+    assert u4 == pytest.approx(ms.BEND_MODEL_REL * abs(c4)) and u5 == pytest.approx(ms.BEND_MODEL_REL * abs(c5))
+    q = s.q.copy()
+    q[int(np.argmin(np.abs(t - sim.separation_time)))] = np.nan
+    assert ms.push_bend(am, groups, t, sim.separation_time, 0.1, q, s.v, floor, s.travel) is None
