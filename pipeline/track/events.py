@@ -621,10 +621,12 @@ def stick_time(t: np.ndarray, y: np.ndarray, t_from: float, half: float,
     hinge, but not the end of a slide. The stick is the candidate where the cubic's residual
     sum exceeds the hinge's by the most, if by at least ``evidence`` times the hinge's residual
     variance (or the noise level's square, if larger) and the hinge slides by at least
-    :data:`STICK_TRAVEL` noise levels; it is refined on a sub-sample grid, and its uncertainty
-    is where the hinge's residual sum rises by its residual variance. The hinge's shape is not
-    a constant deceleration's: a hard stop reads up to ~12 ms late at 1 kHz, and the change of
-    ts with the window (:func:`pipeline.track.measure.analyse`) is the better uncertainty."""
+    :data:`STICK_TRAVEL` noise levels. The instant is then where the hinge fits the samples
+    within :data:`STICK_PROFILE_HALF` of that candidate best (its residual sum on a sub-sample
+    grid over :data:`STICK_PROFILE_SPAN` either side), and its uncertainty is where that sum
+    rises by the hinge's residual variance. The hinge's shape is not a constant deceleration's:
+    a hard stop reads up to ~5 ms late at 1 kHz, and the change of ts with the window
+    (:func:`pipeline.track.measure.stick_instants`) is part of its uncertainty."""
     dt = float(t[1] - t[0])
     n_half = max(4, int(round(half / dt)))
     ok = np.isfinite(y)
@@ -656,24 +658,32 @@ def stick_time(t: np.ndarray, y: np.ndarray, t_from: float, half: float,
         return None
     guess = float(t[centres[int(np.argmax(score))]])
 
-    def sse(ts):
-        sel = np.isfinite(y) & (np.abs(t - ts) <= half)
-        A = hinge(t[sel] - ts)
-        c, *_ = np.linalg.lstsq(A, y[sel], rcond=None)
-        return float(np.sum((y[sel] - A @ c) ** 2)), int(sel.sum())
+    # the instant is where the hinge fits one fixed stretch of samples best (its residual sum
+    # against ts; a window that moved with each trial instant compared different samples, and
+    # read attitude 2's and 5's sticks 6-7 ms off on the simulation's angles)
+    sel = np.isfinite(y) & (np.abs(t - guess) <= STICK_PROFILE_HALF)
+    tt, yy = t[sel], y[sel]
 
-    # the hinge's residual sum is smooth between samples: a grid about the candidate, then a
-    # finer one about its parabolic minimum
-    grid = np.arange(guess - 2 * dt, guess + 2 * dt, dt / 4)
-    ts = parabolic_minimum(grid, np.array([sse(g)[0] for g in grid]))
-    fine = ts + np.linspace(-dt / 4, dt / 4, 21)
-    ts = parabolic_minimum(fine, np.array([sse(g)[0] for g in fine]))
-    s_min, n_used = sse(ts)
-    sigma2 = s_min / max(n_used - 4, 1)
+    def sse(ts):
+        A = hinge(tt - ts)
+        c, *_ = np.linalg.lstsq(A, yy, rcond=None)
+        return float(np.sum((yy - A @ c) ** 2))
+
+    grid = np.arange(guess - STICK_PROFILE_SPAN, guess + STICK_PROFILE_SPAN + 0.5 * dt, dt / 4)
+    profile = np.array([sse(g) for g in grid])
+    ts = parabolic_minimum(grid, profile)
+    s_min = sse(ts)
+    sigma2 = s_min / max(len(tt) - 4, 1)
     h = 2 * dt
-    curv = (sse(ts + h)[0] - 2 * s_min + sse(ts - h)[0]) / h**2
+    curv = (sse(ts + h) - 2 * s_min + sse(ts - h)) / h**2
     unc = math.sqrt(2 * sigma2 / curv) if curv > 0 else dt
     return ts, unc
+
+
+#: Half width (s) of the fixed stretch about the first guess over which :func:`stick_time`
+#: profiles the hinge, and how far (s) either side of the guess it searches.
+STICK_PROFILE_HALF = 0.040
+STICK_PROFILE_SPAN = 0.015
 
 
 def slope(t: np.ndarray, ys: list[np.ndarray]) -> tuple[float, float]:

@@ -167,14 +167,15 @@ def _slide_then_stick(ts, decel, rate0, n=600, sigma=3e-5, seed=0):
 
 @pytest.mark.parametrize("ts, decel", [(0.300, 8.0), (0.3414, 20.0), (0.2607, 3.0), (0.300, 100.0)])
 def test_stick_time_finds_the_end_of_a_slide(ts, decel):
-    """A slide that ends in a stick, from a hard stop (11 ms of deceleration) to a slow
-    landing (30 ms): the instant within 13 ms. The hinge's shape is not a constant
-    deceleration's: without noise it reads a hard stop 7-12 ms late (the bench's joint-2
-    sticks: -8 to +8 ms), which is why measure.analyse adds the change with the window."""
+    """A slide that ends in a stick, from a hard stop (1 ms of deceleration) to a slow landing
+    (30 ms): the instant within 5 ms (+0.3, +3.0, -1.2 and +4.6 ms on average over ten noise
+    draws). The hinge's shape is not a constant deceleration's, and a hard stop reads late;
+    until session 16 the hinge's window moved with each trial instant and these read +7, +11,
+    +0.2 and +12 ms."""
     t, q = _slide_then_stick(ts, decel, 0.09)
     got = ev.stick_time(t, q, 0.15, 0.08)
     assert got is not None
-    assert abs(got[0] - ts) < 13e-3
+    assert abs(got[0] - ts) < 5e-3
 
 
 def test_stick_time_none_for_a_held_or_a_moving_joint():
@@ -184,3 +185,24 @@ def test_stick_time_none_for_a_held_or_a_moving_joint():
     noise = np.random.default_rng(2).normal(0, 3e-5, 600)
     assert ev.stick_time(t, noise, 0.15, 0.08) is None
     assert ev.stick_time(t, 0.09 * t - 0.05 * t**2 + noise, 0.15, 0.08) is None
+
+
+@pytest.mark.parametrize("name", ["attitude2", "attitude5"])
+def test_stick_time_on_the_simulated_joint_2(am, attitudes, name):
+    """Joint 2's angle from the simulation (1 kHz, 70 urad of white noise, ten draws) where it
+    sticks in flight (attitude 2: 43 ms after separation; attitude 5: 12 ms): the instant
+    within 1.5 ms of the simulated on average, each draw within 3 of its stated u (the window
+    that moved with each trial instant read them -5.7 and +6.7 ms off at u 0.2 ms)."""
+    from pipeline.model.simulate import simulate
+
+    sim = simulate(am, attitudes[name].q, t_max=1.0)
+    stick = next(t for t, what in sim.events if what == "joint 2 sticks")
+    t = np.arange(0.0, 0.7, 1 / FPS)
+    q2 = sim.sample(t).q[:, am.joint_index(2)]
+    errors = []
+    for seed in range(10):
+        got = ev.stick_time(t, q2 + np.random.default_rng(seed).normal(0, 7e-5, len(t)), sim.separation_time - 0.1, 0.08)
+        assert got is not None
+        errors.append(got[0] - stick)
+        assert abs(got[0] - stick) < 3 * got[1]
+    assert abs(np.mean(errors)) < 1.5e-3
