@@ -610,7 +610,8 @@ def _window_fits(t: np.ndarray, y: np.ndarray, centres: np.ndarray, n_half: int,
 
 
 def stick_time(t: np.ndarray, y: np.ndarray, t_from: float, half: float,
-               evidence: float = STICK_EVIDENCE) -> tuple[float, float] | None:
+               evidence: float = STICK_EVIDENCE,
+               profile_half: float | None = None) -> tuple[float, float] | None:
     """The instant after ``t_from`` at which a sliding signal ``y`` (F,) comes to rest (a
     joint's friction stick): (ts, standard uncertainty) s, or None.
 
@@ -622,7 +623,7 @@ def stick_time(t: np.ndarray, y: np.ndarray, t_from: float, half: float,
     sum exceeds the hinge's by the most, if by at least ``evidence`` times the hinge's residual
     variance (or the noise level's square, if larger) and the hinge slides by at least
     :data:`STICK_TRAVEL` noise levels. The instant is then where the hinge fits the samples
-    within :data:`STICK_PROFILE_HALF` of that candidate best (its residual sum on a sub-sample
+    within ``profile_half`` (default :data:`STICK_PROFILE_HALF`) of that candidate best (its residual sum on a sub-sample
     grid over :data:`STICK_PROFILE_SPAN` either side), and its uncertainty is where that sum
     rises by the hinge's residual variance. The hinge's shape is not a constant deceleration's:
     a hard stop reads up to ~5 ms late at 1 kHz, and the change of ts with the window
@@ -661,7 +662,7 @@ def stick_time(t: np.ndarray, y: np.ndarray, t_from: float, half: float,
     # the instant is where the hinge fits one fixed stretch of samples best (its residual sum
     # against ts; a window that moved with each trial instant compared different samples, and
     # read attitude 2's and 5's sticks 6-7 ms off on the simulation's angles)
-    sel = np.isfinite(y) & (np.abs(t - guess) <= STICK_PROFILE_HALF)
+    sel = np.isfinite(y) & (np.abs(t - guess) <= (profile_half or STICK_PROFILE_HALF))
     tt, yy = t[sel], y[sel]
 
     def sse(ts):

@@ -201,7 +201,8 @@ def test_stick_time_on_the_simulated_joint_2(am, attitudes, name):
     q2 = sim.sample(t).q[:, am.joint_index(2)]
     errors = []
     for seed in range(10):
-        got = ev.stick_time(t, q2 + np.random.default_rng(seed).normal(0, 7e-5, len(t)), sim.separation_time - 0.1, 0.08)
+        noisy = q2 + np.random.default_rng(seed).normal(0, 7e-5, len(t))
+        got = ev.stick_time(t, noisy, sim.separation_time - 0.1, 0.08)
         assert got is not None
         errors.append(got[0] - stick)
         assert abs(got[0] - stick) < 3 * got[1]
