@@ -615,19 +615,19 @@ def stick_time(t: np.ndarray, y: np.ndarray, t_from: float, half: float,
     """The instant after ``t_from`` at which a sliding signal ``y`` (F,) comes to rest (a
     joint's friction stick): (ts, standard uncertainty) s, or None.
 
-    Every other sample instant from ``t_from`` to ``half`` before the last sample is a
-    candidate ts; over the samples within ``half`` of it, the hinge y = c + a m^2 + b m^3,
-    m = (ts - t)_+ (moving before ts, at rest from ts on), is compared with a cubic through the
-    same samples. A cubic follows a joint at rest or moving smoothly at least as well as the
-    hinge, but not the end of a slide. The stick is the candidate where the cubic's residual
-    sum exceeds the hinge's by the most, if by at least ``evidence`` times the hinge's residual
-    variance (or the noise level's square, if larger) and the hinge slides by at least
-    :data:`STICK_TRAVEL` noise levels. The instant is then where the hinge fits the samples
-    within ``profile_half`` (default :data:`STICK_PROFILE_HALF`) of that candidate best (its residual sum on a sub-sample
-    grid over :data:`STICK_PROFILE_SPAN` either side), and its uncertainty is where that sum
-    rises by the hinge's residual variance. The hinge's shape is not a constant deceleration's:
-    a hard stop reads up to ~5 ms late at 1 kHz, and the change of ts with the window
-    (:func:`pipeline.track.measure.stick_instants`) is part of its uncertainty."""
+    Every other sample instant from ``t_from`` to ``half`` before the last sample is a candidate
+    ts; over the samples within ``half`` of it, the hinge y = c + a m^2 + b m^3, m = (ts - t)_+
+    (moving before ts, at rest from ts on), is compared with a cubic through the same samples. A
+    cubic follows a joint at rest or moving smoothly at least as well as the hinge, but not the
+    end of a slide. The stick is the candidate where the cubic's residual sum exceeds the
+    hinge's by the most, if by at least ``evidence`` times the hinge's residual variance (or the
+    noise level's square, if larger) and the hinge slides by at least :data:`STICK_TRAVEL` noise
+    levels. The instant is then where the hinge fits the samples within ``profile_half``
+    (default :data:`STICK_PROFILE_HALF`) of that candidate best (its residual sum on a
+    sub-sample grid over :data:`STICK_PROFILE_SPAN` either side), and its uncertainty is where
+    that sum rises by the hinge's residual variance. The hinge's shape is not a constant
+    deceleration's: a hard stop reads up to ~5 ms late at 1 kHz, and the change of ts with the
+    window (:func:`pipeline.track.measure.stick_instants`) is part of its uncertainty."""
     dt = float(t[1] - t[0])
     n_half = max(4, int(round(half / dt)))
     ok = np.isfinite(y)
