@@ -420,8 +420,8 @@ def rail_push(am: ArmModel, q: np.ndarray, v: np.ndarray, sliding: Iterable[int]
     for side in (times <= 0, times > 0):
         now, y = 0.0, y0
         for k in sorted(np.flatnonzero(side), key=lambda k: abs(times[k])):
-            n = max(1, math.ceil(abs(times[k] - now) / PUSH_STEP - 1e-9))
-            h = (times[k] - now) / n
+            n = math.ceil(abs(times[k] - now) / PUSH_STEP - 1e-9)  # none where the time is reached
+            h = (times[k] - now) / max(n, 1)
             for _ in range(n):
                 k1 = rhs(y)
                 k2 = rhs(y + 0.5 * h * k1)

@@ -356,23 +356,22 @@ def velocity_fit(t: np.ndarray, travel: np.ndarray, stroke: float, half: float, 
     if weight is None:
         weight = tension_weight(tension)
     u_tension = weight * abs(sep.rate - free.rate)
-    v_half, fit = half, sep
     # what a local fit cannot see in its own residuals (a slow error it absorbs, its model's
     # bias where joints stick near separation) shows as a change of the value with the window:
     # each value read from a local fit carries the change when its window is widened by half
-    wide = ev.crossing(t, travel, stroke, WIDER * v_half, s0_unc, jump=jump, cluster=cluster, knots=knots,
+    wide = ev.crossing(t, travel, stroke, WIDER * half, s0_unc, jump=jump, cluster=cluster, knots=knots,
                        bend=bend)
     # a stick's instant is measured from the joint's angle to a few ms: the velocity's larger
     # change when each moves by its uncertainty either way
     def moved(n: int, sign: float) -> float:
         shifted = _knots(sticks, n, sign * sticks[n].at_unc)
-        return ev.crossing(t, travel, stroke, v_half, s0_unc, jump=jump, cluster=cluster, knots=shifted,
-                           bend=bend).rate - fit.rate
+        return ev.crossing(t, travel, stroke, half, s0_unc, jump=jump, cluster=cluster, knots=shifted,
+                           bend=bend).rate - sep.rate
 
     u_stick = math.sqrt(sum(max(abs(moved(n, -1.0)), abs(moved(n, 1.0))) ** 2 for n in range(len(sticks))))
-    budget = dict(fit=fit.rate_unc, codec=codec_rate_unc, window=abs(wide.rate - fit.rate), tension=u_tension,
-                  slow=SLOW_FACTOR * slow / v_half, stick=u_stick)
-    return VelocityFit(sep, fit, wide, v_half, jump_samples, float(tension), float(weight), u_tension, budget,
+    budget = dict(fit=sep.rate_unc, codec=codec_rate_unc, window=abs(wide.rate - sep.rate), tension=u_tension,
+                  slow=SLOW_FACTOR * slow / half, stick=u_stick)
+    return VelocityFit(sep, sep, wide, half, jump_samples, float(tension), float(weight), u_tension, budget,
                        frames)
 
 

@@ -367,8 +367,8 @@ def _rail_jerk_jump(sim, at: float, near: float = 1e-4, far: float = 2e-3) -> fl
 @pytest.mark.parametrize("name", ["attitude1", "attitude5"])
 def test_stick_jerk_is_the_simulated_jerk_jump(am, sims, name):
     """dynamics.stick_jerk at the simulated state where joint 2 sticks in flight equals the jump
-    of the simulated base's rail jerk there (one-sided differences over 2 ms) to 3 % (it is
-    1 %: the differences' own error), and is not small (-2.9, -3.2 m/s^3)."""
+    of the simulated base's rail jerk there (one-sided differences over 2 ms) to 1.5 % (it is
+    1.0 %: the differences' own error), and is not small (-2.9, -3.2 m/s^3)."""
     sim = sims[name]
     tr = sim.separation_time
     ts, joint = next((t, int(d.split()[1])) for t, d in sim.events if d.endswith("sticks") and tr < t < tr + 0.1)
@@ -377,7 +377,7 @@ def test_stick_jerk_is_the_simulated_jerk_jump(am, sims, name):
     sliding = [j for j in am.arm.plane_joints if j != joint and abs(s.v[1, am.joint_index(j)]) > 1e-9]
     model = dynamics.stick_jerk(am, s.q[1], s.v[1], sliding, joint, s.v[0, i])
     sampled = _rail_jerk_jump(sim, ts)
-    assert model == pytest.approx(sampled, rel=0.03)
+    assert model == pytest.approx(sampled, rel=0.015)
     assert abs(model) > 1.0
 
 
@@ -385,7 +385,8 @@ def test_stick_jerk_is_the_simulated_jerk_jump(am, sims, name):
 def test_rail_push_is_the_simulated_push(am, sims, name):
     """dynamics.rail_push from the simulated state 1 ms before separation, integrated back over
     the last 0.1 s of the push (no joint sticks or slips there), gives the simulated base's
-    rail acceleration to 1e-3 m/s^2 (it falls from about 1.6 to 0.2 m/s^2 over that stretch)."""
+    rail acceleration to 1e-6 m/s^2 (it is 2e-8; the acceleration falls from about 1.6 to 0.2
+    m/s^2 over that stretch)."""
     sim = sims[name]
     at = sim.separation_time - 1e-3
     s = sim.sample(np.array([at]))
@@ -395,5 +396,5 @@ def test_rail_push_is_the_simulated_push(am, sims, name):
     h = 1e-6
     both = sim.sample(np.concatenate([at + rel - h, at + rel + h]))
     simulated = (both.v[len(rel):, 1] - both.v[:len(rel), 1]) / (2 * h)
-    assert np.max(np.abs(model - simulated)) < 1e-3
+    assert np.max(np.abs(model - simulated)) < 1e-6
     assert simulated[0] - simulated[-1] > 0.5

@@ -191,8 +191,9 @@ def test_stick_time_none_for_a_held_or_a_moving_joint():
 def test_stick_time_on_the_simulated_joint_2(am, attitudes, name):
     """Joint 2's angle from the simulation (1 kHz, 70 urad of white noise, ten draws) where it
     sticks in flight (attitude 2: 43 ms after separation; attitude 5: 12 ms): the instant
-    within 1.5 ms of the simulated on average, each draw within 3 of its stated u (the window
-    that moved with each trial instant read them -5.7 and +6.7 ms off at u 0.2 ms)."""
+    within 0.6 ms of the simulated on average (+0.26, +0.30 ms), each draw within 2 of its
+    stated u (at most 1.5; the window that moved with each trial instant read them -5.7 and
+    +6.7 ms off at u 0.2 ms)."""
     from pipeline.model.simulate import simulate
 
     sim = simulate(am, attitudes[name].q, t_max=1.0)
@@ -205,5 +206,5 @@ def test_stick_time_on_the_simulated_joint_2(am, attitudes, name):
         got = ev.stick_time(t, noisy, sim.separation_time - 0.1, 0.08)
         assert got is not None
         errors.append(got[0] - stick)
-        assert abs(got[0] - stick) < 3 * got[1]
-    assert abs(np.mean(errors)) < 1.5e-3
+        assert abs(got[0] - stick) < 2 * got[1]
+    assert abs(np.mean(errors)) < 0.6e-3

@@ -260,15 +260,23 @@ def test_on_a_perfect_clip_the_travel_agrees_with_the_model_s_jump(clip, am, mon
 
 
 def test_the_push_bend_needs_the_state_at_separation(clip, am):
-    """push_bend reads the model's bend from the state measured at the frame nearest separation
-    (attitude 1: c4 -0.53 and c5 +4.0 from the simulation's own state, the priors 30 % of them);
-    where that frame's state is not measured (NaN) there is no bend, rather than a guess."""
+    """push_bend from the simulation's own state at separation (attitude 1) is the cubic nearest
+    the simulation's own rail acceleration over the window (the same Gauss-Legendre least
+    squares over the sampled rate's differences): c4 and c5 (-0.527, +4.007) to 1e-5 of
+    themselves (they agree to 1e-6), with priors of BEND_MODEL_REL of them; where that frame's state is not
+    measured (NaN) there is no bend, rather than a guess."""
     t, poses, sim, q0 = clip
     groups = jt.groups_at(am, q0)
     s = sim.sample(t)
     floor = np.full(len(groups.joints), 1e-9)
     c4, u4, c5, u5 = ms.push_bend(am, groups, t, sim.separation_time, 0.1, s.q, s.v, floor, s.travel)
-    assert c4 == pytest.approx(-0.53, abs=0.03) and c5 == pytest.approx(4.0, abs=0.2)
+    x, w = np.polynomial.legendre.leggauss(8)
+    tau = (x - 1.0) * 0.05
+    h = 1e-6
+    both = sim.sample(np.concatenate([sim.separation_time + tau - h, sim.separation_time + tau + h]))
+    acc = (both.v[len(tau):, 1] - both.v[:len(tau), 1]) / (2 * h)
+    a3, a2, _, _ = np.polyfit(tau, acc, 3, w=np.sqrt(w))
+    assert c4 == pytest.approx(a2 / 12, rel=1e-5) and c5 == pytest.approx(a3 / 20, rel=1e-5)
     assert u4 == pytest.approx(ms.BEND_MODEL_REL * abs(c4)) and u5 == pytest.approx(ms.BEND_MODEL_REL * abs(c5))
     q = s.q.copy()
     q[int(np.argmin(np.abs(t - sim.separation_time)))] = np.nan

@@ -357,8 +357,8 @@ def test_the_push_bend_and_a_stick_s_jerk_are_terms_of_their_own():
     and where another joint sticks 9 ms before separation (+0.055 m/s^2, +0.2 m/s^3; attitude
     5's joint 6). Noise-free, over +-0.1 s: with the bend and both knots' jerks as priors (at
     their values, 30 % and 25 %) the travel's own jump of the acceleration at separation is
-    exact to 1e-4 m/s^2 and the rate to 1e-6; without them the jump is misread by more than
-    0.01 m/s^2. (The knots' cubic terms beside the kink's own are why the fit is solved in
+    exact to 2e-5 m/s^2 (6e-6), the crossing to 1e-8 s and the rate to 3e-7 (9e-8); without
+    them the jump is misread by more than 0.03 m/s^2 (0.061). (The knots' cubic terms beside the kink's own are why the fit is solved in
     scaled columns.)"""
     fps, l, v, jump = 1000.0, 0.086, 0.5, -0.21
     a0, j0, c4, c5 = 0.1, -17.0, -6.0 / 24, 480.0 / 120
@@ -377,12 +377,12 @@ def test_the_push_bend_and_a_stick_s_jerk_are_terms_of_their_own():
     bend = (c4, 0.3 * abs(c4), c5, 0.3 * abs(c5))
     knots = ((t_sep + s1, k1, 0.12 * k1, r1, 0.25 * abs(r1)), (t_sep + s0, k0, 0.12 * k0, r0, 0.25 * abs(r0)))
     full = events.crossing(t, z, l, 0.1, knots=knots, bend=bend)
-    assert full.t == pytest.approx(t_sep, abs=1e-7)
-    assert full.rate == pytest.approx(v, rel=1e-6)
-    assert -2 * full.fit.coef[full.fit.degree + 1] == pytest.approx(jump, abs=1e-4)
+    assert full.t == pytest.approx(t_sep, abs=1e-8)
+    assert full.rate == pytest.approx(v, rel=3e-7)
+    assert -2 * full.fit.coef[full.fit.degree + 1] == pytest.approx(jump, abs=2e-5)
     assert full.fit.bend and full.fit.knot_jerks == (t_sep + s1, t_sep + s0)
     plain = events.crossing(t, z, l, 0.1, knots=tuple(k[:3] for k in knots))
-    assert abs(-2 * plain.fit.coef[plain.fit.degree + 1] - jump) > 0.01
+    assert abs(-2 * plain.fit.coef[plain.fit.degree + 1] - jump) > 0.03
 
 
 def test_start_needs_a_push():
