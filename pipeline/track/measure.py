@@ -27,6 +27,7 @@ __all__ = [
     "HALF_SMOOTH",
     "HALF_STICK",
     "HELD_MAX",
+    "HELD_THROUGH_SMOOTH",
     "HELD_REST",
     "HELD_SPAN",
     "BEND_MODEL_REL",
@@ -48,6 +49,7 @@ __all__ = [
     "RestCorrections",
     "VelocityFit",
     "analyse",
+    "held_change",
     "held_rests",
     "keyframe_footing",
     "lost_capture_rates",
@@ -87,6 +89,14 @@ HELD_REST = 0.100
 HELD_SPAN = math.radians(0.05)
 #: Longest stretch of the push the held value is fitted over (s).
 HELD_MAX = 0.300
+#: A joint held from the push start through separation (its angle smoothed over the joint-change
+#: fit's half window strays by less than HELD_SPAN until that long after separation) has its
+#: change there read off a straight line over all the frames it is held for (:func:`held_change`).
+#: Smoothed over +-15 ms, a held joint's heading wanders by up to +-0.07 deg through H.264 (the
+#: codec's error on two moving markers); over +-50 ms it stays within 0.05 deg, where joints that
+#: slip (moving by 0.9-4 deg by separation at the paper's attitudes) leave that span 60-130 ms
+#: after the push start, before separation (0.23-0.37 s).
+HELD_THROUGH_SMOOTH = 0.050
 #: Relative standard uncertainty of the model's acceleration jump at separation from its
 #: inputs: model/uncertainty.toml's masses, centroids, inertias and friction (B before
 #: calibration) sampled through dynamics.separation_jump at each attitude's simulated state
@@ -240,6 +250,42 @@ def held_rests(t: np.ndarray, changes: np.ndarray, joints: tuple[int, ...], t0: 
                 scatter = ev.held_scatter(t, changes[:, i], value, t_from, min(t_move, float(t[-1])), half)
                 out[k] = (value, unc, scatter if math.isfinite(scatter) else 0.0)
     return out
+
+
+def held_change(t: np.ndarray, change: np.ndarray, t0: float, t_sep: float, half: float,
+                cluster: np.ndarray | None = None) -> tuple[float, float, float] | None:
+    """A joint's change (F,) rad at the separation instant ``t_sep`` (s) where friction holds it
+    from the push start ``t0`` (s) through ``t_sep + half``: (change, standard uncertainty, rad;
+    the end of the stretch it is held for, s), or None where it is not held so long.
+
+    Held joints keep their angle, and the tracker's error on their links' headings (the codec's
+    on moving markers, above all) is all a local fit at separation would read: a straight line
+    over the whole held stretch (from ``t0``, where the joint still is at its rest angle, to
+    where its angle smoothed over :data:`HELD_THROUGH_SMOOTH` leaves :data:`HELD_SPAN`) averages
+    that error over up to ten times the frames, and its change from ``t0`` to ``t_sep`` (its
+    slope times the time between) needs no rest value. Its uncertainty holds the slope's (the
+    keyframe intervals' shared errors held, ``cluster``), the change of the value with the
+    stretch ended at ``t_sep + half`` (the shortest that tells the joint is held), and the
+    tracker's slow error that the line cannot average: its residuals' rms smoothed over
+    :data:`HELD_THROUGH_SMOOTH`."""
+    dt = float(t[1] - t[0])
+    hl = max(3, int(round(HELD_THROUGH_SMOOTH / dt)))
+    t_end = min(ev.held_until(t, change, t0 + hl * dt, HELD_SPAN, hl), float(t[np.isfinite(change)][-1]))
+    if t_end <= t_sep + half:
+        return None
+    held = np.where(t > t0, change, np.nan)
+
+    def line(t_to: float):
+        return ev.local_fit(t, held, 0.5 * (t0 + t_to), 0.5 * (t_to - t0), 1, cluster=cluster)
+
+    f = line(t_end)
+    rate, rate_unc = f.at(t_sep, 1)
+    value = rate * (t_sep - t0)
+    window = line(t_sep + half).at(t_sep, 1)[0] * (t_sep - t0) - value
+    inside = (t > t0) & (t <= t_end)
+    residuals = np.where(inside, held - (f.coef[0] + f.coef[1] * (t - f.tc)), np.nan)
+    slow = float(np.sqrt(np.nanmean(ev.smooth(t, residuals, hl)[inside] ** 2)))
+    return value, math.sqrt((rate_unc * (t_sep - t0)) ** 2 + window**2 + slow**2), t_end
 
 
 def separation_jump(am: ArmModel, groups, t: np.ndarray, sep, Q: np.ndarray, rates: np.ndarray,
@@ -711,12 +757,23 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
 
     i_sep = int(np.flatnonzero(np.isfinite(travel) & (travel >= stroke))[0])
     change_sep, change_sep_unc = {}, {}
+    held_through = {}
     for i, k in enumerate(groups.joints):
         f = ev.local_fit(t, changes[:, i], t[i_sep], half, 3, kink=True, cluster=interval)
         value, unc = f.at(t_r)
         rate, _ = f.at(t_r, 1)
-        change_sep[k] = value
         window = ev.local_fit(t, changes[:, i], t[i_sep], WIDER * half, 3, kink=True, cluster=interval).at(t_r)[0] - value
+        # a joint held through separation: a straight line over the held stretch reads its
+        # change, where it agrees with the local fit (a slow creep it missed would not)
+        line = held_change(t, changes[:, i], t0, t_r, half, interval)
+        if line is not None:
+            u_local = math.sqrt(unc**2 + f.sigma**2 + window**2)
+            if abs(line[0] - value) <= 2 * math.hypot(line[1], u_local):
+                held_through[k] = line
+                change_sep[k] = line[0]
+                change_sep_unc[k] = math.hypot(line[1], line[0] / (t_r - t0) * sep.t_unc)
+                continue
+        change_sep[k] = value
         # the rest heading's pixel-locking error, as for the travel (see above); a held joint
         # also shows the tracker's slow error that the fit cannot average (its readings' scatter
         # while held), which a moving joint hides in its motion
@@ -789,6 +846,7 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
                  pixel_locking=rc.locking, heading_locking=rc.heading, codec_offset=rc.codec,
                  heading_offsets={k: o for k, o in zip(groups.joints, heading_offsets) if o is not None},
                  stick_times={k: v for k, v in sticks.items()}, stick_knots=knots, push_bend=bend, held_rest=held,
+                 held_through=held_through,
                  attitude_from_frames=q_frames)
     return Measurement(ch, unc, t0, signals, groups.joints,
                        None if q0 is None else np.asarray(q0, float)[[k - 1 for k in groups.joints]],

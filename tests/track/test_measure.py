@@ -281,3 +281,62 @@ def test_the_push_bend_needs_the_state_at_separation(clip, am):
     q = s.q.copy()
     q[int(np.argmin(np.abs(t - sim.separation_time)))] = np.nan
     assert ms.push_bend(am, groups, t, sim.separation_time, 0.1, q, s.v, floor, s.travel) is None
+
+
+def _slow_error(t, sd_rad, seed, corr_s=0.003):
+    """A tracker's slow heading error during the push: white noise under a Gaussian of
+    ``corr_s`` (s), scaled to ``sd_rad`` rms (what H.264 does to two moving markers); before
+    the push one draw of it, shared by every frame at rest."""
+    rng = np.random.default_rng(seed)
+    dt = float(t[1] - t[0])
+    k = np.arange(-4 * corr_s, 4 * corr_s + dt / 2, dt)
+    kernel = np.exp(-0.5 * (k / corr_s) ** 2)
+    e = np.convolve(rng.normal(0, 1, len(t) + len(k) - 1), kernel, mode="valid")
+    e *= sd_rad / e.std()
+    return np.where(t < 0, rng.normal(0, sd_rad), e)
+
+
+def test_a_joint_held_through_separation_is_read_off_a_line(clip, am, monkeypatch):
+    """Joint 6, held throughout at attitude 1, under a slow heading error of 0.03 deg rms on
+    its last link (correlated over 3 ms; smoothed over +-15 ms it wanders by +-0.05 deg, as
+    H.264 leaves two moving markers), 20 draws: joints 2 and 4, which slip, never are; in 16 or
+    more draws joint 6 is found held through
+    separation (18 here), and there its change read off the straight line over the held stretch
+    is within 2u of the simulation's in every draw, with less than half the rms error of the
+    local fit at separation (held_change returning none: 7 and 25 mdeg here)."""
+    t, poses, sim, q0 = clip
+    truth = sim.characteristics.joint_change_at_separation[6]
+
+    def errors():
+        out = []
+        for seed in range(20):
+            bad = _noisy(poses, 100 + seed)
+            bad[:, -1, 2] += _slow_error(t, math.radians(0.03), seed)
+            m = ms.analyse(t, bad, am, q0, push_clock=True)
+            assert set(m.extra["held_through"]) <= {6}  # joints 2 and 4 slip
+            out.append((m.characteristics.joint_change_at_separation[6] - truth,
+                        m.uncertainty["joint_change_at_separation"][6], 6 in m.extra["held_through"]))
+        return np.array(out)
+
+    line = errors()
+    monkeypatch.setattr(ms, "held_change", lambda *a, **k: None)
+    local = errors()
+    held = line[:, 2] > 0
+    assert held.sum() >= 16 and not local[:, 2].any()
+    assert np.all(np.abs(line[held, 0]) < 2 * line[held, 1])
+    assert np.sqrt(np.mean(line[held, 0] ** 2)) < 0.5 * np.sqrt(np.mean(local[held, 0] ** 2))
+
+
+def test_a_creep_within_the_held_span_is_held_in_the_line_s_uncertainty(clip, am):
+    """Joint 6 creeping by 0.04 deg from 0.20 to 0.25 s, then held again: within the held span,
+    so the joint is found held through separation, and the straight line over the whole stretch
+    reads the creep short (by 11 mdeg here); its uncertainty (the change with the stretch ended
+    just after separation, the residuals' slow part) holds that: the change is off the
+    simulation's by the creep (its sign as the joint's axis points) to within 2u."""
+    t, poses, sim, q0 = clip
+    bad = _noisy(poses, 7)
+    bad[:, -1, 2] += math.radians(0.04) * np.clip((t - 0.20) / 0.05, 0.0, 1.0)
+    m = ms.analyse(t, bad, am, q0, push_clock=True)
+    read = abs(m.characteristics.joint_change_at_separation[6] - sim.characteristics.joint_change_at_separation[6])
+    assert 6 in m.extra["held_through"]
+    assert math.radians(0.005) < abs(read - math.radians(0.04)) < 2 * m.uncertainty["joint_change_at_separation"][6]
