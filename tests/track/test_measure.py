@@ -240,23 +240,25 @@ def test_a_joint_that_sticks_after_separation_is_fitted_as_a_kink(clip, am, monk
 def test_on_a_perfect_clip_the_travel_agrees_with_the_model_s_jump(clip, am, monkeypatch):
     """The noise-free poses at attitude 1: with the push's bend (push_bend) and joint 2's jerk
     stop (StickKnot.jerk) in the fit, the travel's own jump of the acceleration at separation
-    (the fit without the model's prior) is the simulated jump to 0.02 m/s^2 (+0.013; the stick's
-    measured instant is 1.6 ms early) and the tension rule stays silent; without them the
-    one-kink cubic misreads it by more than that (+0.026; +0.038 with the true stick instant,
-    `pipeline bench tension`)."""
+    (the fit without the model's prior) is the simulated jump to 0.02 m/s^2 (+0.017 over the
+    velocity fit's +-0.13 s) and the tension rule stays silent, and the velocity is right to
+    0.01 % (-0.004); without them the one-kink cubic reads it more than 0.015 % off (+0.021;
+    the paper's attitudes -0.030 to +0.021 %, `pipeline bench tension` for the jump)."""
     t, poses, sim, q0 = clip
     h = 1e-6
     s = sim.sample(sim.separation_time + h * np.array([-2.0, -1.0, 1.0, 2.0]))
     sampled = (s.v[3, 1] - s.v[2, 1]) / h - (s.v[1, 1] - s.v[0, 1]) / h
+    v_true = sim.characteristics.ejection_velocity
     m = ms.analyse(t, poses, am, q0, push_clock=True)
     assert m.extra["push_bend"] is not None and math.isfinite(m.extra["stick_knots"][0].jerk)
     assert abs(m.extra["separation_jump_samples"][0] - sampled) < 0.02
     assert m.extra["velocity_fit"].weight == 0.0
+    assert abs(m.characteristics.ejection_velocity / v_true - 1) < 1e-4
     monkeypatch.setattr(ms, "push_bend", lambda *a, **k: None)
     knots = ms.stick_knots
     monkeypatch.setattr(ms, "stick_knots", lambda *a, **k: tuple(replace(x, jerk=math.nan) for x in knots(*a, **k)))
     plain = ms.analyse(t, poses, am, q0, push_clock=True)
-    assert abs(plain.extra["separation_jump_samples"][0] - sampled) > 0.02
+    assert abs(plain.characteristics.ejection_velocity / v_true - 1) > 1.5e-4
 
 
 def test_the_push_bend_needs_the_state_at_separation(clip, am):
