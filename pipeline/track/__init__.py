@@ -395,12 +395,18 @@ def _correction_findings(m, source) -> list[Finding]:
 
     out = []
     lock, head, off = (m.extra.get(k) for k in ("pixel_locking", "heading_locking", "codec_offset"))
+    rail = m.extra.get("rail_heading")
     if lock is not None and lock.axes:
+        heading = ("" if rail is not None else f" and base heading at rest by {-math.degrees(head.at_zero) * 1e3:+.1f} mdeg")
         out.append(Finding("pixel_locking", f"rest level corrected by {-lock.at_zero * 1e3:+.3f} mm "
-                           f"(+- {lock.at_zero_unc * 1e3:.3f}) and base heading at rest by "
-                           f"{-math.degrees(head.at_zero) * 1e3:+.1f} mdeg for the tracker's pixel locking "
+                           f"(+- {lock.at_zero_unc * 1e3:.3f}){heading} for the tracker's pixel locking "
                            f"(periodic error of amplitude {lock.amplitude * 1e3:.3f} mm, fitted over the push)",
                            "info", value=float(-lock.at_zero), unit="m"))
+    if rail is not None:
+        out.append(Finding("rail_heading", f"base heading at rest taken from the push, where the rail holds it: "
+                           f"{-math.degrees(rail[0]) * 1e3:+.1f} +- {math.degrees(rail[1]) * 1e3:.1f} mdeg from the frames "
+                           "at rest, which share one draw of the tracker's error on the base markers", "info",
+                           value=float(-math.degrees(rail[0])), unit="deg"))
     for k, (shift, unc, scatter) in sorted(m.extra.get("held_rest", {}).items()):
         out.append(Finding("held_rest", f"joint {k} stays held by friction into the push: its rest angle is taken "
                            f"from those frames, where its links move across the pixels ({math.degrees(shift) * 1e3:+.1f} "

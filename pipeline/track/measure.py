@@ -28,6 +28,7 @@ __all__ = [
     "HALF_STICK",
     "HELD_MAX",
     "HELD_THROUGH_SMOOTH",
+    "RAIL_HEADING_FRAMES",
     "HELD_REST",
     "HELD_SPAN",
     "BEND_MODEL_REL",
@@ -51,6 +52,7 @@ __all__ = [
     "analyse",
     "held_change",
     "held_rests",
+    "rail_heading",
     "keyframe_footing",
     "lost_capture_rates",
     "rail_pixels",
@@ -93,6 +95,8 @@ HELD_REST = 0.100
 #: two-marker link's heading wanders by up to 0.03 deg on lossy video, a slipping joint passes
 #: 0.05 deg within 30-85 ms of the push start at the paper's attitudes.
 HELD_SPAN = math.radians(0.05)
+#: Fewest push frames the base's rest heading is taken from (:func:`rail_heading`).
+RAIL_HEADING_FRAMES = 20
 #: Longest stretch of the push the held value is fitted over (s).
 HELD_MAX = 0.300
 #: A joint held from the push start through separation (its angle smoothed over the joint-change
@@ -230,6 +234,25 @@ def rest_corrections(t: np.ndarray, z: np.ndarray, heading: np.ndarray, s0: floa
     i_sep = int(np.argmin(np.abs(t - sep.t)))
     return RestCorrections(on_keys - s0, math.hypot(s0_unc, u_d[i_sep]), lock_z, lock_h, offset,
                            float(u_d_rate[i_sep]))
+
+
+def rail_heading(t: np.ndarray, heading: np.ndarray, t_from: float, t_sep: float) -> tuple[float, float] | None:
+    """The base's heading (rad) while the rail holds it, from its readings ``heading`` (F,) rad
+    over ``t_from`` < t < ``t_sep`` (s; the push, short of separation, where the rail lets go of
+    yaw): their mean and its standard uncertainty (the readings' autocorrelation held); None
+    with fewer than :data:`RAIL_HEADING_FRAMES` readings.
+
+    At rest every frame shows one draw of the tracker's error on the base markers, the same in
+    every clip of a rig (the base rests at the same pixels); pushed along the rail they sweep
+    across the pixels and the error averages out. The tracker's periodic (pixel-locking) model
+    of that error took out part of it: on 172 bench clips' analyse inputs joint 2 (the base
+    against the upper arm) read -2 to -7 mdeg on every rig and writer (-4.2 +- 1.1 on the
+    sparse rig's lossless seeds), -0.4 to -2 with the push's mean (rms over all 8.3 -> 6.3)."""
+    inside = (t > t_from) & (t < t_sep)
+    if np.count_nonzero(inside & np.isfinite(heading)) < RAIL_HEADING_FRAMES:
+        return None
+    f = ev.local_fit(t, np.where(inside, heading, np.nan), 0.5 * (t_from + t_sep), 0.5 * (t_sep - t_from), 0)
+    return f.at(f.tc)
 
 
 def held_rests(t: np.ndarray, changes: np.ndarray, joints: tuple[int, ...], t0: float, hf: int,
@@ -677,8 +700,17 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     rel = np.diff(headings, axis=1)
     half_rest = max(HALF_REST, 20 * dt)
     rest = np.array([ev.rest_value(t, rel[:, k], t0, half_rest) for k in range(rel.shape[1])])
-    if rc.heading is not None and len(rest):
+    # the rail holds the base's heading from rest to separation: its rest value is the push's
+    # mean, where the markers sweep across the pixels (the frames at rest share one draw of the
+    # tracker's error; every clip of a rig has the base at rest at the same pixels)
+    rail = rail_heading(t, headings[:, 0], t0 + 2 * max(REST_MARGIN, 3 * dt), sep.t)
+    if rail is not None and len(rest):
+        shift = ev.rest_value(t, headings[:, 0], t0, half_rest)[0] - rail[0]
+        rail = (shift, rail[1])
         # the first joint's rest value holds the base heading's rest error with a minus sign
+        rest[0, 0] += shift
+        rest[0, 1] = math.hypot(rest[0, 1], rail[1])
+    elif rc.heading is not None and len(rest):
         rest[0, 0] += rc.heading.at_zero
         rest[0, 1] = math.hypot(rest[0, 1], rc.heading.at_zero_unc)
     rest_pose = np.array([[ev.rest_value(t, poses[:, g, c], t0, half_rest)[0] for c in range(3)]
@@ -852,7 +884,7 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
                  pixel_locking=rc.locking, heading_locking=rc.heading, codec_offset=rc.codec,
                  heading_offsets={k: o for k, o in zip(groups.joints, heading_offsets) if o is not None},
                  stick_times={k: v for k, v in sticks.items()}, stick_knots=knots, push_bend=bend, held_rest=held,
-                 held_through=held_through,
+                 held_through=held_through, rail_heading=rail,
                  attitude_from_frames=q_frames)
     return Measurement(ch, unc, t0, signals, groups.joints,
                        None if q0 is None else np.asarray(q0, float)[[k - 1 for k in groups.joints]],

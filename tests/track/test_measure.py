@@ -57,6 +57,26 @@ def test_held_joint_takes_its_rest_from_the_push(clip, am, monkeypatch):
     assert abs(math.degrees(at_rest.characteristics.joint_change_at_separation[6] - truth)) > 0.01
 
 
+def test_the_base_takes_its_rest_heading_from_the_rail(clip, am, monkeypatch):
+    """A static error of 0.01 deg in the base's heading in every frame at rest (one draw of
+    the tracker's error, the same in every clip where the base rests at the same pixels): the
+    base's rest heading comes from the push, where the rail holds it, and joint 2's change at
+    separation is right to 0.002 deg (+0.8 mdeg at u 4.9 here), within 2u; from the frames at
+    rest (and the push's first frames, which the rest fit reads too) it is off by more than
+    0.004 deg (-5.4 mdeg)."""
+    t, poses, sim, q0 = clip
+    bad = _noisy(poses, 3)
+    bad[t < 0.0, 0, 2] += math.radians(0.01)
+    truth = sim.characteristics.joint_change_at_separation[2]
+    m = ms.analyse(t, bad, am, q0, push_clock=True)
+    err = m.characteristics.joint_change_at_separation[2] - truth
+    assert m.extra["rail_heading"] is not None
+    assert abs(err) < math.radians(0.002) and abs(err) < 2 * m.uncertainty["joint_change_at_separation"][2]
+    monkeypatch.setattr(ms, "rail_heading", lambda *a, **k: None)
+    at_rest = ms.analyse(t, bad, am, q0, push_clock=True)
+    assert abs(at_rest.characteristics.joint_change_at_separation[2] - truth) > math.radians(0.004)
+
+
 def test_travel_against_the_model_jump_widens_u_of_the_velocity(clip, am):
     """The model's jump is used as a prior: the velocity is right to 0.03 % (its u is 0.037 %
     here). A travel whose acceleration after separation is 0.5 m/s^2 off the model's disagrees
