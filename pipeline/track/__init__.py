@@ -407,14 +407,17 @@ def _correction_findings(m, source) -> list[Finding]:
                            f"{-math.degrees(rail[0]) * 1e3:+.1f} +- {math.degrees(rail[1]) * 1e3:.1f} mdeg from the frames "
                            "at rest, which share one draw of the tracker's error on the base markers", "info",
                            value=float(-math.degrees(rail[0])), unit="deg"))
+    through = m.extra.get("held_through", {})
     for k, (shift, unc, scatter) in sorted(m.extra.get("held_rest", {}).items()):
+        # (a joint held through separation has its change from a line instead: see below)
+        scattered = ("" if k in through else f"; its readings while held scatter by {math.degrees(scatter) * 1e3:.1f} "
+                     "mdeg rms, which its change's uncertainty holds")
         out.append(Finding("held_rest", f"joint {k} stays held by friction into the push: its rest angle is taken "
                            f"from those frames, where its links move across the pixels ({math.degrees(shift) * 1e3:+.1f} "
                            f"+- {math.degrees(unc) * 1e3:.1f} mdeg from the frames at rest, which share one draw of the "
-                           "tracker's and the codec's error); its readings while held scatter by "
-                           f"{math.degrees(scatter) * 1e3:.1f} mdeg rms, which its change's uncertainty holds", "info",
+                           f"tracker's and the codec's error){scattered}", "info",
                            value=float(math.degrees(shift)), unit="deg"))
-    for k, (change, unc, until) in sorted(m.extra.get("held_through", {}).items()):
+    for k, (change, unc, until) in sorted(through.items()):
         out.append(Finding("held_through", f"joint {k} stays held by friction from the push start through separation "
                            f"(within {math.degrees(ms.HELD_SPAN):g} deg for {(until - m.t0) * 1e3:.0f} ms): its change at "
                            f"separation, {math.degrees(change) * 1e3:+.1f} +- {math.degrees(unc) * 1e3:.1f} mdeg, is read "
