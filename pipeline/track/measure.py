@@ -246,8 +246,8 @@ def rail_heading(t: np.ndarray, heading: np.ndarray, t_from: float, t_sep: float
     every clip of a rig (the base rests at the same pixels); pushed along the rail they sweep
     across the pixels and the error averages out. The tracker's periodic (pixel-locking) model
     of that error took out part of it: on 172 bench clips' analyse inputs joint 2 (the base
-    against the upper arm) read -2 to -7 mdeg on every rig and writer (-4.2 +- 1.1 on the
-    sparse rig's lossless seeds), -0.4 to -2 with the push's mean (rms over all 8.3 -> 6.3)."""
+    against the upper arm) read -1.3 to -9.7 mdeg on average per rig and writer (-4.2 +- 1.1 on
+    the sparse rig's lossless seeds), -0.0 to -3.7 with the push's mean (rms 8.3 -> 6.3)."""
     inside = (t > t_from) & (t < t_sep)
     if np.count_nonzero(inside & np.isfinite(heading)) < RAIL_HEADING_FRAMES:
         return None
