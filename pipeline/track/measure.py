@@ -72,9 +72,10 @@ __all__ = [
 #: base travel's at separation was 0.1 s until session 17, when its fit had no model of the
 #: push's bend and the sticks' jerk; with them its bias on the simulation's own travel is within
 #: 0.002 % of v at 0.13 s (`pipeline bench tension`) and the wider window averages a lossy codec's
-#: errors over 30 % more frames: 172 bench clips' analyse inputs, replayed, went from 0.137 to
-#: 0.091 % rms (H.264 on the geometry bench's rigs 0.22 -> 0.08 %) at the same coverage; at
-#: 0.16 s lossless clips' errors grew (track bench 0.010 -> 0.026 %).
+#: errors over 30 % more frames: `pipeline bench geometry` 0.118 -> 0.067 % rms over 183 clips
+#: (H.264 at crf 23 0.19-0.30 -> 0.09-0.15 % per rig), `pipeline bench track` 0.135 -> 0.126 %,
+#: at the same coverage; at 0.16 s lossless clips' errors grew (172 bench clips' analyse inputs
+#: replayed: the track bench's lossless 0.010 -> 0.026 %).
 HALF_SEPARATION = 0.130
 HALF_JOINTS = 0.050
 HALF_REST = 0.060
