@@ -292,7 +292,8 @@ def held_change(t: np.ndarray, change: np.ndarray, t0: float, t_sep: float, half
     on moving markers, above all) is all a local fit at separation would read: a straight line
     over the whole held stretch (from ``t0``, where the joint still is at its rest angle, to
     where its angle smoothed over :data:`HELD_THROUGH_SMOOTH` leaves :data:`HELD_SPAN`) averages
-    that error over up to ten times the frames, and its change from ``t0`` to ``t_sep`` (its
+    that error over several times the frames (up to 550 against 100 on the benches' clips), and
+    its change from ``t0`` to ``t_sep`` (its
     slope times the time between) needs no rest value. Its uncertainty holds the slope's (the
     keyframe intervals' shared errors held, ``cluster``), the change of the value with the
     stretch ended at ``t_sep + half`` (the shortest that tells the joint is held), and the
@@ -704,12 +705,12 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     # the rail holds the base's heading from rest to separation: its rest value is the push's
     # mean, where the markers sweep across the pixels (the frames at rest share one draw of the
     # tracker's error; every clip of a rig has the base at rest at the same pixels)
-    rail = rail_heading(t, headings[:, 0], t0 + 2 * max(REST_MARGIN, 3 * dt), sep.t)
-    if rail is not None and len(rest):
-        shift = ev.rest_value(t, headings[:, 0], t0, half_rest)[0] - rail[0]
-        rail = (shift, rail[1])
+    on_rail = rail_heading(t, headings[:, 0], t0 + 2 * max(REST_MARGIN, 3 * dt), sep.t) if len(rest) else None
+    rail = None  # (the frames at rest's offset from it, its uncertainty; rad)
+    if on_rail is not None:
+        rail = (ev.rest_value(t, headings[:, 0], t0, half_rest)[0] - on_rail[0], on_rail[1])
         # the first joint's rest value holds the base heading's rest error with a minus sign
-        rest[0, 0] += shift
+        rest[0, 0] += rail[0]
         rest[0, 1] = math.hypot(rest[0, 1], rail[1])
     elif rc.heading is not None and len(rest):
         rest[0, 0] += rc.heading.at_zero
@@ -808,9 +809,9 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
         if line is not None:
             u_local = math.sqrt(unc**2 + f.sigma**2 + window**2)
             if abs(line[0] - value) <= 2 * math.hypot(line[1], u_local):
-                held_through[k] = line
                 change_sep[k] = line[0]
                 change_sep_unc[k] = math.hypot(line[1], line[0] / (t_r - t0) * sep.t_unc)
+                held_through[k] = (line[0], change_sep_unc[k], line[2])
                 continue
         change_sep[k] = value
         # the rest heading's pixel-locking error, as for the travel (see above); a held joint
