@@ -320,12 +320,11 @@ def _slow_error(t, sd_rad, seed, corr_s=0.003):
 
 def test_a_joint_held_through_separation_is_read_off_a_line(clip, am, monkeypatch):
     """Joint 6, held throughout at attitude 1, under a slow heading error of 0.03 deg rms on
-    its last link (correlated over 3 ms; smoothed over +-15 ms it wanders by +-0.05 deg, as
-    H.264 leaves two moving markers), 20 draws: joints 2 and 4, which slip, never are; in 16 or
-    more draws joint 6 is found held through
-    separation (18 here), and there its change read off the straight line over the held stretch
-    is within 2u of the simulation's in every draw, with less than half the rms error of the
-    local fit at separation (held_change returning none: 7 and 25 mdeg here)."""
+    its last link (correlated over 3 ms, an error of the size H.264 leaves on two moving
+    markers), 20 draws: joints 2 and 4, which slip, are never found held through separation;
+    joint 6 is in 16 draws or more (18 here), and there its change read off the straight line
+    over the held stretch is within 2u of the simulation's in every draw, with less than half
+    the rms error of the local fit at separation (held_change returning none: 7 and 25 mdeg)."""
     t, poses, sim, q0 = clip
     truth = sim.characteristics.joint_change_at_separation[6]
 
