@@ -133,7 +133,7 @@ KEYFRAME_FIT_MIN = 12
 #: Rest left after the last stick for the clip to count as having reached the stable state (s).
 STABLE_CONFIRM = 0.080
 #: Standard deviation (s) of the Gaussian smoothing that leaves the slow part of the base's
-#: cross-rail wander during the push (:func:`slow_wander`): what the velocity's fit over +-0.1 s
+#: cross-rail wander during the push (:func:`slow_wander`): what the velocity's fit over +-0.13 s
 #: cannot average out. It passes 5 Hz at 0.96 and the camera mount's 37 Hz at 0.002 (a
 #: Savitzky-Golay cubic over +-35 ms, tried first, let 10-15 % of 37 Hz through its side lobes:
 #: x1.72 on u(v) of the shaken rig's lossless clips for the same coverage, here x1.48).
