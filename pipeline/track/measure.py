@@ -103,9 +103,10 @@ HELD_MAX = 0.300
 #: A joint held from the push start through separation (its angle smoothed over the joint-change
 #: fit's half window strays by less than HELD_SPAN until that long after separation) has its
 #: change there read off a straight line over all the frames it is held for (:func:`held_change`).
-#: Smoothed over +-15 ms, a held joint's heading wanders by up to +-0.07 deg through H.264 (the
-#: codec's error on two moving markers); over +-50 ms it stays within 0.05 deg, where joints that
-#: slip (moving by 0.9-4 deg by separation at the paper's attitudes) leave that span 60-130 ms
+#: Smoothed over +-15 ms, a held joint's heading wanders by 0.05-0.12 deg through H.264 (the
+#: codec's error on two moving markers); over +-50 ms it stays within 0.05 deg through
+#: separation on 158 of the 161 bench clips at attitudes 1-4 (analyse inputs replayed), where
+#: joints that slip (0.9-4 deg by separation at the paper's attitudes) leave that span 35-130 ms
 #: after the push start, before separation (0.23-0.37 s).
 HELD_THROUGH_SMOOTH = 0.050
 #: Relative standard uncertainty of the model's acceleration jump at separation from its
@@ -293,8 +294,8 @@ def held_change(t: np.ndarray, change: np.ndarray, t0: float, t_sep: float, half
     over the whole held stretch (from ``t0``, where the joint still is at its rest angle, to
     where its angle smoothed over :data:`HELD_THROUGH_SMOOTH` leaves :data:`HELD_SPAN`) averages
     that error over several times the frames (up to 550 against 100 on the benches' clips), and
-    its change from ``t0`` to ``t_sep`` (its
-    slope times the time between) needs no rest value. Its uncertainty holds the slope's (the
+    its change from ``t0`` to ``t_sep`` (its slope times the time between) needs no rest value.
+    Its uncertainty holds the slope's (the
     keyframe intervals' shared errors held, ``cluster``), the change of the value with the
     stretch ended at ``t_sep + half`` (the shortest that tells the joint is held), and the
     tracker's slow error that the line cannot average: its residuals' rms smoothed over

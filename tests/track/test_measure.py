@@ -262,7 +262,7 @@ def test_on_a_perfect_clip_the_travel_agrees_with_the_model_s_jump(clip, am, mon
     stop (StickKnot.jerk) in the fit, the travel's own jump of the acceleration at separation
     (the fit without the model's prior) is the simulated jump to 0.02 m/s^2 (+0.017 over the
     velocity fit's +-0.13 s) and the tension rule stays silent, and the velocity is right to
-    0.01 % (-0.004); without them the one-kink cubic reads it more than 0.015 % off (+0.021;
+    0.006 % (-0.004); without them the one-kink cubic reads it more than 0.015 % off (+0.021;
     the paper's attitudes -0.030 to +0.021 %, `pipeline bench tension` for the jump)."""
     t, poses, sim, q0 = clip
     h = 1e-6
@@ -273,7 +273,7 @@ def test_on_a_perfect_clip_the_travel_agrees_with_the_model_s_jump(clip, am, mon
     assert m.extra["push_bend"] is not None and math.isfinite(m.extra["stick_knots"][0].jerk)
     assert abs(m.extra["separation_jump_samples"][0] - sampled) < 0.02
     assert m.extra["velocity_fit"].weight == 0.0
-    assert abs(m.characteristics.ejection_velocity / v_true - 1) < 1e-4
+    assert abs(m.characteristics.ejection_velocity / v_true - 1) < 6e-5
     monkeypatch.setattr(ms, "push_bend", lambda *a, **k: None)
     knots = ms.stick_knots
     monkeypatch.setattr(ms, "stick_knots", lambda *a, **k: tuple(replace(x, jerk=math.nan) for x in knots(*a, **k)))
@@ -323,7 +323,7 @@ def test_a_joint_held_through_separation_is_read_off_a_line(clip, am, monkeypatc
     its last link (correlated over 3 ms, an error of the size H.264 leaves on two moving
     markers), 20 draws: joints 2 and 4, which slip, are never found held through separation;
     joint 6 is in 16 draws or more (18 here), and there its change read off the straight line
-    over the held stretch is within 2u of the simulation's in every draw, with less than half
+    over the held stretch is within 2u of the simulation's in every draw, with less than 0.4 of
     the rms error of the local fit at separation (held_change returning none: 7 and 25 mdeg)."""
     t, poses, sim, q0 = clip
     truth = sim.characteristics.joint_change_at_separation[6]
@@ -345,7 +345,7 @@ def test_a_joint_held_through_separation_is_read_off_a_line(clip, am, monkeypatc
     held = line[:, 2] > 0
     assert held.sum() >= 16 and not local[:, 2].any()
     assert np.all(np.abs(line[held, 0]) < 2 * line[held, 1])
-    assert np.sqrt(np.mean(line[held, 0] ** 2)) < 0.5 * np.sqrt(np.mean(local[held, 0] ** 2))
+    assert np.sqrt(np.mean(line[held, 0] ** 2)) < 0.4 * np.sqrt(np.mean(local[held, 0] ** 2))
 
 
 def test_a_creep_within_the_held_span_is_held_in_the_line_s_uncertainty(clip, am):
