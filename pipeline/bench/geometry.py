@@ -332,7 +332,9 @@ def _worst(rows: list[Row], rig_: str, mapping: str, coding: str = "mp4v") -> di
     if not sel:
         return {}
     return {"position_mm": max(r.pos_sys for r in sel) / MM, "v_pct": max(abs(r.v_rel) for r in sel) * 100,
-            "dq_deg": max(r.dq for r in sel) / DEG, "position_max_mm": max(r.pos_max for r in sel) / MM}
+            "dq_deg": max(r.dq for r in sel) / DEG, "position_max_mm": max(r.pos_max for r in sel) / MM,
+            "v_rms_pct": _rms(r.v_rel for r in sel) * 100, "v_fit_pct": float(np.mean([r.v_unc_fit for r in sel])) * 100,
+            "n": len(sel)}
 
 
 def _verdicts(rows: list[Row]) -> list[str]:
@@ -354,8 +356,12 @@ def _verdicts(rows: list[Row]) -> list[str]:
             cam = _worst(rows, rig_, "camera model", coding)
             if cam:
                 ok = all(cam[k] <= TARGETS[k] for k in ("v_pct", "dq_deg", "position_mm"))
+                # the velocity's worst of a few clips against its fit's own noise (what one clip's
+                # error scatters by at least): whether a miss is the footage's noise or a bias
                 out.append(f"{rig_} ({coding}): camera model worst position {cam['position_mm']:.2f} mm, velocity "
-                           f"{cam['v_pct']:.3f} %, joint change {cam['dq_deg']:.4f} deg: {'ok' if ok else 'MISSED'}")
+                           f"{cam['v_pct']:.3f} %, joint change {cam['dq_deg']:.4f} deg: {'ok' if ok else 'MISSED'}; "
+                           f"velocity rms {cam['v_rms_pct']:.3f} % over {cam['n']} clips, their fit's noise "
+                           f"{cam['v_fit_pct']:.3f} % (mean)")
     for coding in ("mp4v", "ffv1", "h264", "h264 crf 18"):
         for rig_ in ("harsh",) + SINGLE:
             line = _cost(rows, rig_, coding)

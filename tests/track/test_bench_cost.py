@@ -41,6 +41,8 @@ def test_lossless_clips_get_their_own_verdict_against_the_targets():
     rows = [_row("sparse", s, 1e-3, 6e-4, 5e-4) for s in (1, 2)] + [_row("flicker", 1, 2.1e-3, 3e-3, 6e-4)]
     lines = _verdicts(rows)
     flicker = [x for x in lines if x.startswith("flicker (ffv1):")]
-    assert len(flicker) == 1 and flicker[0].endswith("MISSED") and "velocity 0.210 %" in flicker[0]
+    assert len(flicker) == 1 and ": MISSED;" in flicker[0] and "velocity 0.210 %" in flicker[0]
     sparse = [x for x in lines if x.startswith("sparse (ffv1):")]
-    assert len(sparse) == 1 and sparse[0].endswith("ok")
+    assert len(sparse) == 1 and ": ok;" in sparse[0]
+    # ... beside the velocity's rms and the fits' own noise over the clips
+    assert "velocity rms 0.210 % over 1 clips, their fit's noise 0.060 % (mean)" in flicker[0]
