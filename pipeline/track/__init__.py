@@ -458,13 +458,6 @@ def _correction_findings(m, source) -> list[Finding]:
                            "rail during the push, where the rail holds it still: the tracker's slow error, which a "
                            f"fit of the travel cannot average; u(v) holds {vel.budget['slow'] * 1e3:.2f} mm/s for it "
                            "along the rail", "info", value=float(slow), unit="m"))
-    windows = m.extra.get("velocity_windows") or ()
-    if vel is not None and len(windows) > 1:
-        shown = ", ".join(f"+-{h * 1e3:.0f} ms {r * 1e3:.2f} +- {u * 1e3:.2f}" for h, r, u in windows)
-        out.append(Finding("velocity_window", f"ejection velocity read over +-{vel.half * 1e3:.0f} ms of separation, "
-                           f"the widest window whose value agrees with every narrower one's within "
-                           f"{ms.VELOCITY_AGREE:g} times each one's fit noise ({shown} mm/s; a lossy codec's slow "
-                           "errors average out over more frames)", "info", value=float(vel.half), unit="s"))
     if vel is not None and vel.other is not None:
         other = vel.other
         out.append(Finding("velocity_keyframes", f"ejection velocity read from {vel.frames} within "

@@ -66,7 +66,6 @@ __all__ = [
     "stick_knots",
     "tension_weight",
     "velocity_fit",
-    "widest_agreeing",
 ]
 
 #: Half-widths of the local fits (s): at separation, at the start, for smoothing rates. The
@@ -78,14 +77,6 @@ __all__ = [
 #: at the same coverage; at 0.16 s lossless clips' errors grew (172 bench clips' analyse inputs
 #: replayed: the track bench's lossless 0.010 -> 0.026 %).
 HALF_SEPARATION = 0.130
-#: Wider half windows (s) the velocity is read over as well; the widest whose value agrees with
-#: every narrower one's (:func:`widest_agreeing`, within :data:`VELOCITY_AGREE` times each
-#: one's fit noise) is taken. A lossy codec's errors on moving markers are slow (correlated
-#: over 10-20 frames) and average out over more frames; lossless footage's are white and small,
-#: and there the model's small misfit over a wider window shows against the narrow one's noise.
-VELOCITY_HALVES = (0.160, 0.180, 0.200)
-#: ... agreeing meaning: the intervals value +- this times its fit noise all overlap.
-VELOCITY_AGREE = 2.0
 HALF_JOINTS = 0.050
 HALF_REST = 0.060
 HALF_SMOOTH = 0.015
@@ -462,28 +453,6 @@ def velocity_fit(t: np.ndarray, travel: np.ndarray, stroke: float, half: float, 
                        frames)
 
 
-def widest_agreeing(values, uncs, halves, agree: float | None = None) -> int:
-    """Index of the widest of a series of estimates of one rate from ever wider windows of a
-    local fit, ``values`` with their fit noise ``uncs`` over half widths ``halves`` (s; narrowest
-    first), whose interval value +- ``agree`` (default :data:`VELOCITY_AGREE`) x noise overlaps
-    every narrower one's: the intersection of confidence intervals rule (Goldenshluger and
-    Nemirovski 1997) for a local fit's window. A wider window has less noise; once its model's
-    bias shows against a narrower window's noise, their intervals part.
-
-    Each wider window's noise is taken as at most the narrowest one's times (h0 / h)^1.5 (a
-    local polynomial's rate noise under white noise): a misfit inside a wider window inflates
-    its residuals, and so its own stated noise, which would hide the parting."""
-    agree = VELOCITY_AGREE if agree is None else agree
-    lo, hi, best = -math.inf, math.inf, 0
-    for k, (v, u, h) in enumerate(zip(values, uncs, halves)):
-        u = min(u, uncs[0] * (halves[0] / h) ** 1.5)
-        lo, hi = max(lo, v - agree * u), min(hi, v + agree * u)
-        if lo > hi:
-            break
-        best = k
-    return best
-
-
 def tension_weight(tension: float) -> float:
     """The tension rule's weight (0-1) for the model's jump ``tension`` standard deviations off
     the travel's own: 0 up to the first of :data:`JUMP_TENSION`, 1 from the second, linear
@@ -810,29 +779,6 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
     sep = vel.sep
     t_r = sep.t
     wide = vel.wide  # the separation instant's fit with its window widened
-    # the velocity over wider windows, as far as each agrees with the narrower ones: a lossy
-    # codec's errors are slow and average out over more frames; where the fit's model bends
-    # off the travel the values part and the narrower window stands. Not where the travel is
-    # already in tension with the model's jump: something the fit does not model acts near
-    # separation, and a wider window would see more of it
-    tried = [(vel, knots, bend)]
-    for h in VELOCITY_HALVES if vel.weight == 0.0 else ():
-        if h <= half_sep or WIDER * h > t_r - t0:  # (its widened fit would reach back to rest)
-            continue
-        knots_h = stick_knots(am, groups, t, free.t, h, sticks, Q, V, rate_floor, travel, hf * dt)
-        bend_h = push_bend(am, groups, t, free.t, h, Q, V, rate_floor, travel)
-        try:
-            wider = velocity_fit(t, travel, stroke, h, s0_unc, jump, rc.codec_rate_unc, interval, slow=slow_level,
-                                 sticks=knots_h, bend=bend_h)
-        except ValueError:  # too few frames after separation for it
-            break
-        if wider.weight > 0.0:  # ... nor where it is there
-            break
-        tried.append((wider, knots_h, bend_h))
-    chosen = widest_agreeing([v.fit.rate for v, _, _ in tried], [v.budget["fit"] for v, _, _ in tried],
-                             [v.half for v, _, _ in tried])
-    vel, knots, bend = tried[chosen]
-    windows = tuple((v.half, v.fit.rate, v.budget["fit"]) for v, _, _ in tried)
     # ... and its keyframes alone, each coded on its own (their errors independent): where
     # keyframes are dense they may read the velocity better than all frames do. Whether the
     # model's jump is in tension with the travel is all frames' finding (the keyframes alone
@@ -841,7 +787,7 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
         keys = np.isfinite(keyframe_z) & (np.abs(t - t_r) <= vel.half)
         if keys.sum() >= KEYFRAME_FIT_MIN:
             try:
-                on_keys = velocity_fit(t, np.where(np.isfinite(keyframe_z), travel, np.nan), stroke, vel.half,
+                on_keys = velocity_fit(t, np.where(np.isfinite(keyframe_z), travel, np.nan), stroke, half_sep,
                                        s0_unc, jump, 0.0, None, f"its {int(keys.sum())} keyframes", vel.weight,
                                        slow=slow_level, sticks=knots, bend=bend)
             except ValueError:  # too few keyframes in one of its windows: no choice to make
@@ -937,7 +883,6 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
                  push_start=(t0, start.t0_unc), separation=(t_r, sep.t_unc), rest_travel=(s0, s0_unc),
                  push_clock=push_clock, separation_jump=jump, separation_jump_samples=vel.jump_samples,
                  separation_jump_tension=(vel.tension, vel.u_tension), velocity_window=v_half,
-                 velocity_windows=windows,
                  velocity_budget=budget_v, velocity_fit=vel, slow_wander=wander,
                  pixel_locking=rc.locking, heading_locking=rc.heading, codec_offset=rc.codec,
                  heading_offsets={k: o for k, o in zip(groups.joints, heading_offsets) if o is not None},

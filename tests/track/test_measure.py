@@ -81,8 +81,7 @@ def test_travel_against_the_model_jump_widens_u_of_the_velocity(clip, am):
     """The model's jump is used as a prior: the velocity is right to 0.03 % (its u is 0.037 %
     here). A travel whose acceleration after separation is 0.5 m/s^2 off the model's disagrees
     with it by more than the tension rule's full weight (JUMP_TENSION[1] standard deviations):
-    u(v) then holds the difference of the fits and covers the error, over the first window (not
-    narrowed; nor widened, as the travel in agreement with the model is)."""
+    u(v) then holds the difference of the fits and covers the error, over the usual window."""
     t, poses, sim, q0 = clip
     v_true = sim.characteristics.ejection_velocity
     good = ms.analyse(t, _noisy(poses, 2), am, q0, push_clock=True)
@@ -94,7 +93,7 @@ def test_travel_against_the_model_jump_widens_u_of_the_velocity(clip, am):
     m = ms.analyse(t, _noisy(bent, 2), am, q0, push_clock=True)
     z, u_extra = m.extra["separation_jump_tension"]
     assert abs(z) > ms.JUMP_TENSION[1] and u_extra > 0
-    assert m.extra["velocity_window"] == ms.HALF_SEPARATION < good.extra["velocity_window"]
+    assert m.extra["velocity_window"] == good.extra["velocity_window"]
     assert m.extra["velocity_budget"]["tension"] == pytest.approx(u_extra)
     assert abs(m.characteristics.ejection_velocity - v_true) < 2 * m.uncertainty["ejection_velocity"]
 
@@ -266,13 +265,11 @@ def test_on_a_perfect_clip_the_travel_agrees_with_the_model_s_jump(clip, am, mon
     0.006 % (-0.004); without them the one-kink cubic reads it more than 0.015 % off (+0.021;
     the paper's attitudes -0.030 to +0.021 %, `pipeline bench tension` for the jump)."""
     t, poses, sim, q0 = clip
-    monkeypatch.setattr(ms, "VELOCITY_HALVES", ())  # the terms over the first window
     h = 1e-6
     s = sim.sample(sim.separation_time + h * np.array([-2.0, -1.0, 1.0, 2.0]))
     sampled = (s.v[3, 1] - s.v[2, 1]) / h - (s.v[1, 1] - s.v[0, 1]) / h
     v_true = sim.characteristics.ejection_velocity
     m = ms.analyse(t, poses, am, q0, push_clock=True)
-    assert m.extra["velocity_window"] == ms.HALF_SEPARATION
     assert m.extra["push_bend"] is not None and math.isfinite(m.extra["stick_knots"][0].jerk)
     assert abs(m.extra["separation_jump_samples"][0] - sampled) < 0.02
     assert m.extra["velocity_fit"].weight == 0.0
@@ -282,49 +279,6 @@ def test_on_a_perfect_clip_the_travel_agrees_with_the_model_s_jump(clip, am, mon
     monkeypatch.setattr(ms, "stick_knots", lambda *a, **k: tuple(replace(x, jerk=math.nan) for x in knots(*a, **k)))
     plain = ms.analyse(t, poses, am, q0, push_clock=True)
     assert abs(plain.characteristics.ejection_velocity / v_true - 1) > 1.5e-4
-
-
-def test_the_widest_window_is_the_last_whose_interval_meets_every_narrower_one_s():
-    """widest_agreeing: the intervals value +- 2 u, narrowest first; the first parting ends the
-    search (a later window agreeing again does not count); one window is its own answer; a
-    wider window's noise is capped at the first's x (h0 / h)^1.5, so a misfit that inflates
-    its own does not hide the parting."""
-    same = [0.1, 0.1, 0.1]
-    assert ms.widest_agreeing([1.0], [0.1], [0.1]) == 0
-    assert ms.widest_agreeing([1.0, 1.3, 1.1], [0.1, 0.1, 0.05], same) == 2  # [0.8,1.2]&[1.1,1.5]&[1.0,1.2]
-    assert ms.widest_agreeing([1.0, 1.5, 1.0], [0.1, 0.1, 0.1], same) == 0  # parts at once
-    assert ms.widest_agreeing([1.0, 1.1, 1.45], [0.1, 0.1, 0.1], same) == 1  # the third misses [0.9,1.2]
-    assert ms.widest_agreeing([1.0, 1.5], [0.1, 0.1], [0.1, 0.1], agree=3.0) == 1
-    # twice the window: noise at most 0.1 / 2^1.5 = 0.035, whatever its own says
-    assert ms.widest_agreeing([1.0, 1.3], [0.1, 1.0], [0.1, 0.2]) == 0
-    assert ms.widest_agreeing([1.0, 1.2], [0.1, 1.0], [0.1, 0.2]) == 1
-
-
-def test_the_velocity_is_read_over_the_widest_window_the_travel_bears(clip, am):
-    """The noise-free poses at attitude 1: the windows +-0.13, 0.16 and 0.18 s read the velocity
-    within 1e-4 of the simulation's (measured -4, -6, -7e-5: the fit's model misfit grows with
-    the window, `pipeline bench tension`), within twice their fit noise of each other and with
-    the travel agreeing with the model's jump in each, and the widest is taken (0.20 s is not
-    tried: its widened fit, +-0.30 s, would reach back before the push's start, 0.273 s before
-    separation). With the travel bent from 0.14 s after separation on (a term the fit does not
-    model, 0.3 m/s^2 x the square of the time beyond), the 0.16 s window's value parts from the
-    first's (2.1e-4 off, the first 0.4e-4) and the +-0.13 s window stands; bent ten times as
-    much, the travel's tension with the model's jump there stops the widening at once."""
-    t, poses, sim, q0 = clip
-    v_true = sim.characteristics.ejection_velocity
-    m = ms.analyse(t, poses, am, q0, push_clock=True)
-    halves = [h for h, _, _ in m.extra["velocity_windows"]]
-    assert halves == [ms.HALF_SEPARATION, 0.16, 0.18] and m.extra["velocity_window"] == 0.18
-    assert all(abs(r / v_true - 1) < 1e-4 for _, r, _ in m.extra["velocity_windows"])
-    assert abs(m.characteristics.ejection_velocity / v_true - 1) < 1e-4
-    beyond = np.clip(t - sim.separation_time - 0.14, 0.0, None)
-    for accel, tried in ((0.3, 2), (3.0, 1)):
-        bent = poses.copy()
-        bent[:, 0, 1] += accel * beyond**2
-        b = ms.analyse(t, bent, am, q0, push_clock=True)
-        assert len(b.extra["velocity_windows"]) == tried and b.extra["velocity_window"] == ms.HALF_SEPARATION
-        assert abs(b.characteristics.ejection_velocity / v_true - 1) < 1e-4
-        assert all(abs(r / v_true - 1) > 1.5e-4 for _, r, _ in b.extra["velocity_windows"][1:])
 
 
 def test_the_push_bend_needs_the_state_at_separation(clip, am):
