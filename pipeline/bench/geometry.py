@@ -40,8 +40,10 @@ harder rig with ``sparse`` on the same attitude 1 clips, :data:`SEEDS` of them
 velocity or joint-change error is one draw of the tracker's noise, so a ratio of two single
 draws says little): the ratio of the rms over the seeds of each error (position sys and rms,
 velocity, every joint's change; the separation instant's is shown beside them) and of the mean
-stated uncertainty of velocity and joint changes. The bench also counts the camera model's
-values within twice their stated uncertainty.
+stated uncertainty of velocity and joint changes. Each writer's verdict line also gives the
+velocity's rms over its clips beside the mean of their fits' own noise (the budget's ``fit``
+line): with eight draws, a worst error near twice that noise is the footage's, not a bias. The
+bench also counts the camera model's values within twice their stated uncertainty.
 
 The rig files (declared formats: layout, camera) are written to the cache folder; the render
 stage and the track stage share nothing else.
