@@ -362,7 +362,7 @@ def _verdicts(rows: list[Row]) -> list[str]:
                 # error scatters by at least): whether a miss is the footage's noise or a bias
                 out.append(f"{rig_} ({coding}): camera model worst position {cam['position_mm']:.2f} mm, velocity "
                            f"{cam['v_pct']:.3f} %, joint change {cam['dq_deg']:.4f} deg: {'ok' if ok else 'MISSED'}; "
-                           f"velocity rms {cam['v_rms_pct']:.3f} % over {cam['n']} clips, their fit's noise "
+                           f"velocity rms {cam['v_rms_pct']:.3f} % over {cam['n']} clips, their fits' noise "
                            f"{cam['v_fit_pct']:.3f} % (mean)")
     for coding in ("mp4v", "ffv1", "h264", "h264 crf 18"):
         for rig_ in ("harsh",) + SINGLE:

@@ -44,5 +44,9 @@ def test_lossless_clips_get_their_own_verdict_against_the_targets():
     assert len(flicker) == 1 and ": MISSED;" in flicker[0] and "velocity 0.210 %" in flicker[0]
     sparse = [x for x in lines if x.startswith("sparse (ffv1):")]
     assert len(sparse) == 1 and ": ok;" in sparse[0]
-    # ... beside the velocity's rms and the fits' own noise over the clips
-    assert "velocity rms 0.210 % over 1 clips, their fit's noise 0.060 % (mean)" in flicker[0]
+    # ... beside the velocity's rms and the fits' own noise over the clips: the rms and the
+    # mean, not the worst (errors +0.03 and -0.04 %, fit noise 0.04 and 0.06 %)
+    assert "velocity rms 0.210 % over 1 clips, their fits' noise 0.060 % (mean)" in flicker[0]
+    mixed = _verdicts([_row("sparse", 1, 3e-4, 6e-4, 4e-4), _row("sparse", 2, -4e-4, 6e-4, 6e-4)])
+    (line,) = [x for x in mixed if x.startswith("sparse (ffv1):")]
+    assert "velocity 0.040 %" in line and "velocity rms 0.035 % over 2 clips, their fits' noise 0.050 % (mean)" in line
