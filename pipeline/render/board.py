@@ -28,12 +28,10 @@ import numpy as np
 
 from pipeline.common import MM, TomlTable, read_toml
 from pipeline.rig import Board, Camera, write_camera
+from pipeline.rig.camera import UNDISTORT_CRITERIA
 
-__all__ = ["Texture", "UNDISTORT_CRITERIA", "board_poses", "board_texture", "load_views",
+__all__ = ["Texture", "board_poses", "board_texture", "load_views",
            "render_board_clip", "render_view", "undistorted_grid"]
-
-#: undistortPoints iterates to convergence with these (its default is 5 fixed iterations).
-UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-12)
 
 
 # --------------------------------------------------------------------------------------------

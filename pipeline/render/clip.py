@@ -668,7 +668,7 @@ def _shake_fields(K: tuple, dist: tuple, size: tuple[int, int]) -> tuple[np.ndar
     step = 8  # the fields are smooth: computed every 8 px, interpolated bicubically
     cw, ch = W // step + 3, H // step + 3
     coarse = np.stack(np.meshgrid(np.arange(cw) * float(step), np.arange(ch) * float(step)), axis=-1)
-    rays = cv2.undistortPoints(coarse.reshape(-1, 1, 2), K_, d_).reshape(-1, 2)
+    rays = cv2.undistortPoints(coarse.reshape(-1, 1, 2), K_, d_, criteria=rig.camera.UNDISTORT_CRITERIA).reshape(-1, 2)
     rays = np.column_stack([rays, np.ones(len(rays))])
     grid = np.stack(np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32)), axis=-1)
     at = (grid / np.float32(step)).astype(np.float32)

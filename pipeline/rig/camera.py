@@ -10,9 +10,16 @@ import numpy as np
 from pipeline.common import MM, PROJECT_ROOT, TomlTable, read_toml
 from pipeline.errors import InputError
 
-__all__ = ["Camera", "DEFAULT_CAMERA", "load_camera", "require_pose", "write_camera"]
+__all__ = ["Camera", "DEFAULT_CAMERA", "UNDISTORT_CRITERIA", "load_camera", "require_pose", "write_camera"]
 
 DEFAULT_CAMERA = PROJECT_ROOT / "markers" / "camera.toml"
+
+#: OpenCV's ``undistortPoints`` inverts the distortion model by a fixed-point iteration, five
+#: steps by default: enough for the rig camera's mild barrel (1e-6 px), not for a short lens. A
+#: camera 4.6 m over the table with k1 = -0.22 came back up to 1.0 px off (0.04 px median) at the
+#: default; here it iterates until the point reprojects within 1e-8 px (at most 100 steps; 2.5x
+#: the default's time on the rig camera, 6 ms per 50 000 points).
+UNDISTORT_CRITERIA = (3, 100, 1e-8)  # cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, steps, eps (px)
 
 
 @dataclass(frozen=True)
@@ -38,6 +45,14 @@ class Camera:
         pts = np.asarray(world_xyz, float).reshape(-1, 1, 3)
         px, _ = cv2.projectPoints(pts, self.rvec, self.tvec, self.K, self.dist)
         return px.reshape(-1, 2)
+
+    def normalised(self, px: np.ndarray) -> np.ndarray:
+        """Normalised image coordinates (N, 2) (undistorted x/z, y/z in the camera frame) of
+        image points ``px`` (N, 2) px: the distortion model inverted to convergence."""
+        import cv2
+
+        pts = np.ascontiguousarray(px, dtype=np.float64).reshape(-1, 1, 2)
+        return cv2.undistortPoints(pts, self.K, self.dist, criteria=UNDISTORT_CRITERIA).reshape(-1, 2)
 
     @property
     def located(self) -> bool:

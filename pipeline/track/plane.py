@@ -40,15 +40,14 @@ def rot(phi: float) -> np.ndarray:
 
 def undistort(px: np.ndarray, camera: Camera) -> np.ndarray:
     """Ideal pinhole pixel coordinates (N, 2) of distorted image points ``px`` (N, 2)."""
-    pts = np.ascontiguousarray(px, dtype=np.float64).reshape(-1, 1, 2)
-    out = cv2.undistortPoints(pts, camera.K, camera.dist, P=camera.K)
-    return out.reshape(-1, 2)
+    n = camera.normalised(px)
+    return n @ camera.K[:2, :2].T + camera.K[:2, 2]
 
 
 def normalised(px: np.ndarray, camera: Camera) -> np.ndarray:
-    """Normalised image coordinates (N, 2) (undistorted x/z, y/z) of image points ``px`` (N, 2)."""
-    pts = np.ascontiguousarray(px, dtype=np.float64).reshape(-1, 1, 2)
-    return cv2.undistortPoints(pts, camera.K, camera.dist).reshape(-1, 2)
+    """Normalised image coordinates (N, 2) (undistorted x/z, y/z) of image points ``px`` (N, 2)
+    (:meth:`pipeline.rig.Camera.normalised`: the distortion inverted to convergence)."""
+    return camera.normalised(px)
 
 
 # --------------------------------------------------------------------------------------------
