@@ -661,23 +661,28 @@ _SHAKE_STEP = 1e-3  # rad, the finite step of the shake fields
 def _shake_fields(K: tuple, dist: tuple, size: tuple[int, int]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Pixel grid (H, W, 2) and the source-pixel displacement per radian of camera turn about
     its x and y axes (H, W, 2 each), through the lens distortion: the frame a turned camera
-    records samples the unturned frame at grid + Fx wx + Fy wy (good to ~f w^2, 1e-3 px for a
-    few px of shake)."""
+    records samples the unturned frame at grid + Fx wx + Fy wy (first order in the turn: for
+    1.5 px of shake 1e-3 px median, 0.008 px at the corners of the rig camera's frame, 0.016 px
+    through a short lens with k1 = -0.22)."""
     K_, d_ = np.array(K, float).reshape(3, 3), np.array(dist, float)
     W, H = size
     step = 8  # the fields are smooth: computed every 8 px, interpolated bicubically
     cw, ch = W // step + 3, H // step + 3
     coarse = np.stack(np.meshgrid(np.arange(cw) * float(step), np.arange(ch) * float(step)), axis=-1)
     rays = cv2.undistortPoints(coarse.reshape(-1, 1, 2), K_, d_, criteria=rig.camera.UNDISTORT_CRITERIA).reshape(-1, 2)
-    rays = np.column_stack([rays, np.ones(len(rays))])
+    rays = np.column_stack([rays, np.ones(len(rays))]).reshape(-1, 1, 3)
+    # the difference of two forward projections of each ray: what is left of the inverse's
+    # error (up to 1 px at OpenCV's five default steps for a short lens, which divided by the
+    # step made the shake a warp of several px) then only moves where the field is read
+    at_rest = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), K_, d_)[0].reshape(ch, cw, 2)
     grid = np.stack(np.meshgrid(np.arange(W, dtype=np.float32), np.arange(H, dtype=np.float32)), axis=-1)
     at = (grid / np.float32(step)).astype(np.float32)
     fields = []
     for axis in (0, 1):
         w = np.zeros(3)
         w[axis] = -_SHAKE_STEP  # the source of a turn by +w is seen through the inverse turn
-        src, _ = cv2.projectPoints(rays.reshape(-1, 1, 3), cv2.Rodrigues(w)[0], np.zeros(3), K_, d_)
-        F = ((src.reshape(ch, cw, 2) - coarse) / _SHAKE_STEP).astype(np.float32)
+        src, _ = cv2.projectPoints(rays, cv2.Rodrigues(w)[0], np.zeros(3), K_, d_)
+        F = ((src.reshape(ch, cw, 2) - at_rest) / _SHAKE_STEP).astype(np.float32)
         fields.append(cv2.remap(F, at[..., 0], at[..., 1], cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE))
     return grid, fields[0], fields[1]
 

@@ -41,13 +41,21 @@ def detector(dictionary: str, refine: str = "contour") -> cv2.aruco.ArucoDetecto
     return cv2.aruco.ArucoDetector(d, params)
 
 
+#: The image is widened by this many px (its edge rows and columns repeated) before the
+#: detector sees it: ArUco's detector misses a marker whose black square lies 6-16 px from the
+#: image edge (27 px markers on synthetic frames; a reference 10 px from the top of a 6 deg
+#: tilted view was never found, and the mapping fell back on the bracket's references).
+EDGE_PAD = 24
+
+
 def detect(gray: np.ndarray, det: cv2.aruco.ArucoDetector, offset=(0, 0)) -> Corners:
     """Every marker the detector finds in ``gray`` (H, W) uint8: id -> (4, 2) px, shifted by
     ``offset`` (x, y) px (the window's top-left corner in the frame)."""
-    corners, ids, _ = det.detectMarkers(gray)
+    padded = cv2.copyMakeBorder(gray, EDGE_PAD, EDGE_PAD, EDGE_PAD, EDGE_PAD, cv2.BORDER_REPLICATE)
+    corners, ids, _ = det.detectMarkers(padded)
     if ids is None:
         return {}
-    off = np.asarray(offset, float)
+    off = np.asarray(offset, float) - EDGE_PAD
     return {int(i): c.reshape(4, 2).astype(float) + off for i, c in zip(ids.ravel(), corners)}
 
 

@@ -132,6 +132,31 @@ def test_shake_is_a_turn_of_the_camera():
     assert abs(mx[0, 0] + 1.5) > 0.1
 
 
+def test_shake_through_a_short_lens_is_the_turned_projection():
+    """A camera 4.6 m over the table with a short, strongly distorted lens: the shake's map at
+    a pixel is where the turned camera sees that pixel's ray, all over the frame (the rays are
+    chosen and projected forward here; OpenCV's default five-step undistortion, which the
+    fields once used, is up to 1 px off for this lens)."""
+    from scipy.ndimage import map_coordinates
+
+    K = np.array([[650.0, 0, 652.0], [0, 655.0, 498.0], [0, 0, 1]])
+    cam = rig.Camera(K, np.array([-0.22, 0.05, 0.0, 0.0, -0.004]), (1280, 1024), np.zeros(3), np.zeros(3))
+    shake = (1.5, -0.7)
+    mx, my = rc.shake_maps(cam, shake)
+    x, y = np.meshgrid(np.linspace(-1.3, 1.3, 11), np.linspace(-1.05, 1.05, 9))
+    rays = np.column_stack([x.ravel(), y.ravel(), np.ones(x.size)])
+    px = cv2.projectPoints(rays, np.zeros(3), np.zeros(3), K, cam.dist)[0].reshape(-1, 2)
+    inside = (px[:, 0] > 1) & (px[:, 0] < 1278) & (px[:, 1] > 1) & (px[:, 1] < 1022)
+    rays, px = rays[inside], px[inside]
+    assert len(px) > 40 and px[:, 0].min() < 60 and px[:, 1].max() > 960  # the corners' reach
+    w = rc.shake_rotation(cam, shake)
+    src = cv2.projectPoints(rays, cv2.Rodrigues(-w)[0], np.zeros(3), K, cam.dist)[0].reshape(-1, 2)
+    got = np.column_stack([map_coordinates(m, [px[:, 1], px[:, 0]], order=1) for m in (mx, my)])
+    err = np.linalg.norm(got - src, axis=1)
+    # the fields are first order in the turn: 4e-4 px median, 0.016 px at the frame's corners
+    assert np.median(err) < 1e-3 and err.max() < 0.03
+
+
 def test_realism_is_described_for_the_sidecar():
     assert rc.Realism().describe() == "none"
     assert rc.Realism.harsh(12).describe() == "flicker 100,120 Hz; vignetting; defocus; glint on 12"

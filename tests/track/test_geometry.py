@@ -126,6 +126,25 @@ def test_table_points_inverts_the_projection():
     assert np.allclose(pl.table_points(pose, norm, world[:, 1]), world[:, [0, 2]], atol=1e-9)
 
 
+def test_the_camera_model_is_inverted_to_convergence_through_a_short_lens():
+    """A camera 4.6 m over the table with a short, strongly distorted lens (k1 = -0.22): image
+    points all over the frame map back onto their table points (OpenCV's undistortion at its
+    five default steps is up to 1 px off here, 7 mm on the table)."""
+    R0 = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
+    R = cv2.Rodrigues(np.array([TILT, 0.0, 0.0]))[0] @ R0
+    K = np.array([[650.0, 0, 652.0], [0, 655.0, 498.0], [0, 0, 1]])
+    camera = Camera(K, np.array([-0.22, 0.05, 0.0, 0.0, -0.004]), (1280, 1024), cv2.Rodrigues(R)[0].ravel(),
+                    -R @ np.array([-0.5, 4.6, 1.5]), "short.toml")
+    x, z = np.meshgrid(np.linspace(-7.0, 6.0, 27), np.linspace(-3.5, 6.5, 21))
+    world = np.column_stack([x.ravel(), np.full(x.size, 0.25), z.ravel()])
+    px = camera.project(world)
+    inside = (px[:, 0] > 0) & (px[:, 0] < 1279) & (px[:, 1] > 0) & (px[:, 1] < 1023)
+    world, px = world[inside], px[inside]
+    assert len(px) > 150 and px[:, 0].min() < 40 and px[:, 1].max() > 980  # the frame's corners
+    table = pl.table_points(pl.CameraPose.of(camera), pl.normalised(px, camera), world[:, 1])
+    assert np.abs(table - world[:, [0, 2]]).max() < 1e-7
+
+
 def test_heights_per_marker_body_and_references(tmp_path):
     write_layout(tmp_path / "layout.toml", HEIGHTS)
     text = (tmp_path / "layout.toml").read_text().replace('position_mm = [1700, 0]',
