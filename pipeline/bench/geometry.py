@@ -22,6 +22,14 @@ model and through the one-plane homography, against the render stage's truth:
   quantisation, carried through the predicted frames) and scatters 0.034 px per frame in motion
   at crf 23 (about 0.15 and 0.23 mm on the table); 0.013 and 0.024 px at crf 18.
 
+- ``...-tilt6``, ``...-hd``, ``...-low``: ``sparse`` (and ``heights`` once) through other
+  cameras (:data:`CAMERAS`): the rig camera tilted 6 deg; a wide HD sensor with stronger
+  distortion and tangential terms; a camera 4.6 m over the table with a short lens (k1 =
+  -0.22), where marker heights weigh 1.6 times as much. Each gets its own verdict against the
+  absolute targets. (They found two faults the bench's own camera could not show: the
+  distortion inverted in five fixed steps, 1.6 mm off through the short lens; and a reference
+  10 px from the frame's top edge never detected.)
+
 Every clip has camera shake after the push (``SHAKE_PX``), which the camera model takes out
 as a small turn of the camera per frame.
 
@@ -62,7 +70,7 @@ import numpy as np
 
 from pipeline.common import DEG, MM
 
-__all__ = ["CACHE", "Case", "H264_SEEDS", "HEIGHTS_MM", "LOSSLESS_SEEDS", "SEEDS", "SPARSE_REFERENCES_MM", "TARGETS",
+__all__ = ["CACHE", "CAMERAS", "Case", "H264_SEEDS", "HEIGHTS_MM", "LOSSLESS_SEEDS", "SEEDS", "SPARSE_REFERENCES_MM", "TARGETS",
            "bench", "default_cases", "realism_of", "tilted_camera", "write_layout", "write_rig"]
 
 CACHE = Path(tempfile.gettempdir()) / "pipeline-geometry-bench"
@@ -92,23 +100,35 @@ H264_SEEDS = SEEDS
 #: rms) and one draw weighs most: flicker's cost on seeds 41-57 read x1.60, on seeds 58-65 x0.99
 #: (session 13; its fit's noise x1.22 and x1.13).
 LOSSLESS_SEEDS = SEEDS + (58, 59, 60, 61, 62, 63, 64, 65)
+#: Cameras besides the bench's own ("tilt": the rig camera tilted 2.2 deg), as (intrinsics fx,
+#: fy, cx, cy px; distortion k1, k2, p1, p2, k3; size px; tilt deg; height of the centre m;
+#: turn about the optical axis deg). The centre stays over the rig camera's (x, z).
+CAMERAS = {
+    "tilt6": ((1020.0, 1020.0, 641.3, 509.2), (-0.035, 0.008, 0.0, 0.0, 0.0), (1280, 1024), 6.0, 7.25, 0.0),
+    "hd": ((1180.0, 1180.0, 965.0, 530.0), (-0.12, 0.025, 0.0008, -0.0005, 0.0), (1920, 1080), 3.5, 7.25, -4.0),
+    "low": ((650.0, 655.0, 652.0, 498.0), (-0.22, 0.05, 0.0, 0.0, -0.004), (1280, 1024), 2.2, 4.6, 0.0),
+}
+#: Seeds of the other cameras' clips (lossless; the first also through MPEG-4).
+CAMERA_SEEDS = (41, 51)
 
 
 @dataclass(frozen=True)
 class Case:
     """One clip: ``rig`` ("sparse", "heights", "harsh" or one of SINGLE), attitude name, seed
     and the render stage's ``writer`` (mp4v: lossy MPEG-4 with few keyframes; ffv1: lossless;
-    h264) at ``quality`` (crf or qscale; None: the writer's default)."""
+    h264) at ``quality`` (crf or qscale; None: the writer's default), through ``camera``."""
 
     rig: str
     attitude: str
     seed: int
     writer: str = "mp4v"
     quality: float | None = None  # the writer's crf / qscale (None: its default)
+    camera: str = "tilt"  # "tilt" (the bench's) or a name in CAMERAS
 
     def name(self) -> str:
         return (f"{self.rig}-{self.attitude}-s{self.seed}" + ("" if self.writer == "mp4v" else f"-{self.writer}")
-                + ("" if self.quality is None else f"-q{self.quality:g}"))
+                + ("" if self.quality is None else f"-q{self.quality:g}")
+                + ("" if self.camera == "tilt" else f"-{self.camera}"))
 
     @property
     def coding(self) -> str:
@@ -152,14 +172,19 @@ def default_cases() -> list[Case]:
     each single effect with attitude 1 and every seed of :data:`SEEDS`; sparse and each single
     effect once more written lossless (FFV1, :data:`LOSSLESS_SEEDS`), which tells an effect's
     own cost from what it does to a lossy codec; sparse, harsh and defocus through H.264 at its
-    default quality and at crf 18 (:data:`H264_SEEDS`)."""
+    default quality and at crf 18 (:data:`H264_SEEDS`); ``sparse`` through each of
+    :data:`CAMERAS` (:data:`CAMERA_SEEDS` lossless, the first also through MPEG-4) and
+    ``heights`` through the short lens."""
     first = [Case(r, a, s) for r in ("sparse", "heights", "harsh")
              for a, s in (("attitude1", SEEDS[0]), ("attitude4", 44), ("attitude5", 45))]
     seeded = [Case(r, "attitude1", s) for r in ("sparse", "harsh") + SINGLE for s in SEEDS]
     lossless = [Case(r, "attitude1", s, "ffv1") for r in ("sparse",) + SINGLE for s in LOSSLESS_SEEDS]
     h264 = [Case(r, "attitude1", s, "h264", q) for q in (None, 18.0) for r in ("sparse", "harsh", "defocus")
             for s in H264_SEEDS]
-    return list(dict.fromkeys(first + seeded + lossless + h264))
+    cameras = [Case("sparse", "attitude1", s, w, None, c) for c in CAMERAS
+               for s, w in [(s, "ffv1") for s in CAMERA_SEEDS] + [(CAMERA_SEEDS[0], "mp4v")]]
+    cameras.append(Case("heights", "attitude1", CAMERA_SEEDS[0], "ffv1", None, "low"))
+    return list(dict.fromkeys(first + seeded + lossless + h264 + cameras))
 
 
 def _mappings(case: Case) -> tuple[str, ...]:
@@ -194,6 +219,23 @@ def tilted_camera(tilt_deg: float = 2.2):
     return Camera(cam.K, cam.dist, cam.size, cv2.Rodrigues(R2)[0].ravel(), -R2 @ cam.centre, "")
 
 
+def other_camera(name: str):
+    """The camera ``name`` of :data:`CAMERAS`: its intrinsics and distortion, posed as the rig
+    camera tilted by its tilt (heading kept, then turned about its optical axis by its turn)
+    with its centre at its height over the rig camera's (x, z)."""
+    import cv2
+
+    from pipeline.rig import Camera
+
+    (fx, fy, cx, cy), dist, size, tilt, height, turn = CAMERAS[name]
+    base = tilted_camera(tilt)
+    R = cv2.Rodrigues(np.array([0.0, 0.0, turn * DEG]))[0] @ cv2.Rodrigues(base.rvec)[0]
+    centre = base.centre.copy()
+    centre[1] = height
+    K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+    return Camera(K, np.array(dist, float), size, cv2.Rodrigues(R)[0].ravel(), -R @ centre, "")
+
+
 def write_layout(path: Path, references_mm=None, heights_mm: dict | None = None) -> Path:
     """The committed layout's body markers with ``references_mm`` ((x, z), ...; None: the
     committed references) and ``heights_mm`` ({group or "references": mm}) as a layout file."""
@@ -222,9 +264,15 @@ def write_rig(folder: Path) -> dict[str, Path]:
     folder.mkdir(parents=True, exist_ok=True)
     camera = folder / "camera-tilt.toml"
     write_camera(tilted_camera(), camera, note="rig camera tilted 2.2 deg (bench geometry)")
-    return {"camera": camera,
-            "sparse": write_layout(folder / "layout-sparse.toml", SPARSE_REFERENCES_MM),
-            "heights": write_layout(folder / "layout-heights.toml", None, HEIGHTS_MM)}
+    files = {"camera": camera, "camera-tilt": camera,
+             "sparse": write_layout(folder / "layout-sparse.toml", SPARSE_REFERENCES_MM),
+             "heights": write_layout(folder / "layout-heights.toml", None, HEIGHTS_MM)}
+    for name, (_, dist, size, tilt, height, turn) in CAMERAS.items():
+        path = folder / f"camera-{name}.toml"
+        write_camera(other_camera(name), path, note=f"bench geometry camera {name}: {size[0]}x{size[1]} px, k1 "
+                     f"{dist[0]:g}, tilted {tilt:g} deg, {height:g} m over the table, turned {turn:g} deg")
+        files[f"camera-{name}"] = path
+    return files
 
 
 def _render(case: Case, files: dict[str, Path], folder: Path) -> Path:
@@ -236,7 +284,8 @@ def _render(case: Case, files: dict[str, Path], folder: Path) -> Path:
     sidecar = video.with_suffix(".toml")
     if not sidecar.exists() or not video.with_suffix(".truth.json").exists():
         layout = files["heights" if case.rig == "heights" else "sparse"]
-        render(case.attitude, DEFAULT_MODEL, video, seed=case.seed, layout_path=layout, camera_path=files["camera"],
+        render(case.attitude, DEFAULT_MODEL, video, seed=case.seed, layout_path=layout,
+               camera_path=files[f"camera-{case.camera}"],
                realism=realism_of(case.rig), shake_px=SHAKE_PX, progress=False, writer=case.writer,
                quality=case.quality)
     return rig.load_sidecar(sidecar).video  # the writer's own file name (FFV1 goes into .mkv)
@@ -321,7 +370,8 @@ def bench(cases: list[Case] | None = None, folder: str | Path | None = None) -> 
                   f"{r.t_frames:+.2f}", f"{r.t_unc:.2f}", f"+/-{r.info.position_unc / MM:.2f} mm"
                   + ("" if not r.info.one_plane_error else f", one plane {100 * r.info.one_plane_error:.1f} %")]
                  for r in rows],
-                title="geometry: tilted camera with distortion, sparse references, marker heights, harsh light"))
+                title="geometry: tilted camera with distortion, sparse references, marker heights, harsh light, "
+                "other cameras"))
     verdicts = _verdicts(rows)
     for line in verdicts:
         print(line)
@@ -329,8 +379,9 @@ def bench(cases: list[Case] | None = None, folder: str | Path | None = None) -> 
     return {"rows": rows, "verdicts": verdicts}
 
 
-def _worst(rows: list[Row], rig_: str, mapping: str, coding: str = "mp4v") -> dict:
-    sel = [r for r in rows if r.case.rig == rig_ and r.mapping == mapping and r.case.coding == coding]
+def _worst(rows: list[Row], rig_: str, mapping: str, coding: str = "mp4v", camera: str = "tilt") -> dict:
+    sel = [r for r in rows if r.case.rig == rig_ and r.mapping == mapping and r.case.coding == coding
+           and r.case.camera == camera]
     if not sel:
         return {}
     return {"position_mm": max(r.pos_sys for r in sel) / MM, "v_pct": max(abs(r.v_rel) for r in sel) * 100,
@@ -364,6 +415,19 @@ def _verdicts(rows: list[Row]) -> list[str]:
                            f"{cam['v_pct']:.3f} %, joint change {cam['dq_deg']:.4f} deg: {'ok' if ok else 'MISSED'}; "
                            f"velocity rms {cam['v_rms_pct']:.3f} % over {cam['n']} clips, their fits' noise "
                            f"{cam['v_fit_pct']:.3f} % (mean)")
+    for camera in CAMERAS:
+        for rig_ in ("sparse", "heights"):
+            cams = [(c, _worst(rows, rig_, "camera model", c, camera)) for c in ("ffv1", "mp4v")]
+            cams = [(c, w) for c, w in cams if w]
+            if not cams:
+                continue
+            hom = _worst(rows, rig_, "homography", "mp4v", camera)
+            ok = all(w[k] <= TARGETS[k] for _, w in cams for k in ("v_pct", "dq_deg", "position_mm"))
+            out.append(f"{rig_} through camera {camera}: camera model worst "
+                       + "; ".join(f"{c} ({w['n']} clips) position {w['position_mm']:.2f} mm, velocity {w['v_pct']:.3f} %, "
+                                   f"joint change {w['dq_deg']:.4f} deg" for c, w in cams)
+                       + f": {'ok' if ok else 'MISSED'}"
+                       + (f"; one-plane homography {hom['position_mm']:.2f} mm, {hom['v_pct']:.2f} %" if hom else ""))
     for coding in ("mp4v", "ffv1", "h264", "h264 crf 18"):
         for rig_ in ("harsh",) + SINGLE:
             line = _cost(rows, rig_, coding)
@@ -392,8 +456,8 @@ def _cost(rows: list[Row], rig_: str, coding: str) -> str | None:
     have (attitude, seed; camera model) written the same way (``coding``, :attr:`Case.coding`):
     the ratios of the rms errors and of the mean stated uncertainties."""
     def clips(r_):
-        return {(r.case.attitude, r.case.seed): r for r in rows
-                if r.case.rig == r_ and r.case.coding == coding and r.mapping == "camera model"}
+        return {(r.case.attitude, r.case.seed): r for r in rows if r.case.rig == r_ and r.case.coding == coding
+                and r.mapping == "camera model" and r.case.camera == "tilt"}
 
     worse, base = clips(rig_), clips("sparse")
     both = sorted(set(worse) & set(base))

@@ -50,3 +50,24 @@ def test_lossless_clips_get_their_own_verdict_against_the_targets():
     mixed = _verdicts([_row("sparse", 1, 3e-4, 6e-4, 4e-4), _row("sparse", 2, -4e-4, 6e-4, 6e-4)])
     (line,) = [x for x in mixed if x.startswith("sparse (ffv1):")]
     assert "velocity 0.040 %" in line and "velocity rms 0.035 % over 2 clips, their fits' noise 0.050 % (mean)" in line
+
+
+def test_other_cameras_get_their_own_verdict_and_stay_out_of_the_rig_s():
+    """Clips through another camera are judged on their own line per camera against the
+    targets, and neither the bench camera's verdicts nor an effect's cost count them."""
+    from dataclasses import replace
+
+    from pipeline.bench.geometry import _verdicts
+
+    rows = [_row("sparse", s, 1e-3, 6e-4, 5e-4) for s in (1, 2)]
+    low = [replace(_row("sparse", s, v, 6e-4, 5e-4), case=Case("sparse", "attitude1", s, "ffv1", None, "low"))
+           for s, v in ((1, 2.5e-3), (2, 1e-3))]
+    hd = [replace(_row("sparse", 1, 5e-4, 6e-4, 5e-4), case=Case("sparse", "attitude1", 1, "ffv1", None, "hd"))]
+    lines = _verdicts(rows + low + hd)
+    (line,) = [x for x in lines if x.startswith("sparse through camera low:")]
+    assert "ffv1 (2 clips)" in line and "velocity 0.250 %" in line and line.endswith("MISSED")
+    (line,) = [x for x in lines if x.startswith("sparse through camera hd:")]
+    assert "velocity 0.050 %" in line and line.endswith(": ok")
+    (line,) = [x for x in lines if x.startswith("sparse (ffv1):")]
+    assert "velocity 0.100 %" in line and "over 2 clips" in line  # the bench camera's two only
+    assert Case("sparse", "attitude1", 1, "ffv1", None, "low").name() == "sparse-attitude1-s1-ffv1-low"
