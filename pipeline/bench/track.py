@@ -1,5 +1,5 @@
 """Track-stage benchmark: accuracy against the render stage's truth, and speed against
-decoding alone, on the committed sample and on 41 freshly rendered clips (cached in CACHE;
+decoding alone, on the committed sample and on 49 freshly rendered clips (cached in CACHE;
 delete it after renderer changes).
 
 The clips cover every writer of :mod:`pipeline.render.writer` (mp4v, H.264 and mpeg4 at
@@ -8,7 +8,10 @@ sequences, cine, mraw), capture rates of 500, 1000 and 2000 frames/s, recorder
 faults of every kind (lost captures, replaced and inserted repeats, with and without a
 frame_times file), the five attitudes, and degraded clips (noise x2, shake, a marker hidden
 50 ms) with faults, and a second camera (turned 25 deg about its axis, so that the rail
-runs diagonally across the pixel grid).
+runs diagonally across the pixel grid). Eight more are footage no writer of the render stage
+makes (:data:`TRANSCODES`): a lossless render re-encoded through PyAV as HEVC, VP9, AV1,
+Motion JPEG, ProRes (10-bit 4:2:2), MPEG-2 with B-frames, colour H.264 in a QuickTime file
+and 10-bit H.264, some at a playback rate of 30 frames/s.
 
 ``pipeline bench track`` prints one row per clip: the separation instant (error in frames,
 the tracker's uncertainty in brackets), the base ejection velocity (error in %), the joint
@@ -82,7 +85,7 @@ class Case:
     def name(self) -> str:
         o = self.options
         parts = [self.attitude, f"s{self.seed}"] + ([f"cam{o['turned_deg']:g}"] if "turned_deg" in o else []) + \
-            ([o["rig"]] if "rig" in o else []) + [o.get("writer", "mp4v")]
+            ([o["rig"]] if "rig" in o else []) + [o.get("transcode") or o.get("writer", "mp4v")]
         if "keyframe_interval" in o:
             parts.append(f"k{o['keyframe_interval']}")
         if "quality" in o:
@@ -101,15 +104,91 @@ class Case:
         return "-".join(parts)
 
 
+#: Re-encodings of a lossless render through codecs the render stage does not write, as lab
+#: software exports footage: name -> (PyAV codec, container suffix, pixel format, playback rate
+#: frames/s (the container's; the sidecar keeps the capture rate), codec options, colour: the
+#: grey frames tinted into RGB first, as a colour camera's).
+TRANSCODES = {
+    "hevc": ("libx265", "mp4", "yuv420p", 1000, {"crf": "23", "x265-params": "log-level=error"}, False),
+    "vp9": ("libvpx-vp9", "webm", "yuv420p", 1000, {"crf": "30", "b": "0", "row-mt": "1", "cpu-used": "4"}, False),
+    "av1": ("libsvtav1", "mkv", "yuv420p", 30, {"crf": "35", "preset": "10"}, False),
+    "mjpeg": ("mjpeg", "avi", "yuvj420p", 1000, {"qscale": "3"}, False),
+    "prores": ("prores_ks", "mov", "yuv422p10le", 1000, {"profile": "3"}, False),
+    "mpeg2": ("mpeg2video", "mkv", "yuv420p", 30, {"qscale": "4", "bframes": "2", "gop": "15"}, False),
+    "h264-colour": ("libx264", "mov", "yuv420p", 1000, {"crf": "20", "preset": "slow", "bframes": "3", "gop": "60"},
+                    True),
+    "h264-10bit": ("libx264", "mkv", "yuv420p10le", 1000, {"crf": "20", "gop": "120"}, False),
+}
+
+
+def transcode(sidecar: Path, name: str) -> Path:
+    """The clip of ``sidecar`` (lossless) re-encoded as :data:`TRANSCODES` ``name`` beside it,
+    with its sidecar and truth files; returns the new sidecar (made once, reused)."""
+    import shutil
+    from dataclasses import replace
+
+    import av
+    import cv2
+
+    from pipeline import rig
+
+    codec, suffix, pix_fmt, rate, options, colour = TRANSCODES[name]
+    sc = rig.load_sidecar(sidecar)
+    stem = sidecar.with_suffix("").name.replace("-ffv1", "") + f"-{name}"
+    out = sidecar.with_name(f"{stem}.{suffix}")
+    new = out.with_suffix(".toml")
+    if new.exists():
+        return new
+    # the generic options go to the codec context, the rest to the encoder
+    generic = {k: options[k] for k in ("qscale", "bframes", "gop", "b") if k in options}
+    box = av.open(str(out.with_name("tmp-" + out.name)), "w")
+    stream = box.add_stream(codec, rate=rate, options={k: v for k, v in options.items() if k not in generic})
+    cap = cv2.VideoCapture(str(sc.video))
+    first = True
+    while True:
+        ok, frame = cap.read()
+        if not ok:
+            break
+        if first:
+            stream.width, stream.height, stream.pix_fmt = frame.shape[1], frame.shape[0], pix_fmt
+            ctx = stream.codec_context
+            if "qscale" in generic:
+                ctx.qmin = ctx.qmax = int(generic["qscale"])
+            if "bframes" in generic:
+                ctx.max_b_frames = int(generic["bframes"])
+            if "gop" in generic:
+                ctx.gop_size = int(generic["gop"])
+            if "b" in generic:
+                ctx.bit_rate = int(generic["b"])
+            first = False
+        if colour:
+            tinted = np.clip(frame[..., ::-1].astype(np.float32) * np.float32([1.06, 1.0, 0.92]), 0, 255)
+            picture = av.VideoFrame.from_ndarray(tinted.astype(np.uint8), format="rgb24")
+        else:
+            picture = av.VideoFrame.from_ndarray(np.ascontiguousarray(frame[..., 0]), format="gray")
+        for packet in stream.encode(picture):
+            box.mux(packet)
+    for packet in stream.encode():
+        box.mux(packet)
+    box.close()
+    cap.release()
+    out.with_name("tmp-" + out.name).rename(out)
+    for ext in (".truth.json", ".truth.csv"):
+        shutil.copy(sidecar.with_suffix(ext), new.with_suffix(ext))
+    rig.write_sidecar(replace(sc, video=out), new)
+    return new
+
+
 def default_cases() -> list[Case]:
-    """41 clips: every writer (mp4v, h264 and mpeg4 at keyframe intervals 12 and 250, lossless
+    """49 clips: every writer (mp4v, h264 and mpeg4 at keyframe intervals 12 and 250, lossless
     ffv1, PNG and TIFF sequences, cine, mraw) clean; lost captures, replaced and inserted
     repeats with and without time stamps; degraded clips with faults (one of them twice, at
     H.264's default quality and at crf 18); attitudes 1-5; and four clips through another
     camera (turned 25 deg about its axis: the rail diagonal in the image); two on the geometry
     bench's harsh rig and one with its defocus alone; four H.264 clips with B-frames, one at a
     keyframe every 25 frames, and two at other capture rates (500 and 2000 frames/s); four H.264
-    clips at keyframe intervals of 20, 30 (one with B-frames) and 60 frames."""
+    clips at keyframe intervals of 20, 30 (one with B-frames) and 60 frames; eight clips through
+    codecs the render stage does not write (:data:`TRANSCODES`)."""
     c = Case
     return [c("attitude2", 12, dict(writer="mp4v", keyframe_interval=250)),
             c("attitude3", 13, dict(writer="h264", keyframe_interval=12)),
@@ -164,7 +243,16 @@ def default_cases() -> list[Case]:
             c("attitude1", 71, dict(writer="h264", keyframe_interval=30, bframes=3)),
             c("attitude4", 78, dict(writer="h264", keyframe_interval=30)),
             c("attitude3", 82, dict(writer="h264", keyframe_interval=60)),
-            c("attitude4", 84, dict(writer="h264", keyframe_interval=20))]
+            c("attitude4", 84, dict(writer="h264", keyframe_interval=20)),
+            # session 19: footage from writers the render stage does not have (TRANSCODES)
+            c("attitude1", 91, dict(transcode="hevc")),
+            c("attitude2", 92, dict(transcode="vp9")),
+            c("attitude3", 93, dict(transcode="av1")),
+            c("attitude4", 94, dict(transcode="mjpeg")),
+            c("attitude5", 95, dict(transcode="prores")),
+            c("attitude1", 96, dict(transcode="mpeg2")),
+            c("attitude2", 97, dict(transcode="h264-colour")),
+            c("attitude3", 98, dict(transcode="h264-10bit"))]
 
 
 def render_case(case: Case, folder: Path = CACHE) -> Path:
@@ -172,6 +260,10 @@ def render_case(case: Case, folder: Path = CACHE) -> Path:
     from pipeline import render
 
     folder.mkdir(parents=True, exist_ok=True)
+    if "transcode" in case.options:
+        options = {k: v for k, v in case.options.items() if k != "transcode"}
+        source = render_case(Case(case.attitude, case.seed, {**options, "writer": "ffv1"}), folder)
+        return transcode(source, case.options["transcode"])
     out = folder / f"{case.name()}.mp4"
     if not (out.with_suffix(".toml").exists() and out.with_suffix(".truth.json").exists()):
         options = dict(case.options)
