@@ -470,7 +470,8 @@ def _correction_findings(m, source) -> list[Finding]:
         if off.n:
             text = (f"lossy video {name}: its predicted frames show the moving base {off.value * 1e3:+.3f} mm "
                     f"(+- {off.unc * 1e3:.3f}, mean) from its {off.n} keyframe(s) in motion; the predicted frames "
-                    "are put on the keyframes' footing (following the offset's drift where keyframes are dense)")
+                    "are put on the keyframes' footing (following the offset's drift where keyframes are dense; "
+                    "where they are not, u(v) allows for a drift through them)")
         else:
             text = (f"lossy video {name}: no keyframe known while the base moves (or the coding unreadable), so "
                     f"the codec's offset of predicted frames is not measured; u(t_r) allows {off.unc * 1e3:.3f} mm for "

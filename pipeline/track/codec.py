@@ -185,12 +185,24 @@ def offset_curve(off: Offset, t: np.ndarray, bandwidth: float) -> tuple[np.ndarr
     measurements with Gaussian weights of ``bandwidth`` (s), where at least
     :data:`CURVE_MIN_KEYFRAMES` keyframes lie within a bandwidth either side; elsewhere (and
     for too few keyframes) the mean. Returns (offset (F,), its rate (F,) per s, and the
-    standard uncertainties of both (F,)) from the keyframes' scatter."""
+    standard uncertainties of both (F,)) from the keyframes' scatter.
+
+    Where the mean stands in, the offset may still drift (AV1 with a keyframe every 161
+    frames: -0.12, -0.26, -0.10 mm 0.16 s apart); its rate there is allowed the slope of a
+    straight line through the keyframes' measurements, taken together with that slope's
+    standard uncertainty from their scatter (two or more keyframes; nothing with one)."""
     t = np.asarray(t, float)
     value = np.full(len(t), off.value)
     rate = np.zeros(len(t))
     u_value = np.full(len(t), off.unc)
-    u_rate = np.zeros(len(t))
+    drift = 0.0
+    if off.n >= 2:
+        tc = off.times - off.times.mean()
+        sxx = float(tc @ tc)
+        if sxx > 0:
+            slope = float(tc @ (off.values - off.values.mean())) / sxx
+            drift = math.hypot(slope, off.scatter / math.sqrt(sxx))
+    u_rate = np.full(len(t), drift)
     if off.n < CURVE_MIN_KEYFRAMES:
         return value, rate, u_value, u_rate
     dt = t[:, None] - off.times[None, :]  # (F, n)

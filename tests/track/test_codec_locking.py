@@ -108,8 +108,30 @@ def test_offset_curve_follows_a_drift():
     assert np.all(np.abs(value[mid] - truth) < 3 * u_value[mid] + 1e-7)
     assert np.all(np.abs(rate[mid] + 2.5e-4) < 3 * u_rate[mid] + 1e-6)
     few = codec.Offset(-1e-4, 3e-5, 2, kt[:2], drift[:2], 1e-5)
-    value, rate, u_value, _ = codec.offset_curve(few, t, 0.1)
+    value, rate, u_value, u_rate = codec.offset_curve(few, t, 0.1)
     assert np.all(value == -1e-4) and np.all(rate == 0.0) and np.all(u_value == 3e-5)
+    # ... and its rate is allowed the line through the keyframes, with that slope's own
+    # uncertainty: two keyframes 12 ms apart on the drift of -0.25 mm/s, scatter 0.01 mm
+    assert np.allclose(u_rate, np.hypot(2.5e-4, 1e-5 / np.sqrt(2 * 0.006**2)), rtol=1e-9)
+
+
+def test_offset_curve_allows_for_a_drift_between_sparse_keyframes():
+    """Three keyframes 161 frames apart (AV1's, as in the track bench) whose offsets go -0.12,
+    -0.26, -0.10 mm: the mean stands in, and its rate is allowed the line's slope together with
+    its uncertainty from the keyframes' scatter; one keyframe allows nothing."""
+    t = np.arange(600) / FPS
+    kt = np.array([0.131, 0.292, 0.453])
+    values = np.array([-1.2e-4, -2.6e-4, -1.0e-4])
+    scatter = float(np.std(values, ddof=1))
+    off = codec.Offset(float(values.mean()), scatter / np.sqrt(3), 3, kt, values, scatter)
+    value, rate, _, u_rate = codec.offset_curve(off, t, 0.1)
+    tc = kt - kt.mean()
+    slope = float(tc @ values) / float(tc @ tc)
+    assert np.all(value == values.mean()) and np.all(rate == 0.0)
+    assert np.allclose(u_rate, np.hypot(slope, scatter / np.sqrt(tc @ tc)))
+    assert 3e-4 < u_rate[0] < 6e-4  # m/s: about 0.07 % of the clip's 0.58 m/s
+    one = codec.Offset(-1e-4, 3e-5, 1, kt[:1], values[:1], 3e-5)
+    assert np.all(codec.offset_curve(one, t, 0.1)[3] == 0.0)
 
 
 def test_coding_of_the_sample_and_of_no_video(tmp_path):
