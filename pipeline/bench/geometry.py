@@ -26,9 +26,10 @@ model and through the one-plane homography, against the render stage's truth:
   cameras (:data:`CAMERAS`): the rig camera tilted 6 deg; a wide HD sensor with stronger
   distortion and tangential terms; a camera 4.6 m over the table with a short lens (k1 =
   -0.22), where marker heights weigh 1.6 times as much. Each gets its own verdict against the
-  absolute targets. (They found two faults the bench's own camera could not show: the
-  distortion inverted in five fixed steps, 1.6 mm off through the short lens; and a reference
-  10 px from the frame's top edge never detected.)
+  absolute targets. (They found faults the bench's own camera could not show: the
+  distortion inverted in five fixed steps, 1.6 mm off through the short lens, where the render
+  stage's shake was wrong the same way; and a reference 10 px from the frame's top edge never
+  detected.)
 
 Every clip has camera shake after the push (``SHAKE_PX``), which the camera model takes out
 as a small turn of the camera per frame.
