@@ -58,6 +58,14 @@ FRAME_TIMES_COLUMNS = ("frame", "capture_index", "time_s")
 STEP_WINDOW = 40
 #: Degree of the local polynomial of that fit.
 STEP_DEGREE = 4
+#: Fewest usable frames before the tested one in that fit (after it: 4). With 6, a window cut
+#: short by the push's onset let the polynomial follow the frames before a step: 10-20 ms into
+#: the push the step test read 4-6 of its deviations on three of four lossless clips through a
+#: 6 deg tilted camera (the shake estimate's error wanders over a few frames while the base
+#: moves 20-60 um per frame), and took a lost capture on one (session 19; with 12 no decision on
+#: the track bench changed). Not cured: a wander correlated over ~5 frames (AR(1) 0.8, 15-25 um)
+#: on a synthetic push fools the test 30 ms in on 2 of 40 clips either way.
+STEP_MIN_BEFORE = 12
 #: Posterior odds beyond which the motion decides an event (else it is undecided).
 DECISIVE_ODDS = 99.0
 #: A step further than this many standard uncertainties from 0 and from the likeliest other
@@ -352,7 +360,7 @@ def _step_test(x: np.ndarray, s: np.ndarray, use: np.ndarray, e: int, lo: int, h
 
     j = np.arange(lo, hi)
     j = j[use[lo:hi] & (j != e)]
-    if (j < e).sum() < 6 or (j > e).sum() < 4:
+    if (j < e).sum() < STEP_MIN_BEFORE or (j > e).sum() < 4:
         return math.nan, math.nan
     tau = (x[j] - x[e]) / STEP_WINDOW
     cols = [tau**p for p in range(STEP_DEGREE + 1)] + _key_column(key, j)

@@ -448,3 +448,17 @@ def test_a_lost_capture_at_a_keyframe_is_found(at):
     timing = tm.infer(s, change, FPS)
     assert np.array_equal(timing.capture, captures)
     assert timing.lost == 1 and not timing.repeated.any()
+
+
+def test_the_early_push_s_wander_is_not_taken_for_a_lost_capture():
+    """The base travel (m) and picture change of a lossless rendered clip (heights rig through a
+    camera tilted 6 deg, nothing lost; tests/data/early_push_travel.npz): 20 ms into the push
+    the base moves 55 um per frame and the camera shake's estimate wanders by 30-50 um over a few
+    frames. With windows starting 6 frames before the tested one the step test read +1.56 +-
+    0.24 frames at frame 50 and took a lost capture there."""
+    from pathlib import Path
+
+    data = np.load(Path(__file__).parents[1] / "data" / "early_push_travel.npz")
+    ft = tm.infer(data["travel_m"], data["change_grey"], float(data["fps"]))
+    assert np.array_equal(ft.capture, np.arange(len(data["travel_m"])))
+    assert not any(e.decision == "lost" for e in ft.events)
