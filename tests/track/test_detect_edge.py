@@ -1,6 +1,7 @@
 """Markers near the frame's edge: the detector finds them (ArUco alone misses a marker whose
-black square lies 6-16 px from the edge) and the corners it gives are the same as away from
-it. Frames drawn by the test-frame drawer (pipeline.render.quads), nothing of the tracker's."""
+black square lies 6-16 px from the edge) and the template fit puts their centres where they
+were drawn, as away from it. Frames drawn by the test-frame drawer (pipeline.render.quads),
+nothing of the tracker's."""
 
 from __future__ import annotations
 

@@ -129,7 +129,7 @@ def test_table_points_inverts_the_projection():
 def test_the_camera_model_is_inverted_to_convergence_through_a_short_lens():
     """A camera 4.6 m over the table with a short, strongly distorted lens (k1 = -0.22): image
     points all over the frame map back onto their table points (OpenCV's undistortion at its
-    five default steps is up to 1 px off here, 7 mm on the table)."""
+    five default steps is up to 1 px off here: 14 mm on the table at the frame's corners)."""
     R0 = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])
     R = cv2.Rodrigues(np.array([TILT, 0.0, 0.0]))[0] @ R0
     K = np.array([[650.0, 0, 652.0], [0, 655.0, 498.0], [0, 0, 1]])
