@@ -28,7 +28,6 @@ import numpy as np
 
 from pipeline.common import MM, TomlTable, read_toml
 from pipeline.rig import Board, Camera, write_camera
-from pipeline.rig.camera import UNDISTORT_CRITERIA
 
 __all__ = ["Texture", "board_poses", "board_texture", "load_views",
            "render_board_clip", "render_view", "undistorted_grid"]
@@ -74,8 +73,7 @@ def board_poses(camera: Camera, board: Board, n: int, rng: np.random.Generator, 
         i, j = order.pop()
         for _ in range(200):
             px = np.array([[(i + rng.uniform()) / cols * W, (j + rng.uniform()) / rows * H]])
-            ray = cv2.undistortPoints(px.reshape(1, 1, 2), camera.K, camera.dist,
-                                      criteria=UNDISTORT_CRITERIA).reshape(2)
+            ray = camera.normalised(px)[0]
             z = rng.uniform(*distance)
             centre = np.array([ray[0] * z, ray[1] * z, z])
             R = _rotation(rng.uniform(-max_tilt, max_tilt), rng.uniform(-max_tilt, max_tilt),
@@ -98,8 +96,8 @@ def _horizon_in_view(camera: Camera, R: np.ndarray) -> bool:
     """True if rays through the image corners can run parallel to or away from a board
     plane of rotation ``R`` (board->camera) seen from in front."""
     W, H = camera.size
-    px = np.array([[0, 0], [W - 1, 0], [0, H - 1], [W - 1, H - 1]], float).reshape(-1, 1, 2)
-    rays = cv2.undistortPoints(px, camera.K, camera.dist, criteria=UNDISTORT_CRITERIA).reshape(-1, 2)
+    px = np.array([[0, 0], [W - 1, 0], [0, H - 1], [W - 1, H - 1]], float)
+    rays = camera.normalised(px)
     rays = np.column_stack([rays, np.ones(4)])
     return bool(np.any(rays @ R[:, 2] / np.linalg.norm(rays, axis=1) < 0.1))
 
@@ -139,8 +137,8 @@ def undistorted_grid(camera: Camera, ss: int) -> np.ndarray:
     """
     W, H = camera.size
     gx, gy = np.meshgrid(np.arange(-1, W + 1, dtype=float), np.arange(-1, H + 1, dtype=float))
-    pts = np.stack([gx.ravel(), gy.ravel()], axis=1).reshape(-1, 1, 2)
-    und = cv2.undistortPoints(pts, camera.K, camera.dist, criteria=UNDISTORT_CRITERIA).reshape(H + 2, W + 2, 2)
+    pts = np.stack([gx.ravel(), gy.ravel()], axis=1)
+    und = camera.normalised(pts).reshape(H + 2, W + 2, 2)
     offs = (np.arange(ss) + 0.5) / ss - 0.5
     out = np.empty((H * ss, W * ss, 2), np.float32)
     for i, oy in enumerate(offs):

@@ -669,7 +669,7 @@ def _shake_fields(K: tuple, dist: tuple, size: tuple[int, int]) -> tuple[np.ndar
     step = 8  # the fields are smooth: computed every 8 px, interpolated bicubically
     cw, ch = W // step + 3, H // step + 3
     coarse = np.stack(np.meshgrid(np.arange(cw) * float(step), np.arange(ch) * float(step)), axis=-1)
-    rays = cv2.undistortPoints(coarse.reshape(-1, 1, 2), K_, d_, criteria=rig.camera.UNDISTORT_CRITERIA).reshape(-1, 2)
+    rays = rig.Camera(K_, d_, size, np.zeros(3), np.zeros(3)).normalised(coarse.reshape(-1, 2))
     rays = np.column_stack([rays, np.ones(len(rays))]).reshape(-1, 1, 3)
     # the difference of two forward projections of each ray: what is left of the inverse's
     # error (up to 1 px at OpenCV's five default steps for a short lens, which divided by the
