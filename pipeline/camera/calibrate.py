@@ -31,10 +31,11 @@ from pipeline.rig import Board, load_board
 from pipeline.errors import PipelineError
 from pipeline.rig import Camera, Layout, load_camera, load_layout, square_corners, write_camera
 
-__all__ = ["BoardView", "CALIB_CRITERIA", "CalibrationReport", "LOCATE_FRAMES", "Location", "MAX_FRAMES",
+__all__ = ["BoardView", "CALIB_CRITERIA", "CalibrationReport", "LOCATE_FLOOR_PX", "LOCATE_FRAMES",
+           "LOCATE_OUTLIER_FACTOR", "Location", "MAX_FRAMES",
            "MAX_VIEWS", "MIN_CORNERS", "MIN_VIEWS", "OUTLIER_FACTOR", "OUTLIER_FLOOR_PX", "SHARP_FRACTION",
            "SUBPIX_CRITERIA", "calibrate_camera", "charuco_detector", "detect_markers", "find_board",
-           "fit_camera", "locate", "locate_camera", "reference_world_corners", "refine_corners",
+           "consistent_pose", "fit_camera", "locate", "locate_camera", "reference_world_corners", "refine_corners",
            "select_views", "sharpness", "solve_pose", "view_feature"]
 
 MIN_CORNERS = 12          # a view needs this many ChArUco corners, not all on one row/column
@@ -45,6 +46,13 @@ SHARP_FRACTION = 0.4      # blurred: normalised sharpness below this fraction of
 OUTLIER_FACTOR = 3.0      # a view is dropped above this many times the median per-view RMS ...
 OUTLIER_FLOOR_PX = 0.3    # ... and above this (px)
 LOCATE_FRAMES = 10        # frames at rest averaged for the pose
+#: A reference marker is left out of the pose if its corners sit further off the pose of the
+#: others than this many times their own RMS, and further than LOCATE_FLOOR_PX: a reference
+#: whose white border something covers (an air pad of the base at rest beside the ESD
+#: bracket's references) has its template fit pulled by up to 0.9 px, and with it in, the pose
+#: put the arm's markers 2.2 mm off (bench geometry's sparse rig; 0.3 mm without it).
+LOCATE_OUTLIER_FACTOR = 3.0
+LOCATE_FLOOR_PX = 0.1
 SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-5)
 CALIB_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
 
@@ -320,18 +328,23 @@ def calibrate_camera(source: str | Path, board_path: str | Path, out_path: str |
 @dataclass(frozen=True)
 class Location:
     """The camera's world pose from the reference markers: the ``camera`` (intrinsics from the
-    camera file, pose found), reprojection RMS of the reference corners (px), the reference ids
-    used, frames averaged."""
+    camera file, pose found), reprojection RMS of the reference corners used (px), the reference
+    ids used, frames averaged, and the references left out ((id, RMS px off the pose), ...)."""
 
     camera: Camera
     rms_px: float
     ids: tuple[int, ...]
     frames: int
+    left_out: tuple[tuple[int, float], ...] = ()
 
     def summary(self) -> str:
         C = -cv2.Rodrigues(self.camera.rvec)[0].T @ self.camera.tvec
-        return (f"camera pose from reference markers {', '.join(map(str, self.ids))} over {self.frames} frames: "
+        text = (f"camera pose from reference markers {', '.join(map(str, self.ids))} over {self.frames} frames: "
                 f"RMS {self.rms_px:.3f} px; camera centre at world x {C[0]:.3f} m, y {C[1]:.3f} m, z {C[2]:.3f} m")
+        if self.left_out:
+            text += ("; left out (corners off the others' pose, their border covered or the layout's position "
+                     "wrong?): " + ", ".join(f"{i} ({e:.2f} px)" for i, e in self.left_out))
+        return text
 
 
 def reference_world_corners(layout: Layout) -> dict[int, np.ndarray]:
@@ -420,11 +433,43 @@ def locate(video: str | Path, layout_path: str | Path, camera_path: str | Path,
         raise PipelineError(f"{video}: no reference marker (ids {ids} of {layout_path}, {layout.dictionary}) seen "
                             f"in the first {frames} frames; check the layout's dictionary and reference ids, "
                             f"and that the references are in view")
-    ids = tuple(sorted(seen))
-    img_pts = np.concatenate([np.median(np.stack(seen[i]), axis=0) for i in ids])
-    obj_pts = np.concatenate([world[i] for i in ids])
-    rvec, tvec, rms = solve_pose(obj_pts, img_pts, camera.K, camera.dist, float(obj_pts[:, 1].max()))
-    return Location(replace(camera, rvec=rvec, tvec=tvec), rms, ids, frames)
+    img = {i: np.median(np.stack(c), axis=0) for i, c in seen.items()}
+    ids, (rvec, tvec, rms), left_out = consistent_pose({i: world[i] for i in img}, img, camera)
+    return Location(replace(camera, rvec=rvec, tvec=tvec), rms, ids, frames, left_out)
+
+
+def consistent_pose(world: dict[int, np.ndarray], img: dict[int, np.ndarray], camera: Camera):
+    """The pose (:func:`solve_pose`) of the reference markers that agree with each other:
+    ``world`` id -> corners (4, 3) m, ``img`` id -> corners (4, 2) px. While three or more
+    remain, the marker with the largest RMS about the pose of all is left out if that RMS
+    exceeds LOCATE_OUTLIER_FACTOR times the median of the others' and LOCATE_FLOOR_PX, and the
+    pose is fitted again. Returns (ids used, (rvec, tvec, RMS px), ((id, RMS px off the final
+    pose), ...) left out)."""
+
+    def pose(ids):
+        obj = np.concatenate([world[i] for i in ids])
+        return solve_pose(obj, np.concatenate([img[i] for i in ids]), camera.K, camera.dist,
+                          float(obj[:, 1].max()))
+
+    def off(r, t, i) -> float:
+        proj = cv2.projectPoints(world[i], r, t, camera.K, camera.dist)[0].reshape(-1, 2)
+        return float(np.sqrt(np.mean(np.sum((proj - img[i]) ** 2, axis=1))))
+
+    # a marker whose corners are pulled (its border covered) has a shape no pose can fit, so it
+    # stands out about the pose of all; judged against the pose of the others instead, a far
+    # good marker stands out more (the others' pose extrapolated to it)
+    ids = sorted(img)
+    while len(ids) >= 3:
+        r, t, _ = pose(ids)
+        e = {i: off(r, t, i) for i in ids}
+        worst = max(e, key=e.get)
+        rest = float(np.median([e[i] for i in ids if i != worst]))
+        if e[worst] <= max(LOCATE_OUTLIER_FACTOR * rest, LOCATE_FLOOR_PX):
+            break
+        ids.remove(worst)
+    best = pose(ids)
+    left_out = tuple((i, off(best[0], best[1], i)) for i in sorted(set(img) - set(ids)))
+    return tuple(ids), best, left_out
 
 
 def locate_camera(video: str | Path, layout_path: str | Path, camera_path: str | Path,

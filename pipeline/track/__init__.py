@@ -234,6 +234,8 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
         raise InputError(name, "reference markers", str(exc)) from None
     mapping = mk.mapping_info(tracks, pp, clip.layout, clip.camera)
     findings.append(mapping.finding())
+    if (misfit := mapping.misfit_finding()) is not None:
+        findings.append(misfit)
     gp = mk.fit_groups(pp, clip.layout, groups)
     if gp.left_out:
         shown = ", ".join(f"{m} in {k} frame(s)" for m, k in sorted(gp.left_out.items()))

@@ -21,9 +21,9 @@ from pipeline.rig import Camera, Layout, square_corners
 from pipeline.track import detect as dt
 from pipeline.track import plane as pl
 
-__all__ = ["GroupPoses", "MAPPINGS", "MappingInfo", "MarkerTracks", "OUTLIER_HALF", "OUTLIER_RATIO", "PlanePoints",
-           "SHAKE_EVIDENT", "ShakeChoice", "choose_mapping", "choose_shake", "fit_groups", "mapping_info", "steadiness",
-           "to_plane", "track_markers"]
+__all__ = ["GroupPoses", "MAPPINGS", "MISFIT_WARN_PX", "MappingInfo", "MarkerTracks", "OUTLIER_HALF", "OUTLIER_RATIO",
+           "PlanePoints", "SHAKE_EVIDENT", "ShakeChoice", "choose_mapping", "choose_shake", "fit_groups", "mapping_info",
+           "reference_misfit", "steadiness", "to_plane", "track_markers"]
 
 
 @dataclass(frozen=True)
@@ -328,6 +328,10 @@ class _FrameMap:
     params: np.ndarray
     unc: np.ndarray | None = None
     rms_px: float = math.nan
+    #: (with ``detail``, camera model) the reference corners' residuals (4 K, 2) px about the
+    #: fitted mapping and which corners they are ((reference id, corner), ...)
+    ref_residual_px: np.ndarray | None = None
+    ref_corners: tuple[tuple[int, int], ...] = ()
 
 
 class _PlaneMap:
@@ -467,7 +471,8 @@ class _PlaneMap:
     def _camera_frame(self, ref_px, use, pts, ok, out, n_refs, detail) -> _FrameMap:
         # one undistortion for the references and the body markers (point by point alike)
         norm = pl.normalised(np.concatenate([ref_px, pts[ok]]), self.camera)
-        S, omega, rms, normal = pl.fit_shake_points(self._ref_camera_points(use), norm[:len(ref_px)])
+        norm_refs = norm[:len(ref_px)]
+        S, omega, rms, normal = pl.fit_shake_points(self._ref_camera_points(use), norm_refs)
         rms_px = rms * self.pose.f
         pose = pl.CameraPose(S @ self.pose.R, S @ self.pose.t, self.pose.f)
         mapped = np.full((len(pts), 2), np.nan)
@@ -480,7 +485,13 @@ class _PlaneMap:
                 cov = rms**2 * np.linalg.pinv(normal)  # of omega, rad^2
                 unc = np.sqrt(np.einsum("nik,kl,nil->n", J, cov, J))
         params = np.concatenate([omega, np.zeros(6)])
-        return _FrameMap(mapped.reshape(out.shape), rms_px * self.m_per_px, n_refs, params, unc, rms_px)
+        resid, which = None, ()
+        if detail:
+            P = self._ref_camera_points(use) @ S.T
+            resid = (P[:, :2] / P[:, 2:] - norm_refs) * self.pose.f
+            which = tuple((self.ref_ids[k], c) for k in use for c in range(4))
+        return _FrameMap(mapped.reshape(out.shape), rms_px * self.m_per_px, n_refs, params, unc, rms_px,
+                         resid, which)
 
     def _homography_frame(self, ref_px, use, pts, ok, out, n_refs, detail) -> _FrameMap:
         img = pl.undistort(ref_px, self.camera)
@@ -524,6 +535,15 @@ def _stack(per_frame: list[_FrameMap], n_body: int):
             np.array([p.n_refs for p in per_frame], int), np.stack([p.params for p in per_frame]))
 
 
+#: The references' systematic misfit about the camera model (px) above which the record warns.
+#: Measured with the render's own camera (sparse rig, two references in the mapping): 0.012-0.024
+#: px on clean footage, 0.05 through the short lens, 0.06-0.07 with defocus through H.264 and on
+#: the harsh rig (the template fit's biases from the markers' surround). The camera file's k1 off
+#: by 0.01 with the pose located again from the clip reads 0.16-0.18 px, and the arm's markers
+#: 20-23 mm off; off by 0.003, 0.07 px and 8.5 mm: below this, not told apart from those biases.
+MISFIT_WARN_PX = 0.1
+
+
 @dataclass(frozen=True)
 class MappingInfo:
     """Which mapping the track stage used and what it implies where the arm is.
@@ -536,13 +556,15 @@ class MappingInfo:
     homography's grows where the arm leaves the references' hull; calibration error of the
     camera file is not in it); ``one_plane_error``: the homography's relative scale error from
     marker heights unlike the references' (worst marker; None if the camera has no pose to
-    say, 0 on the camera model, which projects every marker at its height)."""
+    say, 0 on the camera model, which projects every marker at its height);
+    ``reference_misfit_px``: :func:`reference_misfit` (camera model; NaN on the homography)."""
 
     kind: str
     references: float
     reference_rms_px: float
     position_unc: float
     one_plane_error: float | None
+    reference_misfit_px: float = math.nan
 
     def message(self) -> str:
         """One line for the report."""
@@ -563,9 +585,24 @@ class MappingInfo:
         return Finding("mapping", self.message(), "warning" if bad else "info", None,
                        float(self.position_unc * 1e3), "mm")
 
+    def misfit_finding(self):
+        """A :class:`pipeline.common.Finding` (code ``reference_misfit``, warning) if the
+        references' systematic misfit exceeds :data:`MISFIT_WARN_PX`; else None."""
+        from pipeline.common import Finding
+
+        if not self.reference_misfit_px > MISFIT_WARN_PX:
+            return None
+        return Finding("reference_misfit", f"the reference markers sit {self.reference_misfit_px:.2f} px (rms, "
+                       f"steady over the clip) off the camera model, more than the {MISFIT_WARN_PX:g} px the template "
+                       "fit leaves: the camera file (distortion, pose) or the references' positions in the layout "
+                       "are off, and positions away from the references may be off by millimetres that no stated "
+                       "uncertainty includes; check with `pipeline layout check`, calibrate and locate the camera "
+                       "again", "warning", None, float(self.reference_misfit_px), "px")
+
     def to_json(self) -> dict:
         return {"kind": self.kind, "references": self.references, "reference_rms_px": self.reference_rms_px,
-                "position_unc_mm": self.position_unc * 1e3, "one_plane_error": self.one_plane_error}
+                "position_unc_mm": self.position_unc * 1e3, "one_plane_error": self.one_plane_error,
+                "reference_misfit_px": (None if math.isnan(self.reference_misfit_px) else self.reference_misfit_px)}
 
 
 def mapping_info(tracks: MarkerTracks, pp: PlanePoints, layout: Layout, camera: Camera,
@@ -577,15 +614,30 @@ def mapping_info(tracks: MarkerTracks, pp: PlanePoints, layout: Layout, camera: 
                             & np.any(np.isfinite(pp.points[..., 0]), axis=(1, 2)))
     pick = usable[np.unique(np.linspace(0, len(usable) - 1, min(samples, len(usable))).round().astype(int))] \
         if len(usable) else usable
-    worst, rms = [], []
+    worst, rms, resid = [], [], {}
     for f in pick:
         fm = mapper.frame(tracks.corners[f], detail=True)
         if fm.unc is not None and len(fm.unc):
             worst.append(float(np.max(fm.unc)))
             rms.append(fm.rms_px)
+        if fm.ref_residual_px is not None:
+            for key, r in zip(fm.ref_corners, fm.ref_residual_px):
+                resid.setdefault(key, []).append(r)
     return MappingInfo(pp.kind, float(np.median(pp.n_references)) if len(pp.n_references) else 0.0,
                        float(np.median(rms)) if rms else math.nan, float(np.median(worst)) if worst else math.nan,
-                       _one_plane_error(layout, camera, pp.kind))
+                       _one_plane_error(layout, camera, pp.kind), reference_misfit(resid))
+
+
+def reference_misfit(residuals: dict) -> float:
+    """The references' systematic misfit (px): rms over the reference corners of each one's
+    mean residual about the per-frame mapping, ``residuals`` (id, corner) -> [(2,) px per frame].
+    The references stand still, so the corners' noise averages away over the frames and what
+    is left is the camera model's (or the layout's) error where the references are. NaN without
+    residuals (the homography, or no frame with the camera model)."""
+    means = [np.mean(r, axis=0) for r in residuals.values() if len(r) >= 2]
+    if not means:
+        return math.nan
+    return float(np.sqrt(np.mean(np.sum(np.square(means), axis=1))))
 
 
 def _one_plane_error(layout: Layout, camera: Camera, kind: str) -> float | None:

@@ -231,3 +231,39 @@ def test_pose_from_references_at_their_own_heights(heights_mm):
     rvec, tvec, rms = cal.solve_pose(world, img, true.K, true.dist, float(world[:, 1].max()))
     assert rms < 1e-6
     assert np.allclose(rvec, true.rvec, atol=1e-6) and np.allclose(tvec, true.tvec, atol=1e-6)
+
+
+def _reference_views(noise_px: float, seed: int = 3):
+    """World corners (id -> (4, 3) m) of four references and their images (id -> (4, 2) px)
+    through the rig camera, projected with OpenCV directly, with ``noise_px`` of white noise."""
+    true = rig.load_camera()
+    rng = np.random.default_rng(seed)
+    world, img = {}, {}
+    for i, (x, z) in enumerate([(-0.25, -0.7), (0.25, -0.7), (-3.9, -1.05), (3.65, 1.5)]):
+        c = np.array([[-1, -1], [1, -1], [1, 1], [-1, 1]], float) * 0.095 + [x, z]
+        world[i] = np.column_stack([c[:, 0], np.full(4, 0.25), c[:, 1]])
+        px = cv2.projectPoints(world[i], true.rvec, true.tvec, true.K, true.dist)[0].reshape(-1, 2)
+        img[i] = px + rng.normal(0, noise_px, px.shape)
+    return true, world, img
+
+
+def test_locate_leaves_out_a_reference_whose_corners_are_pulled():
+    """A reference whose border something covers has one corner pulled by 0.8 px (measured
+    0.78-0.86 px beside the base's air pads): it is left out and the pose of the other three
+    comes back to 1e-6; with it in, the camera centre moves by millimetres."""
+    true, world, img = _reference_views(0.0)
+    img[0][3] += (0.15, -0.78)
+    ids, (rvec, tvec, rms), left_out = cal.consistent_pose(world, img, true)
+    assert ids == (1, 2, 3) and [i for i, _ in left_out] == [0] and left_out[0][1] > 0.3
+    assert rms < 1e-6 and np.allclose(tvec, true.tvec, atol=1e-6)
+    obj = np.concatenate([world[i] for i in range(4)])
+    r_all, t_all, _ = cal.solve_pose(obj, np.concatenate([img[i] for i in range(4)]), true.K, true.dist, 0.25)
+    centre = lambda r, t: -cv2.Rodrigues(r)[0].T @ t
+    assert np.linalg.norm(centre(r_all, t_all) - true.centre) > 2e-3
+
+
+def test_locate_keeps_references_that_agree_within_their_noise():
+    true, world, img = _reference_views(0.05)
+    ids, (_, tvec, rms), left_out = cal.consistent_pose(world, img, true)
+    assert ids == (0, 1, 2, 3) and not left_out
+    assert rms < 0.1

@@ -249,3 +249,40 @@ def test_layout_check_reads_height_errors_as_radial_offsets(tmp_path):
             assert rad > 0.3 and abs(across) < 0.1 * rad and dh == pytest.approx(0.05, rel=0.1)
         else:
             assert abs(rad) < 1e-6 and (dh is None or abs(dh) < 1e-6)
+
+
+def _noisy_clip(layout, camera, frames: int = 30, noise_px: float = 0.05, seed: int = 5):
+    """``frames`` frames of the static scene, each with its own shake (~1 px) and white corner
+    noise of ``noise_px``: MarkerTracks."""
+    rng = np.random.default_rng(seed)
+    stack = []
+    for _ in range(frames):
+        ids, c, _ = scene_corners(layout, camera, rng.normal(0, 5e-4, 3))
+        stack.append(c + rng.normal(0, noise_px, c.shape))
+    return mk.MarkerTracks(ids, np.stack(stack), frozenset(), np.full(frames, math.nan))
+
+
+def test_a_camera_file_or_layout_off_at_the_references_is_told_apart_from_their_noise(tmp_path):
+    """The references stand still, so their corners' noise (0.05 px a frame) averages away over
+    the frames and a steady misfit is the camera model's: none with the true camera; the
+    camera file's k1 off by 0.01, or one reference 3 mm (0.4 px) off its layout position, gives
+    a misfit well above MISFIT_WARN_PX and a warning."""
+    write_layout(tmp_path / "layout.toml", HEIGHTS)
+    layout, camera = load_layout(tmp_path / "layout.toml"), tilted_camera()
+    tracks = _noisy_clip(layout, camera)
+
+    def info(lay, cam):
+        return mk.mapping_info(tracks, mk.to_plane(tracks, lay, cam, mapping="camera model"), lay, cam)
+
+    good = info(layout, camera)
+    assert good.reference_rms_px < 0.1 and good.reference_misfit_px < 0.03
+    assert good.misfit_finding() is None
+    bad_k1 = info(layout, tilted_camera(dist=(-0.025, 0.008, 0.0, 0.0, 0.0)))
+    assert bad_k1.reference_misfit_px > 3 * mk.MISFIT_WARN_PX
+    f = bad_k1.misfit_finding()
+    assert f.code == "reference_misfit" and f.severity == "warning" and "camera file" in f.message
+    write_layout(tmp_path / "moved.toml", HEIGHTS, refs=((-300, -705), (300, -705), (-3903, -1050), (3650, 1500)))
+    moved = load_layout(tmp_path / "moved.toml")
+    assert info(moved, camera).reference_misfit_px > 1.5 * mk.MISFIT_WARN_PX
+    assert mk.mapping_info(tracks, mk.to_plane(tracks, layout, camera, mapping="homography"), layout,
+                           camera).misfit_finding() is None  # the homography's misfit is not measured
