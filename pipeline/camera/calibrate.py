@@ -31,12 +31,13 @@ from pipeline.rig import Board, load_board
 from pipeline.errors import PipelineError
 from pipeline.rig import Camera, Layout, load_camera, load_layout, square_corners, write_camera
 
-__all__ = ["BoardView", "CALIB_CRITERIA", "CalibrationReport", "LOCATE_FLOOR_PX", "LOCATE_FRAMES",
-           "LOCATE_OUTLIER_FACTOR", "Location", "MAX_FRAMES",
-           "MAX_VIEWS", "MIN_CORNERS", "MIN_VIEWS", "OUTLIER_FACTOR", "OUTLIER_FLOOR_PX", "SHARP_FRACTION",
-           "SUBPIX_CRITERIA", "calibrate_camera", "charuco_detector", "detect_markers", "find_board",
-           "consistent_pose", "fit_camera", "locate", "locate_camera", "reference_world_corners", "refine_corners",
-           "select_views", "sharpness", "solve_pose", "view_feature"]
+__all__ = ["CALIB_CRITERIA", "LOCATE_FLOOR_PX", "LOCATE_FRAMES", "LOCATE_NOISE_PX",
+           "LOCATE_OUTLIER_FACTOR", "MAX_FRAMES", "MAX_VIEWS", "MIN_CORNERS", "MIN_VIEWS",
+           "OUTLIER_FACTOR", "OUTLIER_FLOOR_PX", "SHARP_FRACTION", "SUBPIX_CRITERIA", "WEAK_CENTRE_MM",
+           "BoardView", "CalibrationReport", "Location", "calibrate_camera", "centre_uncertainty",
+           "charuco_detector", "consistent_pose", "detect_markers", "find_board", "fit_camera",
+           "locate", "locate_camera", "reference_world_corners", "refine_corners", "select_views",
+           "sharpness", "solve_pose", "view_feature"]
 
 MIN_CORNERS = 12          # a view needs this many ChArUco corners, not all on one row/column
 MIN_VIEWS = 8             # fewer usable views than this: refuse to calibrate
@@ -53,6 +54,10 @@ LOCATE_FRAMES = 10        # frames at rest averaged for the pose
 #: put the arm's markers 2.2 mm off (bench geometry's sparse rig; 0.3 mm without it).
 LOCATE_OUTLIER_FACTOR = 3.0
 LOCATE_FLOOR_PX = 0.1
+#: The corners' error taken for the pose's uncertainty at least (px): their steady biases.
+LOCATE_NOISE_PX = 0.02
+#: A camera centre held no better than this (mm, any axis) is remarked on.
+WEAK_CENTRE_MM = 2.0
 SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-5)
 CALIB_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-12)
 
@@ -336,11 +341,17 @@ class Location:
     ids: tuple[int, ...]
     frames: int
     left_out: tuple[tuple[int, float], ...] = ()
+    centre_unc: tuple[float, float, float] = (math.nan, math.nan, math.nan)  # m, world x, y, z
 
     def summary(self) -> str:
         C = -cv2.Rodrigues(self.camera.rvec)[0].T @ self.camera.tvec
+        u = np.asarray(self.centre_unc) * 1e3
         text = (f"camera pose from reference markers {', '.join(map(str, self.ids))} over {self.frames} frames: "
-                f"RMS {self.rms_px:.3f} px; camera centre at world x {C[0]:.3f} m, y {C[1]:.3f} m, z {C[2]:.3f} m")
+                f"RMS {self.rms_px:.3f} px; camera centre at world x {C[0]:.3f} m, y {C[1]:.3f} m, z {C[2]:.3f} m "
+                f"(+- {u[0]:.1f}, {u[1]:.1f}, {u[2]:.1f} mm)")
+        if np.nanmax(u, initial=0.0) > WEAK_CENTRE_MM:
+            text += (f"; the references hold the camera centre to {np.nanmax(u):.0f} mm only: positions away from "
+                     "them may be off by millimetres (add references spread over the view)")
         if self.left_out:
             text += ("; left out (corners off the others' pose, their border covered or the layout's position "
                      "wrong?): " + ", ".join(f"{i} ({e:.2f} px)" for i, e in self.left_out))
@@ -435,7 +446,33 @@ def locate(video: str | Path, layout_path: str | Path, camera_path: str | Path,
                             f"and that the references are in view")
     img = {i: np.median(np.stack(c), axis=0) for i, c in seen.items()}
     ids, (rvec, tvec, rms), left_out = consistent_pose({i: world[i] for i in img}, img, camera)
-    return Location(replace(camera, rvec=rvec, tvec=tvec), rms, ids, frames, left_out)
+    located = replace(camera, rvec=rvec, tvec=tvec)
+    world_used = np.concatenate([world[i] for i in ids])
+    return Location(located, rms, ids, frames, left_out, centre_uncertainty(located, world_used, rms))
+
+
+def centre_uncertainty(camera: Camera, world: np.ndarray, rms_px: float) -> tuple[float, float, float]:
+    """Standard uncertainty (m) of the camera centre's world x, y, z from a pose fitted to the
+    world points ``world`` (N, 3) m with reprojection RMS ``rms_px`` (floored at
+    LOCATE_NOISE_PX): the fit's covariance rms^2 (J^T J)^-1 carried to C = -R^T t.
+
+    The template fit's steady biases (0.02-0.06 px a corner) act like this noise: on the
+    geometry bench's sparse rig (two references left), 6.2, 1.7, 8.8 mm against 3.8, 1.2,
+    6.7 mm off the render's camera; the committed rig's six, 0.3 mm against 0.1 mm."""
+    _, J = cv2.projectPoints(world.reshape(-1, 1, 3), camera.rvec, camera.tvec, camera.K, camera.dist)
+    J = J[:, :6]
+    cov = max(rms_px, LOCATE_NOISE_PX) ** 2 * np.linalg.pinv(J.T @ J)
+    p0 = np.concatenate([camera.rvec, camera.tvec]).astype(float)
+
+    def centre(p):
+        return -cv2.Rodrigues(p[:3])[0].T @ p[3:]
+
+    Jc = np.empty((3, 6))
+    for k in range(6):
+        d = np.zeros(6)
+        d[k] = 1e-7
+        Jc[:, k] = (centre(p0 + d) - centre(p0 - d)) / 2e-7
+    return tuple(float(v) for v in np.sqrt(np.diag(Jc @ cov @ Jc.T)))
 
 
 def consistent_pose(world: dict[int, np.ndarray], img: dict[int, np.ndarray], camera: Camera):

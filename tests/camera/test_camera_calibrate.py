@@ -267,3 +267,22 @@ def test_locate_keeps_references_that_agree_within_their_noise():
     ids, (_, tvec, rms), left_out = cal.consistent_pose(world, img, true)
     assert ids == (0, 1, 2, 3) and not left_out
     assert rms < 0.1
+
+
+def test_the_camera_centre_s_uncertainty_covers_its_error():
+    """Over 40 draws of 0.05 px corner noise, the stated standard uncertainty of the camera
+    centre covers its error (|error| < 2u on at least 90 % of the axes), and the two far
+    references alone hold it about three times worse than with the two clustered ones."""
+    hits, n, u2, u4 = 0, 0, [], []
+    for seed in range(40):
+        true, world, img = _reference_views(0.05, seed)
+        for use in ((0, 1, 2, 3), (2, 3)):
+            obj = np.concatenate([world[i] for i in use])
+            r, t, rms = cal.solve_pose(obj, np.concatenate([img[i] for i in use]), true.K, true.dist, 0.25)
+            cam = replace(true, rvec=r, tvec=t)
+            u = np.array(cal.centre_uncertainty(cam, obj, rms))
+            hits += int(np.sum(np.abs(cam.centre - true.centre) < 2 * u))
+            n += 3
+            (u4 if len(use) == 4 else u2).append(u)
+    assert hits >= 0.9 * n
+    assert np.median(np.max(u2, axis=1)) > 2 * np.median(np.max(u4, axis=1))
