@@ -51,7 +51,7 @@ from pipeline.errors import InputError
 
 __all__ = ["TimingEvent", "FrameTiming", "decide", "infer", "from_records", "read_frame_times", "unconfirmed",
            "unconfirmed_velocity", "blind_frames", "loss_rms", "prior_inserted", "inserted_shown_below",
-           "lost_shown_below", "FRAME_TIMES_COLUMNS"]
+           "lost_shown_below", "null_scale", "FRAME_TIMES_COLUMNS"]
 
 FRAME_TIMES_COLUMNS = ("frame", "capture_index", "time_s")
 #: Half-window (frames) of the local fit that tests a step in the time base.
@@ -63,9 +63,21 @@ STEP_DEGREE = 4
 #: the push the step test read 4-6 of its deviations on three of four lossless clips through a
 #: 6 deg tilted camera (the shake estimate's error wanders over a few frames while the base
 #: moves 20-60 um per frame), and took a lost capture on one (session 19; with 12 no decision on
-#: the track bench changed). Not cured: a wander correlated over ~5 frames (AR(1) 0.8, 15-25 um)
-#: on a synthetic push fools the test 30 ms in on 2 of 40 clips either way.
+#: the track bench changed). A wander correlated over ~5 frames (AR(1) 0.8, 15-25 um) on a
+#: synthetic push fooled the test 30 ms in on 2 of 40 clips either way: see NULL_EVERY.
 STEP_MIN_BEFORE = 12
+#: The step test's uncertainty is scaled by the scatter of its own statistic (step over its
+#: uncertainty) at frames with nothing to examine, tested every NULL_EVERY frames through the
+#: motion: on a white scatter of the travel that ratio is a unit normal (std 1.04 on synthetic
+#: pushes), but a wander of the shake estimate correlated over a few frames moves a local
+#: contrast like the step more than the fit's residuals say (std 1.5 at AR(1) 0.8, 1.7 at 0.9:
+#: the polynomial takes up part of the wander, and the residuals' correlation with it), and a
+#: false lost capture 30 ms into the push read 1.02 +- 0.19 frames. The scale is the ratio's
+#: robust spread (median |ratio| / 0.674), at least 1, from NULL_MIN tests or more (else 1).
+NULL_EVERY = 2
+NULL_MIN = 30
+#: Frames either side of an examined place left out of the null tests.
+NULL_CLEAR = 3
 #: Posterior odds beyond which the motion decides an event (else it is undecided).
 DECISIVE_ODDS = 99.0
 #: A step further than this many standard uncertainties from 0 and from the likeliest other
@@ -485,13 +497,17 @@ def infer(s: np.ndarray, change: np.ndarray | None, fps: float, lossy: bool = Fa
     speed = np.abs(_neighbour_median(d, 15))
     p_inserted = np.array([prior_inserted(lossy, r) for r in _still_rates(repeat, key, speed)])
     shift, decisions = _decide_events(s, use, found, onset, key, p_inserted)
+    # the null tests on the time base as decided, so a true lost capture does not bend them
+    scale = null_scale(s, use, shift, onset, found, key)
+    if scale > 1.0:
+        shift, decisions = _decide_events(s, use, found, onset, key, p_inserted, scale)
     found = _relocate(shift, decisions, found, s, use, repeat | held, onset, key)
     big = dev * np.sign(ref) > np.maximum(0.5 * np.abs(ref), 3 * scatter)
     shown = np.flatnonzero(np.isfinite(s) & ~repeat & ~held)
     events, outlier = _events(found, decisions, spike, big, int(shown[-1]) if len(shown) else -1)
     capture = np.arange(F) + np.cumsum(shift)
     u_extra = math.sqrt(sum(ev.u_frames**2 for ev in events)) / fps
-    blind = _blind(s, use, shift, onset, key)
+    blind = _blind(s, use, shift, onset, key, scale)
     lost = int(capture[-1] + 1 - len(np.unique(capture)))
     undecided = sum(1 for ev in events if not ev.decided)
     evidence = (f"base travel examined at {len(events)} place(s): {lost} lost capture(s), "
@@ -499,6 +515,8 @@ def infer(s: np.ndarray, change: np.ndarray | None, fps: float, lossy: bool = Fa
                 f"{int(outlier.sum())} one-frame position spike(s), {undecided} undecided")
     if held.any():
         evidence += f"; {int(held.sum())} held picture(s) (codec) left out"
+    if scale > 1.0:
+        evidence += f"; step tests' uncertainty x{scale:.2f} (their scatter where nothing happened)"
     return FrameTiming(capture, capture / fps, repeat, outlier, float(fps), "inferred", evidence, tuple(events),
                        u_extra, held, blind)
 
@@ -533,7 +551,29 @@ def _still_rates(repeat: np.ndarray, key: np.ndarray | None, speed: np.ndarray |
     return out
 
 
-def _blind(s, use, shift, onset, key=None) -> np.ndarray:
+def null_scale(s: np.ndarray, use: np.ndarray, shift: np.ndarray, onset: int, found, key=None) -> float:
+    """The factor (>= 1) for the step test's uncertainty: the robust spread of step /
+    uncertainty (median |ratio| / 0.674) of the step tests every :data:`NULL_EVERY` frames from
+    the motion's ``onset`` on the time base ``shift``, away (:data:`NULL_CLEAR` frames) from the
+    examined places ``found``; 1 from fewer than :data:`NULL_MIN` tests."""
+    F = len(s)
+    x = np.arange(F) + np.cumsum(shift)
+    clear = np.ones(F, bool)
+    for c, _ in found:
+        clear[max(0, c - NULL_CLEAR):c + NULL_CLEAR + 1] = False
+    z = []
+    for e in range(onset, F, NULL_EVERY):
+        if not (clear[e] and use[e]):
+            continue
+        step, unc = _step_test(x, s, use, e, max(onset, e - STEP_WINDOW), min(F, e + STEP_WINDOW + 1), key)
+        if math.isfinite(step) and math.isfinite(unc) and unc > 0:
+            z.append(step / unc)
+    if len(z) < NULL_MIN:
+        return 1.0
+    return max(1.0, float(np.median(np.abs(z))) / 0.6745)
+
+
+def _blind(s, use, shift, onset, key=None, scale: float = 1.0) -> np.ndarray:
     """Frames (F,) where the motion could not have shown a lost capture: before the base
     moves, up to where the step tests can start (``onset``), and from there every
     :data:`BLIND_EVERY` frames while the step test's uncertainty (on the decided time base
@@ -545,7 +585,7 @@ def _blind(s, use, shift, onset, key=None) -> np.ndarray:
     limit, seen = lost_shown_below(), 0
     for e in range(onset, F, BLIND_EVERY):
         _, unc = _step_test(x, s, use, e, max(onset, e - STEP_WINDOW), min(F, e + STEP_WINDOW + 1), key)
-        shown = bool(unc < limit)  # NaN: not shown
+        shown = bool(scale * unc < limit)  # NaN: not shown
         blind[e:e + BLIND_EVERY] = not shown
         seen = seen + 1 if shown else 0
         if seen >= BLIND_SEEN:
@@ -554,11 +594,11 @@ def _blind(s, use, shift, onset, key=None) -> np.ndarray:
     return blind
 
 
-def _decide_events(s, use, found, onset, key=None, p_inserted=None) -> tuple[np.ndarray, dict]:
+def _decide_events(s, use, found, onset, key=None, p_inserted=None, scale: float = 1.0) -> tuple[np.ndarray, dict]:
     """The shift (F,) of the time base at each examined place and each place's decision
     {frame: (shift, step, step_unc, u_frames, p_wrong)}: two passes (the second sees every
     other place's decision). ``p_inserted`` (F,): each repeat's prior of being inserted (None:
-    PRIOR_INSERTED)."""
+    PRIOR_INSERTED); ``scale``: the factor on the step tests' uncertainty (:func:`null_scale`)."""
     F = len(s)
     shift = np.zeros(F, int)
     decisions: dict[int, tuple] = {}
@@ -571,6 +611,7 @@ def _decide_events(s, use, found, onset, key=None, p_inserted=None) -> tuple[np.
             x = np.arange(F) + np.cumsum(shift)
             lo = max(0, e - STEP_WINDOW) if e < onset else max(onset, e - STEP_WINDOW)
             step, unc = _step_test(x, s, use, e, lo, min(F, e + STEP_WINDOW + 1), key)
+            unc *= scale
             if kind == "gap":
                 applied, u, p_wrong = _judge(step, unc, gap_options, gap_prior)
             else:

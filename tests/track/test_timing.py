@@ -462,3 +462,52 @@ def test_the_early_push_s_wander_is_not_taken_for_a_lost_capture():
     ft = tm.infer(data["travel_m"], data["change_grey"], float(data["fps"]))
     assert np.array_equal(ft.capture, np.arange(len(data["travel_m"])))
     assert not any(e.decision == "lost" for e in ft.events)
+
+
+def wandering_clip(captures: np.ndarray, seed: int, rho: float = 0.8, wander: float = 25e-6,
+                   white: float = 10e-6):
+    """(travel (F,) m, picture change (F,)) of the frames showing ``captures``, the travel off
+    by an AR(1) wander (correlation ``rho`` frame to frame, ``wander`` m rms, from the push on:
+    a shake estimate's error correlated over a few frames) and white noise ``white`` m."""
+    rng = np.random.default_rng(seed)
+    n = int(captures.max()) + 1
+    w = np.zeros(n)
+    kick = rng.normal(0.0, wander * math.sqrt(1 - rho**2), n)
+    for i in range(1, n):
+        w[i] = rho * w[i - 1] + kick[i]
+    w[: int(T0 * FPS)] = 0.0  # the camera stands still before the push
+    s = travel(captures / FPS) + w[captures] + rng.normal(0.0, white, len(captures))
+    change = np.full(len(captures), 1.0)
+    change[0] = np.nan
+    return s, change
+
+
+def test_a_wander_correlated_over_a_few_frames_takes_no_lost_capture():
+    """Pushes whose travel wanders as an AR(1) of correlation 0.8 (25 um): the step test's
+    statistic at frames where nothing happened scatters 1.2-2.3 times wider than a unit normal
+    (median 1.4 over 40 seeds), and with its uncertainty scaled so no lost capture is taken and a capture lost 150 ms into
+    the push is found, on each of 40 seeds (here eight). Unscaled, seed 25 took a lost capture
+    at frame 75 (step 1.00 +- 0.23) and seeds 5, 17, 29 and 30 missed the real one."""
+    captures = np.arange(600)
+    for seed in (0, 1, 2, 5, 17, 25, 29, 30):
+        s, change = wandering_clip(captures, seed)
+        ft = tm.infer(s, change, FPS)
+        assert not any(e.decision == "lost" for e in ft.events), seed
+        assert "uncertainty x" in ft.evidence  # the scale is reported
+        s, change = wandering_clip(np.delete(captures, int(T0 * FPS) + 150), seed)
+        ft = tm.infer(s, change, FPS)
+        assert ft.lost == 1 and abs(int(np.flatnonzero(np.diff(ft.capture) == 2)[0]) - 179) <= 1, seed
+
+
+def test_the_step_test_s_scale_stays_near_one_on_white_noise():
+    """Without correlation the statistic's spread is a unit normal's (1.0-1.2 measured on five
+    pushes); with the AR(1) wander above, 1.2-2.3 (median 1.4 over 40)."""
+    captures = np.arange(600)
+    onset = int(T0 * FPS) + 10
+
+    def scale(**kw):
+        s, _ = wandering_clip(captures, kw.pop("seed"), **kw)
+        return tm.null_scale(s, np.isfinite(s), np.zeros(len(s), int), onset, [])
+
+    assert max(scale(seed=k, rho=0.0, wander=0.0, white=30e-6) for k in range(5)) < 1.3
+    assert np.median([scale(seed=k) for k in range(5)]) > 1.3
