@@ -349,6 +349,9 @@ class Location:
         text = (f"camera pose from reference markers {', '.join(map(str, self.ids))} over {self.frames} frames: "
                 f"RMS {self.rms_px:.3f} px; camera centre at world x {C[0]:.3f} m, y {C[1]:.3f} m, z {C[2]:.3f} m "
                 f"(+- {u[0]:.1f}, {u[1]:.1f}, {u[2]:.1f} mm)")
+        if self.rms_px > LOCATE_FLOOR_PX:
+            text += (f"; the references fit one pose to {self.rms_px:.2f} px only (their template fits reach "
+                     "0.03 px): the camera file's distortion or the layout's reference positions are off")
         if np.nanmax(u, initial=0.0) > WEAK_CENTRE_MM:
             text += (f"; the references hold the camera centre to {np.nanmax(u):.0f} mm only: positions away from "
                      "them may be off by millimetres (add references spread over the view)")

@@ -286,3 +286,14 @@ def test_the_camera_centre_s_uncertainty_covers_its_error():
             (u4 if len(use) == 4 else u2).append(u)
     assert hits >= 0.9 * n
     assert np.median(np.max(u2, axis=1)) > 2 * np.median(np.max(u4, axis=1))
+
+
+def test_locate_says_when_the_references_fit_no_pose_well():
+    """Every reference's corners off by 0.4 px in its own way (a wrong distortion spreads its
+    error over all of them, so none is left out): the summary says the fit is poor."""
+    true, world, img = _reference_views(0.4, seed=8)
+    ids, (rvec, tvec, rms), left_out = cal.consistent_pose(world, img, true)
+    loc = cal.Location(replace(true, rvec=rvec, tvec=tvec), rms, ids, 10, left_out)
+    assert not left_out and rms > 0.1 and "fit one pose to" in loc.summary()
+    good = cal.Location(true, 0.03, (0, 1, 2, 3), 10)
+    assert "fit one pose" not in good.summary()
