@@ -419,12 +419,14 @@ def _correction_findings(m, source) -> list[Finding]:
                            f"+- {math.degrees(unc) * 1e3:.1f} mdeg from the frames at rest, which share one draw of the "
                            f"tracker's and the codec's error){scattered}", "info",
                            value=float(math.degrees(shift)), unit="deg"))
-    for k, (change, unc, until) in sorted(through.items()):
+    for k, (change, unc, until, weight) in sorted(through.items()):
+        how = ("off a straight line over all the frames it is held for, not a local fit at separation" if weight >= 1
+               else f"{weight:.2f} off a straight line over all the frames it is held for and {1 - weight:.2f} off a "
+                    "local fit at separation (held that little after separation)")
         out.append(Finding("held_through", f"joint {k} stays held by friction from the push start through separation "
                            f"(within {math.degrees(ms.HELD_SPAN):g} deg for {(until - m.t0) * 1e3:.0f} ms): its change at "
                            f"separation, {math.degrees(change) * 1e3:+.1f} +- {math.degrees(unc) * 1e3:.1f} mdeg, is read "
-                           "off a straight line over all the frames it is held for, not a local fit at separation",
-                           "info", value=float(math.degrees(change)), unit="deg"))
+                           + how, "info", value=float(math.degrees(change)), unit="deg"))
     jump, own = m.extra.get("separation_jump"), m.extra.get("separation_jump_samples")
     if jump is not None:
         z, u_v = m.extra.get("separation_jump_tension", (0.0, 0.0))

@@ -284,10 +284,15 @@ def held_rests(t: np.ndarray, changes: np.ndarray, joints: tuple[int, ...], t0: 
 
 
 def held_change(t: np.ndarray, change: np.ndarray, t0: float, t_sep: float, half: float,
-                cluster: np.ndarray | None = None) -> tuple[float, float, float] | None:
+                cluster: np.ndarray | None = None) -> tuple[float, float, float, float] | None:
     """A joint's change (F,) rad at the separation instant ``t_sep`` (s) where friction holds it
-    from the push start ``t0`` (s) through ``t_sep + half``: (change, standard uncertainty, rad;
-    the end of the stretch it is held for, s), or None where it is not held so long.
+    from the push start ``t0`` (s) through ``t_sep``: (change, standard uncertainty, rad; the
+    end of the stretch it is held for, s; the reading's weight against the local fit's, 0-1),
+    or None where it is not held so long. The weight grows from 0 for a joint held until
+    ``t_sep`` to 1 for one held through ``t_sep + half`` (the local fit's half window, the
+    shortest that tells the joint is held there), so that a small change of the tracks does not
+    switch a joint between the two readings (bench track s55, joint 6: +0.010 deg on the line,
+    +0.038 on the local fit, as its smoothed angle left the span 2 ms before or after).
 
     Held joints keep their angle, and the tracker's error on their links' headings (the codec's
     on moving markers, above all) is all a local fit at separation would read: a straight line
@@ -303,8 +308,9 @@ def held_change(t: np.ndarray, change: np.ndarray, t0: float, t_sep: float, half
     dt = float(t[1] - t[0])
     hl = max(3, int(round(HELD_THROUGH_SMOOTH / dt)))
     t_end = min(ev.held_until(t, change, t0 + hl * dt, HELD_SPAN, hl), float(t[np.isfinite(change)][-1]))
-    if t_end <= t_sep + half:
+    if t_end <= t_sep:
         return None
+    weight = min(1.0, (t_end - t_sep) / half)
     held = np.where(t > t0, change, np.nan)
 
     def line(t_to: float):
@@ -313,11 +319,11 @@ def held_change(t: np.ndarray, change: np.ndarray, t0: float, t_sep: float, half
     f = line(t_end)
     rate, rate_unc = f.at(t_sep, 1)
     value = rate * (t_sep - t0)
-    window = line(t_sep + half).at(t_sep, 1)[0] * (t_sep - t0) - value
+    window = line(min(t_sep + half, t_end)).at(t_sep, 1)[0] * (t_sep - t0) - value
     inside = (t > t0) & (t <= t_end)
     residuals = np.where(inside, held - (f.coef[0] + f.coef[1] * (t - f.tc)), np.nan)
     slow = float(np.sqrt(np.nanmean(ev.smooth(t, residuals, hl)[inside] ** 2)))
-    return value, math.sqrt((rate_unc * (t_sep - t0)) ** 2 + window**2 + slow**2), t_end
+    return value, math.sqrt((rate_unc * (t_sep - t0)) ** 2 + window**2 + slow**2), t_end, weight
 
 
 def separation_jump(am: ArmModel, groups, t: np.ndarray, sep, Q: np.ndarray, rates: np.ndarray,
@@ -804,24 +810,28 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
         value, unc = f.at(t_r)
         rate, _ = f.at(t_r, 1)
         window = ev.local_fit(t, changes[:, i], t[i_sep], WIDER * half, 3, kink=True, cluster=interval).at(t_r)[0] - value
-        # a joint held through separation: a straight line over the held stretch reads its
-        # change, where it agrees with the local fit (a slow creep it missed would not)
-        line = held_change(t, changes[:, i], t0, t_r, half, interval)
-        if line is not None:
-            u_local = math.sqrt(unc**2 + f.sigma**2 + window**2)
-            if abs(line[0] - value) <= 2 * math.hypot(line[1], u_local):
-                change_sep[k] = line[0]
-                change_sep_unc[k] = math.hypot(line[1], line[0] / (t_r - t0) * sep.t_unc)
-                held_through[k] = (line[0], change_sep_unc[k], line[2])
-                continue
-        change_sep[k] = value
         # the rest heading's pixel-locking error, as for the travel (see above); a held joint
         # also shows the tracker's slow error that the fit cannot average (its readings' scatter
         # while held), which a moving joint hides in its motion
         slow = held[k][2] if k in held else 0.0
         codec_u = heading_offsets[i].unc if heading_offsets[i] is not None else 0.0
+        change_sep[k] = value
         change_sep_unc[k] = math.sqrt(unc**2 + rest[i, 1] ** 2 + f.sigma**2 + (rate * sep.t_unc) ** 2 + window**2
                                       + slow**2 + codec_u**2)
+        # a joint held through separation: a straight line over the held stretch reads its
+        # change, where it agrees with the local fit (a slow creep it missed would not), with
+        # the weight of how long after separation it is seen held (see held_change)
+        line = held_change(t, changes[:, i], t0, t_r, half, interval)
+        if line is not None:
+            u_local = math.sqrt(unc**2 + f.sigma**2 + window**2)
+            if abs(line[0] - value) <= 2 * math.hypot(line[1], u_local):
+                w = line[3]
+                u_line = math.hypot(line[1], line[0] / (t_r - t0) * sep.t_unc)
+                mixed = w * line[0] + (1 - w) * value
+                # a mixture's spread: each reading's, and the readings' difference between them
+                u_mixed = math.sqrt(w * u_line**2 + (1 - w) * change_sep_unc[k] ** 2 + w * (1 - w) * (line[0] - value) ** 2)
+                change_sep[k], change_sep_unc[k] = mixed, u_mixed
+                held_through[k] = (mixed, u_mixed, line[2], w)
 
     velocity = ev.smooth(t, travel, hf, deriv=1)
     t_end = float(t[np.isfinite(travel)][-1])

@@ -361,3 +361,24 @@ def test_a_creep_within_the_held_span_is_held_in_the_line_s_uncertainty(clip, am
     read = abs(m.characteristics.joint_change_at_separation[6] - sim.characteristics.joint_change_at_separation[6])
     assert 6 in m.extra["held_through"]
     assert math.radians(0.005) < abs(read - math.radians(0.04)) < 2 * m.uncertainty["joint_change_at_separation"][6]
+
+
+def test_the_held_reading_weighs_in_by_how_long_the_joint_is_seen_held():
+    """A joint's change (rad) held at zero under white noise until it slips at ``t_slip``: the
+    straight line's weight against the local fit grows from 0 (held until separation) to 1
+    (held through separation plus the half window), so moving where the joint leaves the held
+    span by a few ms moves the weight by a few hundredths, not from the local fit to the line."""
+    t = np.arange(-0.03, 0.6, 0.001)
+    rng = np.random.default_rng(4)
+    t0, t_sep, half = 0.0, 0.27, 0.05
+
+    def change(t_slip):
+        c = rng.normal(0, math.radians(0.005), len(t))
+        return c + np.where(t > t_slip, math.radians(2.0) * (t - t_slip), 0.0)
+
+    slips = (0.24, 0.25, 0.26, 0.27, 0.28, 0.29, 0.40)
+    got = [ms.held_change(t, change(t_slip), t0, t_sep, half) for t_slip in slips]
+    assert got[0] is None  # it leaves the held span before separation
+    w = np.array([g[3] for g in got[1:]])
+    assert np.all(np.diff(w) > 0) and 0.0 < w[0] and w[-1] == 1.0
+    assert np.max(np.diff(w[:-1])) < 0.25  # 10 ms later: a fifth of the weight more (5 ms: 0 or 1 before)
