@@ -31,6 +31,13 @@ model and through the one-plane homography, against the render stage's truth:
   stage's shake was wrong the same way; and a reference 10 px from the frame's top edge never
   detected.)
 
+- ``located``: some clips tracked a third time through the camera model with the camera's pose
+  located from the clip itself (``pipeline camera locate``: the intrinsics from the camera
+  file, the pose from the reference markers), as a lab must, where the other rows use the
+  render's own pose: :data:`LOCATED_SEEDS` of ``sparse`` lossless through each camera, and the
+  ``heights`` rig's three. Their verdict lines give the located centre's error beside the
+  uncertainty ``locate`` states for it.
+
 Every clip has camera shake after the push (``SHAKE_PX``), which the camera model takes out
 as a small turn of the camera per frame.
 
@@ -71,7 +78,7 @@ import numpy as np
 
 from pipeline.common import DEG, MM
 
-__all__ = ["CACHE", "CAMERAS", "Case", "H264_SEEDS", "HEIGHTS_MM", "LOSSLESS_SEEDS", "SEEDS", "SPARSE_REFERENCES_MM", "TARGETS",
+__all__ = ["CACHE", "CAMERAS", "Case", "H264_SEEDS", "HEIGHTS_MM", "LOCATED_SEEDS", "LOSSLESS_SEEDS", "SEEDS", "SPARSE_REFERENCES_MM", "TARGETS",
            "bench", "default_cases", "realism_of", "tilted_camera", "write_layout", "write_rig"]
 
 CACHE = Path(tempfile.gettempdir()) / "pipeline-geometry-bench"
@@ -111,6 +118,9 @@ CAMERAS = {
 }
 #: Seeds of the other cameras' clips (lossless; the first also through MPEG-4).
 CAMERA_SEEDS = (41, 51)
+#: Lossless sparse-rig seeds (through the bench's camera; the other cameras: CAMERA_SEEDS)
+#: also tracked with the camera located from the clip (mapping "located").
+LOCATED_SEEDS = (41, 51, 52, 53)
 
 
 @dataclass(frozen=True)
@@ -155,6 +165,8 @@ class Row:
     dq_unc_joints: tuple[float, ...] = ()
     t_unc: float = math.nan
     v_unc_fit: float = math.nan
+    located_off: float = math.nan  # m: the located camera centre's distance from the render's
+    located_unc: float = math.nan  # m: the largest per-axis standard uncertainty locate stated
 
     @property
     def dq(self) -> float:
@@ -190,8 +202,15 @@ def default_cases() -> list[Case]:
 
 def _mappings(case: Case) -> tuple[str, ...]:
     """The camera model for every clip; the one-plane homography beside it for the MPEG-4
-    clips of the first seed and attitudes 4 and 5 (what the camera model saves)."""
-    return ("camera model", "homography") if case.writer == "mp4v" and case.seed in (SEEDS[0], 44, 45) else ("camera model",)
+    clips of the first seed and attitudes 4 and 5 (what the camera model saves); the camera
+    model through a camera located from the clip ("located") for the sparse rig's lossless
+    :data:`LOCATED_SEEDS` (:data:`CAMERA_SEEDS` through the other cameras) and the heights rig
+    through the bench's camera."""
+    out = ("camera model", "homography") if case.writer == "mp4v" and case.seed in (SEEDS[0], 44, 45) else ("camera model",)
+    located = ((case.rig == "sparse" and case.writer == "ffv1"
+                and case.seed in (LOCATED_SEEDS if case.camera == "tilt" else CAMERA_SEEDS))
+               or (case.rig == "heights" and case.camera == "tilt"))
+    return out + ("located",) if located else out
 
 
 def realism_of(rig_: str):
@@ -305,8 +324,17 @@ def _measure(case: Case, video: Path, mapping: str) -> Row:
     sc = rig.load_sidecar(video.with_suffix(".toml"))
     am = dynamics.build(load_manipulator(sc.model))
     layout = rig.load_layout(sc.layout)
-    clip = Clip(sc.capture_fps, sc.start_time, layout, rig.load_camera(sc.camera), am,
-                np.asarray(sc.joints, float), sc.frames, str(video), mapping)
+    camera = rig.load_camera(sc.camera)
+    located_off = located_unc = math.nan
+    if mapping == "located":
+        from pipeline.camera.calibrate import locate
+
+        loc = locate(video, sc.layout, sc.camera)  # the file's intrinsics, the pose from the clip
+        located_off = float(np.linalg.norm(loc.camera.centre - camera.centre))
+        located_unc = float(max(loc.centre_unc))
+        camera = loc.camera
+    clip = Clip(sc.capture_fps, sc.start_time, layout, camera, am, np.asarray(sc.joints, float), sc.frames,
+                str(video), "camera model" if mapping == "located" else mapping)
     r = track(open_frames(video), clip, progress=False)
     truth = json.loads(video.with_suffix(".truth.json").read_text())
     m = r.measured
@@ -321,7 +349,7 @@ def _measure(case: Case, video: Path, mapping: str) -> Row:
     t_unc = m["ejection_time_s_unc"] * sc.capture_fps
     v_unc_fit = m["ejection_velocity_mm_s_budget"]["fit"] / m["ejection_velocity_mm_s"]
     return Row(case, mapping, float(np.max(err)), float(np.sqrt(np.mean(err**2))), v_rel, dq_joints, t_frames,
-               r.mapping, sys_, float(v_unc), dq_unc_joints, float(t_unc), float(v_unc_fit))
+               r.mapping, sys_, float(v_unc), dq_unc_joints, float(t_unc), float(v_unc_fit), located_off, located_unc)
 
 
 def _position_errors(tracks, truth, layout, seen: set[int], window: int = 21) -> tuple[np.ndarray, float]:
@@ -429,12 +457,28 @@ def _verdicts(rows: list[Row]) -> list[str]:
                                    f"joint change {w['dq_deg']:.4f} deg" for c, w in cams)
                        + f": {'ok' if ok else 'MISSED'}"
                        + (f"; one-plane homography {hom['position_mm']:.2f} mm, {hom['v_pct']:.2f} %" if hom else ""))
+    for camera in ("tilt",) + tuple(CAMERAS):
+        for rig_ in ("sparse", "heights"):
+            sel = [r for r in rows if r.mapping == "located" and r.case.rig == rig_ and r.case.camera == camera]
+            if not sel:
+                continue
+            worst = {"position_mm": max(r.pos_sys for r in sel) / MM, "v_pct": max(abs(r.v_rel) for r in sel) * 100,
+                     "dq_deg": max(r.dq for r in sel) / DEG}
+            ok = all(worst[k] <= TARGETS[k] for k in worst)
+            out.append(f"{rig_} through camera {camera} located from the clip ({len(sel)} clips): worst position "
+                       f"{worst['position_mm']:.2f} mm, velocity {worst['v_pct']:.3f} %, joint change "
+                       f"{worst['dq_deg']:.4f} deg: {'ok' if ok else 'MISSED'}; the located centre off by up to "
+                       f"{max(r.located_off for r in sel) / MM:.1f} mm, locate's stated u (largest axis) up to "
+                       f"{max(r.located_unc for r in sel) / MM:.1f} mm")
     for coding in ("mp4v", "ffv1", "h264", "h264 crf 18"):
         for rig_ in ("harsh",) + SINGLE:
             line = _cost(rows, rig_, coding)
             if line:
                 out.append(line)
     out.append(_coverage([r for r in rows if r.mapping == "camera model"]))
+    located = [r for r in rows if r.mapping == "located"]
+    if located:
+        out.append(_coverage(located).replace("camera model,", "camera located from the clip,"))
     return out
 
 

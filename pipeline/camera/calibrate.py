@@ -29,7 +29,7 @@ import numpy as np
 
 from pipeline.rig import Board, load_board
 from pipeline.errors import PipelineError
-from pipeline.rig import Camera, Layout, load_camera, load_layout, square_corners, write_camera
+from pipeline.rig import Camera, Layout, load_camera, load_layout, write_camera
 
 __all__ = ["CALIB_CRITERIA", "LOCATE_FLOOR_PX", "LOCATE_FRAMES", "LOCATE_NOISE_PX",
            "LOCATE_OUTLIER_FACTOR", "MAX_FRAMES", "MAX_VIEWS", "MIN_CORNERS", "MIN_VIEWS",
@@ -365,7 +365,7 @@ def reference_world_corners(layout: Layout) -> dict[int, np.ndarray]:
     """World corners (4, 3) m of every reference marker at its own height, in ArUco corner order."""
     out = {}
     for r in layout.references:
-        xz = square_corners(r.position, r.angle, layout.side)
+        xz = layout.corners_of(r)
         out[r.id] = np.column_stack([xz[:, 0], np.full(4, layout.height_of(r)), xz[:, 1]])
     return out
 
@@ -374,16 +374,16 @@ def detect_markers(gray: np.ndarray, det: cv2.aruco.ArucoDetector, templates=Non
     """id -> corners (4, 2) px of every marker found in ``gray`` (H, W) uint8; with
     ``templates`` (pipeline.track.detect.Templates) each is refined by the track stage's
     template (ECC) fit, ~0.03 px against ~0.4 px for sub-pixel refinement alone on 27 px
-    markers (measured on the rendered test clip); a failed fit keeps the detector's corners."""
-    corners, ids, _ = det.detectMarkers(gray)
-    if ids is None:
-        return {}
-    out = {int(i): c.reshape(4, 2).astype(float) for i, c in zip(ids.ravel(), corners)}
-    if templates is not None:
-        from pipeline.track.detect import refine_ecc
+    markers (measured on the rendered test clip); a failed fit keeps the detector's corners.
+    Detection is the track stage's (the frame widened by its edge first, so that a marker by
+    the frame's edge is found: a reference 10 px from the top of a 6 deg tilted view was missed,
+    and the pose of the other three put the sparse rig's arm 20 mm off)."""
+    from pipeline.track.detect import detect, refine_ecc
 
+    out = detect(gray, det)
+    if templates is not None:
         for mid, c in out.items():
-            r = refine_ecc(gray, c, templates.get(mid))
+            r = refine_ecc(gray, c, templates.get(mid, c))
             if r is not None:
                 out[mid] = r
     return out

@@ -30,7 +30,7 @@ import numpy as np
 
 from pipeline.camera.calibrate import detect_markers
 from pipeline.errors import InputError, PipelineError
-from pipeline.rig import Camera, Layout, load_camera, load_layout, planar_to_world, square_corners
+from pipeline.rig import Camera, Layout, load_camera, load_layout, planar_to_world
 from pipeline.rig.camera import require_pose
 from pipeline.rig.layout import check_heights
 
@@ -139,11 +139,11 @@ def predicted_corners(layout: Layout, camera: Camera, q: np.ndarray, model: Path
                              f"body {m.body!r} is not a body of {arm.name} ({', '.join(names)})")
         pose = poses[names.index(m.body)]
         group_pose[m.body] = pose
-        xz = planar_to_world(pose, square_corners(m.position, m.angle, layout.side))
+        xz = planar_to_world(pose, layout.corners_of(m))
         world = np.column_stack([xz[:, 0], np.full(4, layout.height_of(m)), xz[:, 1]])
         out[m.id] = camera.project(world)
     for r in layout.references:
-        xz = square_corners(r.position, r.angle, layout.side)
+        xz = layout.corners_of(r)
         out[r.id] = camera.project(np.column_stack([xz[:, 0], np.full(4, layout.height_of(r)), xz[:, 1]]))
     return out, group_pose
 

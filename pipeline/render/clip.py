@@ -352,7 +352,8 @@ def _inside(polys: Sequence[np.ndarray], pts: np.ndarray) -> bool:
 @dataclass(frozen=True)
 class MarkerSprite:
     """One drawable marker: id, group index (-1: fixed reference), black-square corners (4, 2)
-    (planar frame or world x, z; m) and the supersampled source (premultiplied grey, alpha)."""
+    (planar frame or world x, z; m), the supersampled source (premultiplied grey, alpha), the
+    face's height and the square's side (m)."""
 
     id: int
     group: int
@@ -361,6 +362,7 @@ class MarkerSprite:
     alpha: np.ndarray  # (N, N) float32 coverage of the printed square (with quiet border)
     pad: int  # source pixels of padding around the printed square
     height: float = 0.0  # world y of the marker's face (m)
+    side: float = 0.19  # its black square's side (m)
 
 
 @dataclass(frozen=True)
@@ -421,33 +423,40 @@ def build_scene(am: dy.ArmModel, q0: Sequence[float], camera: rig.Camera, layout
     names = [g.name for g in groups]
     dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, layout.dictionary))
     quiet = look.quiet_cells / (dictionary.markerSize + 2)
-    # source pixels per supersampled pixel at the marker plane, for the pre-filter
-    cell_px = layout.side / (dictionary.markerSize + 2) * camera.K[0, 0] / _plane_depth(camera, layout.plane_height)
-    sigma = SS_SIGMA * PATTERN_PPC / (look.supersample * cell_px)
+    depth = _plane_depth(camera, layout.plane_height)
+
+    def sigma(side: float) -> float:
+        # source pixels per supersampled pixel at the marker plane, for the pre-filter
+        cell_px = side / (dictionary.markerSize + 2) * camera.K[0, 0] / depth
+        return SS_SIGMA * PATTERN_PPC / (look.supersample * cell_px)
+
     sprites, unseen = [], []
     for m in layout.markers:
         if m.body not in names:
             raise InputError(layout.source, f"marker id {m.id} body",
                              f"unknown group {m.body!r}; expected one of {', '.join(names)}")
         gi = names.index(m.body)
-        corners = rig.square_corners(m.position, m.angle, layout.side)
-        patch = rig.square_corners(m.position, m.angle, layout.side * (1 + 2 * quiet))
+        side = layout.side_of(m)
+        corners = rig.square_corners(m.position, m.angle, side)
+        patch = rig.square_corners(m.position, m.angle, side * (1 + 2 * quiet))
         if not _inside(groups[gi].surface, patch):
             unseen.append(m.id)
             continue
-        sprites.append(MarkerSprite(m.id, gi, corners, *_pattern(dictionary, m.id, look, sigma), heights[m.id]))
+        sprites.append(MarkerSprite(m.id, gi, corners, *_pattern(dictionary, m.id, look, sigma(side)), heights[m.id],
+                                    side))
     refs = []
     for r in layout.references:
         if realism.references is not None and r.id not in realism.references:
             continue
-        refs.append(MarkerSprite(r.id, -1, rig.square_corners(r.position, r.angle, layout.side),
-                                 *_pattern(dictionary, r.id, look, sigma), heights[r.id]))
+        side = layout.side_of(r)
+        refs.append(MarkerSprite(r.id, -1, rig.square_corners(r.position, r.angle, side),
+                                 *_pattern(dictionary, r.id, look, sigma(side)), heights[r.id], side))
     W, H = camera.size
     rng = np.random.default_rng([seed, 7])
     background = _table(rng, camera, look, layout.plane_height)
     _draw_static(background, camera, look, layout)
     for r in refs:
-        _composite_marker(background, camera, layout, look, r, [np.array([0.0, 0.0, 0.0])], 1)
+        _composite_marker(background, camera, look, r, [np.array([0.0, 0.0, 0.0])], 1)
     return Scene(camera, layout, look, groups, tuple(sprites), background, _gain(camera, look, realism),
                  tuple(unseen), realism)
 
@@ -543,14 +552,14 @@ def _composite_polys(img: np.ndarray, layers_k, roi, K: int) -> None:
     view += acc_s * (1.0 / K)
 
 
-def _composite_marker(img: np.ndarray, camera: rig.Camera, layout: rig.Layout, look: Look,
+def _composite_marker(img: np.ndarray, camera: rig.Camera, look: Look,
                       sprite: MarkerSprite, poses: Sequence[np.ndarray], K: int) -> None:
     """Warp ``sprite`` into ``img`` (float32, in place), averaged over the K group ``poses``
     (X, Z, phi each; ignored for references): per pose, the homography from the source pattern
     to the supersampled pixels of the projected black-square corners, then a box average."""
     S = look.supersample
     N = sprite.src.shape[0] - 2 * sprite.pad  # printed square, source pixels
-    side = layout.side
+    side = sprite.side
     patch = side * N / (PATTERN_PPC * (N // PATTERN_PPC - 2 * look.quiet_cells))
     half = side / 2
     local = np.array([[-half, -half], [half, -half], [half, half], [-half, half]], np.float32)
@@ -615,7 +624,7 @@ def draw(scene: Scene, poses_k: np.ndarray, hidden: frozenset[int] = frozenset()
             _composite_polys(img, flat, roi, K)
         for m in scene.markers:
             if m.group == gi and m.id not in hidden:
-                _composite_marker(img, scene.camera, scene.layout, scene.look, m, poses_k[:, gi], K)
+                _composite_marker(img, scene.camera, scene.look, m, poses_k[:, gi], K)
     if t is not None and scene.realism.glint is not None:
         _add_glint(img, scene, poses_k[len(poses_k) // 2], t)
     return img
@@ -636,7 +645,7 @@ def _add_glint(img: np.ndarray, scene: Scene, poses: np.ndarray, t: float) -> No
     px = _project_xz(scene.camera, xz, sprite.height)
     s = (t - t0) / max(t1 - t0, 1e-9) * 2 - 1  # -1 .. 1 across the square
     centre = px.mean(0) + 0.5 * s * ((px[1] + px[2]) / 2 - (px[0] + px[3]) / 2)
-    r_px = look.glint_radius / scene.layout.side * float(np.mean(np.hypot(*(px - np.roll(px, -1, 0)).T)))
+    r_px = look.glint_radius / sprite.side * float(np.mean(np.hypot(*(px - np.roll(px, -1, 0)).T)))
     half = int(math.ceil(4 * r_px)) + 1
     x0, y0 = int(round(centre[0])) - half, int(round(centre[1])) - half
     H, W = img.shape

@@ -9,7 +9,7 @@ import math
 import numpy as np
 import pandas as pd
 
-from pipeline.rig import Camera, Layout, planar_to_world, square_corners
+from pipeline.rig import Camera, Layout, planar_to_world
 
 __all__ = ["annotate", "nearest_frame"]
 
@@ -48,7 +48,7 @@ def annotate(image: np.ndarray, frame: int, tracks: pd.DataFrame, layout: Layout
             continue
         origins.append(pose[:2])
         for mk in layout.on_body(str(r.body)):
-            sq = square_corners(mk.position, mk.angle, layout.side)
+            sq = layout.corners_of(mk)
             cv2.polylines(img, [px(planar_to_world(pose, sq)).astype(np.int32)], True, (0, 200, 0), lw)
         cv2.putText(img, str(r.body), tuple(px(pose[:2])[0].astype(int) + 5), cv2.FONT_HERSHEY_SIMPLEX,
                     0.4 * lw, (255, 140, 0), lw)

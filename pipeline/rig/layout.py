@@ -32,25 +32,29 @@ DEFAULT_LAYOUT = PROJECT_ROOT / "markers" / "layout.toml"
 class BodyMarker:
     """A square marker on a rigid group: its id, the group's name (the name of the group's
     first body: "base", "link2", ...), its centre in the group's planar frame (u, w) (m), the
-    square's turn about +y in that frame (rad) and the height of its face, world y (m; NaN:
-    not given, the layout's default applies: use :meth:`Layout.height_of`)."""
+    square's turn about +y in that frame (rad), the height of its face, world y (m; NaN:
+    not given, the layout's default applies: use :meth:`Layout.height_of`) and the side of
+    its black square (m; NaN: the layout's: use :meth:`Layout.side_of`)."""
 
     id: int
     body: str
     position: tuple[float, float]
     angle: float = 0.0  # rotation of the marker square about +y in the planar frame (rad)
     height: float = math.nan
+    side: float = math.nan  # its black square's side (m); NaN: the layout's marker side
 
 
 @dataclass(frozen=True)
 class ReferenceMarker:
-    """A fixed marker: its id, the world (x, z) of its centre (m), its turn about +y (rad) and
-    the height of its face, world y (m; NaN: the layout's default for references)."""
+    """A fixed marker: its id, the world (x, z) of its centre (m), its turn about +y (rad), the
+    height of its face, world y (m; NaN: the layout's default for references) and the side of
+    its black square (m; NaN: the layout's)."""
 
     id: int
     position: tuple[float, float]
     angle: float = 0.0
     height: float = math.nan
+    side: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -82,6 +86,15 @@ class Layout:
         if math.isfinite(marker.height):
             return marker.height
         return self.default_height(marker.body if isinstance(marker, BodyMarker) else "references")
+
+    def side_of(self, marker: BodyMarker | ReferenceMarker) -> float:
+        """The side (m) of ``marker``'s black square: its own, else the layout's."""
+        return marker.side if math.isfinite(marker.side) else self.side
+
+    def corners_of(self, marker: BodyMarker | ReferenceMarker) -> np.ndarray:
+        """:func:`square_corners` (4, 2) m of ``marker`` at its side: in its group's planar
+        frame for a body marker, in the world (x, z) for a reference."""
+        return square_corners(marker.position, marker.angle, self.side_of(marker))
 
     def marker_heights(self) -> dict[int, float]:
         """id -> world y (m) of every marker's face."""
@@ -133,16 +146,19 @@ def load_layout(path: str | Path = DEFAULT_LAYOUT) -> Layout:
     def height(t: TomlTable) -> float:
         return t.number("height_mm") * MM if "height_mm" in t.data else math.nan
 
+    def side(t: TomlTable) -> float:
+        return t.number("side_mm", positive=True) * MM if "side_mm" in t.data else math.nan
+
     for t in top.tables("marker"):
-        t.check_keys({"id", "body", "position_mm"}, {"angle_deg", "height_mm"})
+        t.check_keys({"id", "body", "position_mm"}, {"angle_deg", "height_mm", "side_mm"})
         u, w = t.vector("position_mm", 2) * MM
         angle = t.number("angle_deg") * DEG if "angle_deg" in t.data else 0.0
-        markers.append(BodyMarker(take_id(t), t.string("body"), (float(u), float(w)), angle, height(t)))
+        markers.append(BodyMarker(take_id(t), t.string("body"), (float(u), float(w)), angle, height(t), side(t)))
     for t in top.tables("reference"):
-        t.check_keys({"id", "world_mm"}, {"angle_deg", "height_mm"})
+        t.check_keys({"id", "world_mm"}, {"angle_deg", "height_mm", "side_mm"})
         x, z = t.vector("world_mm", 2) * MM
         angle = t.number("angle_deg") * DEG if "angle_deg" in t.data else 0.0
-        refs.append(ReferenceMarker(take_id(t), (float(x), float(z)), angle, height(t)))
+        refs.append(ReferenceMarker(take_id(t), (float(x), float(z)), angle, height(t), side(t)))
     side = top.number("marker_side_mm", positive=True) * MM
     layout = Layout(name, side, top.number("plane_height_mm") * MM, tuple(markers), tuple(refs), str(path),
                     _group_heights(top, {m.body for m in markers}))

@@ -11,14 +11,16 @@ per frame small; a marker missing from its window is looked for over the whole f
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from functools import lru_cache
 
 import cv2
 import numpy as np
 
-__all__ = ["ECC_CRITERIA", "Finder", "MIN_CORRELATION", "Pattern", "Stack", "Template", "Templates",
-           "corner_weight", "detect", "detector", "fit_batch", "pattern", "refine_ecc", "stack", "window"]
+__all__ = ["ECC_CRITERIA", "Finder", "MAX_SAMPLE_SPACING_PX", "MIN_CORRELATION", "MIN_SAMPLES_PER_CELL", "Pattern",
+           "Stack", "Template", "Templates", "corner_weight", "detect", "detector", "fit_batch", "pattern", "refine_ecc",
+           "samples_per_cell", "stack", "window"]
 
 Corners = dict[int, np.ndarray]  # marker id -> (4, 2) px
 
@@ -93,17 +95,44 @@ class Templates:
     margin_cells: float = 0.75
     _cache: dict = field(default_factory=dict)
 
-    def get(self, marker_id: int) -> Template:
-        if marker_id not in self._cache:
+    def get(self, marker_id: int, corners: np.ndarray | None = None) -> Template:
+        """The template of ``marker_id``; with ``corners`` (4, 2) px where it is seen, at least
+        as fine as :func:`samples_per_cell` asks there."""
+        ppc = self.px_per_cell if corners is None else max(self.px_per_cell, samples_per_cell(corners, self.dictionary))
+        key = (marker_id, ppc)
+        if key not in self._cache:
             d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
             cells = d.markerSize + 2
-            side = cells * self.px_per_cell
+            side = cells * ppc
             img = cv2.aruco.generateImageMarker(d, marker_id, side, borderBits=1)
-            m = int(round(self.margin_cells * self.px_per_cell))
+            m = int(round(self.margin_cells * ppc))
             img = cv2.copyMakeBorder(img, m, m, m, m, cv2.BORDER_CONSTANT, value=255)
             c = np.array([[0, 0], [side, 0], [side, side], [0, side]], float) + m - 0.5
-            self._cache[marker_id] = Template(img.astype(np.float32), c)
-        return self._cache[marker_id]
+            self._cache[key] = Template(img.astype(np.float32), c)
+        return self._cache[key]
+
+
+#: The template's samples lie at most this far apart in the image (px), at least
+#: :data:`MIN_SAMPLES_PER_CELL` to a bit cell (:func:`samples_per_cell`).
+MAX_SAMPLE_SPACING_PX = 1.3
+MIN_SAMPLES_PER_CELL = 4
+
+
+def samples_per_cell(corners: np.ndarray, dictionary: str) -> int:
+    """Template samples per bit cell for a marker seen at ``corners`` (4, 2) px: enough that
+    they lie at most :data:`MAX_SAMPLE_SPACING_PX` apart in the image, and at least
+    :data:`MIN_SAMPLES_PER_CELL`. A template sampled coarser than the image reads a
+    large marker's edges between its samples: on the render stage's frames a reference printed
+    at 300 mm (7.2 px a cell on the rig camera) came out 0.13-0.15 px off at its centre with 4
+    samples a cell, 0.02-0.035 px with 6 (tests/track/test_detect_size.py); the HD bench
+    camera's markers (5.3 px a cell) fit with 5 to 0.046 px at the worst corner, 0.16 with 4.
+    The rig's markers (4.6-4.9 px a cell) keep 4, which fits them better than 5-8 (0.028 px
+    median corner error against 0.041-0.047 on the heights rig's frame at rest)."""
+    d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
+    side_px = float(np.mean(np.hypot(*(np.roll(corners, -1, axis=0) - corners).T)))
+    if not math.isfinite(side_px):
+        return MIN_SAMPLES_PER_CELL
+    return max(MIN_SAMPLES_PER_CELL, int(math.ceil(side_px / (d.markerSize + 2) / MAX_SAMPLE_SPACING_PX - 1e-9)))
 
 
 ECC_CRITERIA = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 30, 1e-4)
@@ -430,6 +459,7 @@ class Finder:
     _seen: np.ndarray | None = None  # (M,) bool over ``order``
     _patterns: dict = field(default_factory=dict)
     _stacks: dict = field(default_factory=dict)
+    _samples: dict = field(default_factory=dict)  # id -> template samples per cell, set when first detected
 
     def __post_init__(self):
         self.order = tuple(sorted(self.expected))
@@ -439,18 +469,27 @@ class Finder:
     def prepare(self) -> None:
         """Make the templates of every expected marker now (else on first use)."""
         for i in self.order:
-            if i not in self._patterns:
-                self._patterns[i] = pattern(self.dictionary, i)
+            self._pattern(i)
+
+    def _pattern(self, i: int) -> Pattern:
+        key = (i, self._samples.get(i, MIN_SAMPLES_PER_CELL))
+        if key not in self._patterns:
+            self._patterns[key] = pattern(self.dictionary, i, key[1])
+        return self._patterns[key]
+
+    def _sized(self, mid: int, corners: np.ndarray) -> None:
+        """Take the template's sampling of marker ``mid`` from where it is first detected
+        (:func:`samples_per_cell`): a marker keeps its size in the image over a clip."""
+        if mid not in self._samples:
+            self._samples[mid] = samples_per_cell(corners, self.dictionary)
 
     def _stack(self, ids: tuple[int, ...]) -> Stack:
-        if ids not in self._stacks:
-            for i in ids:
-                if i not in self._patterns:
-                    self._patterns[i] = pattern(self.dictionary, i)
+        key = tuple((i, self._samples.get(i, MIN_SAMPLES_PER_CELL)) for i in ids)
+        if key not in self._stacks:
             if len(self._stacks) > 64:
                 self._stacks.clear()
-            self._stacks[ids] = stack([self._patterns[i] for i in ids])
-        return self._stacks[ids]
+            self._stacks[key] = stack([self._pattern(i) for i in ids])
+        return self._stacks[key]
 
     def _fit_rows(self, gray: np.ndarray, rows: np.ndarray, C: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Template fit of the markers ``rows`` (K,) (sorted, into :attr:`order`) from their
@@ -501,6 +540,7 @@ class Finder:
             got = detect(gray[y0:y1, x0:x1], self.det, (x0, y0))
             if mid in got:
                 fresh[r] = got[mid]
+                self._sized(mid, got[mid])
         self._since_full += 1
         lost = self._seen & ~ok
         if fresh:
@@ -510,6 +550,7 @@ class Finder:
             for mid, c in detect(gray, self.det).items():
                 r = self.index.get(mid)
                 if r is not None:
+                    self._sized(mid, c)
                     if not ok[r]:
                         fresh.setdefault(r, c)
                 else:

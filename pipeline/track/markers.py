@@ -17,7 +17,7 @@ from typing import Iterable
 import cv2
 import numpy as np
 
-from pipeline.rig import Camera, Layout, square_corners
+from pipeline.rig import Camera, Layout
 from pipeline.track import detect as dt
 from pipeline.track import plane as pl
 
@@ -347,7 +347,7 @@ class _PlaneMap:
         self.ref_ids = [ids[c] for c in self.ref_cols]
         self.body_ids = tuple(m.id for m in layout.markers)
         self.body_cols = [ids.index(m) for m in self.body_ids]
-        self.ref_plane = {m: square_corners(r.position, r.angle, layout.side) for m, r in refs.items()}
+        self.ref_plane = {m: layout.corners_of(r) for m, r in refs.items()}
         self.ref_world = {m: np.column_stack([c[:, 0], np.full(4, heights[m]), c[:, 1]])
                           for m, c in self.ref_plane.items()}
         self.body_heights = np.repeat([heights[m] for m in self.body_ids], 4)
@@ -815,7 +815,7 @@ def fit_groups(pp: PlanePoints, layout: Layout, names: tuple[str, ...]) -> Group
         cols = [i for i, m in enumerate(pp.ids) if by_id[m].body == name]
         if not cols:
             continue
-        local = np.stack([square_corners(by_id[pp.ids[i]].position, by_id[pp.ids[i]].angle, layout.side)
+        local = np.stack([layout.corners_of(by_id[pp.ids[i]])
                           for i in cols])
         weight = np.array([dt.corner_weight(layout.dictionary, pp.ids[i]) for i in cols])
         Q = pp.points[:, cols]

@@ -297,3 +297,35 @@ def test_locate_says_when_the_references_fit_no_pose_well():
     assert not left_out and rms > 0.1 and "fit one pose to" in loc.summary()
     good = cal.Location(true, 0.03, (0, 1, 2, 3), 10)
     assert "fit one pose" not in good.summary()
+
+
+def test_the_render_and_locate_take_each_marker_at_its_own_size(tmp_path):
+    """References printed at their own sizes (side_mm 300 and 150 against the layout's 190):
+    the render stage draws them so and camera locate fits their corners at those sizes (RMS
+    well under 0.1 px); read at the layout's one size they fit no pose."""
+    from pipeline import render
+
+    text = Path(DEFAULT_LAYOUT).read_text()
+    text = text.replace("world_mm = [-3900.0, -1050.0]", "world_mm = [-3900.0, -1050.0]\nside_mm = 300.0")
+    text = text.replace("world_mm = [3650.0, 4350.0]", "world_mm = [3650.0, 4350.0]\nside_mm = 150.0")
+    sized = tmp_path / "layout.toml"
+    sized.write_text(text)
+    clip = render.render("attitude1", out_path=tmp_path / "clip", images=True, duration=0.003, progress=False,
+                         layout_path=sized).video
+    loc = cal.locate(clip, sized, DEFAULT_CAMERA)
+    assert len(loc.ids) == 6 and not loc.left_out and loc.rms_px < 0.1
+    plain = cal.locate(clip, DEFAULT_LAYOUT, DEFAULT_CAMERA)
+    assert plain.rms_px > 1.0 or plain.left_out
+
+
+def test_locate_finds_a_reference_by_the_frame_s_edge():
+    """A marker whose black square lies 10 px from the frame's top edge (ArUco alone misses
+    it; a post reference of a 6 deg tilted view sat there): camera locate's detection finds it.
+    Drawn by the test-frame drawer."""
+    from pipeline.render.quads import draw_markers
+    from pipeline.track.detect import Templates, detector
+
+    quad = np.array([[140.0, 10.0], [167.0, 10.0], [167.0, 37.0], [140.0, 37.0]])
+    img = draw_markers((240, 320), {3: quad}, "DICT_4X4_50", np.random.default_rng(2))
+    got = cal.detect_markers(img, detector("DICT_4X4_50", "subpix"), Templates("DICT_4X4_50"))
+    assert 3 in got and np.abs(got[3].mean(axis=0) - quad.mean(axis=0)).max() < 0.1

@@ -71,3 +71,26 @@ def test_other_cameras_get_their_own_verdict_and_stay_out_of_the_rig_s():
     (line,) = [x for x in lines if x.startswith("sparse (ffv1):")]
     assert "velocity 0.100 %" in line and "over 2 clips" in line  # the bench camera's two only
     assert Case("sparse", "attitude1", 1, "ffv1", None, "low").name() == "sparse-attitude1-s1-ffv1-low"
+
+
+def test_clips_through_a_located_camera_get_their_own_verdict_and_coverage():
+    """Rows tracked through a camera located from the clip are judged on their own line (with
+    the located centre's error beside locate's stated u) and counted apart; the render's-pose
+    verdicts and coverage leave them out."""
+    from dataclasses import replace
+
+    from pipeline.bench.geometry import _mappings, _verdicts
+
+    rows = [_row("sparse", s, 1e-3, 6e-4, 5e-4) for s in (1, 2)]
+    located = [replace(r, mapping="located", pos_sys=1.4e-3, v_rel=3e-3, located_off=7.9e-3, located_unc=8.8e-3)
+               for r in rows]
+    lines = _verdicts(rows + located)
+    (line,) = [x for x in lines if "located from the clip (2 clips)" in x]
+    assert line.startswith("sparse through camera tilt") and "position 1.40 mm" in line and "MISSED" in line
+    assert "off by up to 7.9 mm" in line and "u (largest axis) up to 8.8 mm" in line
+    (line,) = [x for x in lines if x.startswith("sparse (ffv1):")]
+    assert "velocity 0.100 %" in line and "over 2 clips" in line
+    (cov,) = [x for x in lines if x.startswith("camera located from the clip")]
+    assert "velocity 0/2" in cov  # 3e-3 against u 6e-4
+    assert "located" in _mappings(Case("sparse", "attitude1", 41, "ffv1"))
+    assert "located" not in _mappings(Case("sparse", "attitude1", 41, "h264"))

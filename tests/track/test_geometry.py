@@ -52,11 +52,14 @@ def scene_corners(layout, camera: Camera, shake=np.zeros(3)):
     heights = layout.marker_heights()
     ids = tuple(sorted(layout.ids()))
     out, truth = np.full((len(ids), 4, 2), np.nan), {}
+    def side(m):  # a marker's own side_mm, else the layout's
+        return m.side if math.isfinite(m.side) else layout.side
+
     for r in layout.references:
-        xz = square_corners(r.position, r.angle, layout.side)
+        xz = square_corners(r.position, r.angle, side(r))
         out[ids.index(r.id)] = cam.project(np.column_stack([xz[:, 0], np.full(4, heights[r.id]), xz[:, 1]]))
     for m in layout.markers:
-        xz = planar_to_world(np.array(POSES[m.body]), square_corners(m.position, m.angle, layout.side))
+        xz = planar_to_world(np.array(POSES[m.body]), square_corners(m.position, m.angle, side(m)))
         truth[m.id] = xz
         out[ids.index(m.id)] = cam.project(np.column_stack([xz[:, 0], np.full(4, heights[m.id]), xz[:, 1]]))
     return ids, out, truth
@@ -286,3 +289,32 @@ def test_a_camera_file_or_layout_off_at_the_references_is_told_apart_from_their_
     assert info(moved, camera).reference_misfit_px > 1.5 * mk.MISFIT_WARN_PX
     assert mk.mapping_info(tracks, mk.to_plane(tracks, layout, camera, mapping="homography"), layout,
                            camera).misfit_finding() is None  # the homography's misfit is not measured
+
+
+def test_markers_of_their_own_sizes(tmp_path):
+    """A layout whose far references are printed larger (side_mm 320 against the layout's 190)
+    and one forearm marker smaller: mapped exactly through the camera model; taken at the
+    layout's side instead, the references misfit by px and the arm is millimetres off."""
+    write_layout(tmp_path / "layout.toml", HEIGHTS)
+    text = (tmp_path / "layout.toml").read_text()
+    text = text.replace("world_mm = [-3900, -1050]", "world_mm = [-3900, -1050]\nside_mm = 320.0")
+    text = text.replace("world_mm = [3650, 1500]", "world_mm = [3650, 1500]\nside_mm = 320.0")
+    text = text.replace("position_mm = [1700, 0]", "position_mm = [1700, 0]\nside_mm = 120.0")
+    (tmp_path / "sized.toml").write_text(text)
+    sized, camera = load_layout(tmp_path / "sized.toml"), tilted_camera()
+    assert sized.side_of(sized.references[2]) == pytest.approx(0.32) and sized.side_of(sized.references[0]) == 0.19
+    ids, corners, truth = scene_corners(sized, camera)
+    tracks = mk.MarkerTracks(ids, np.repeat(corners[None], 3, axis=0), frozenset(), np.full(3, math.nan))
+    pp = mk.to_plane(tracks, sized, camera, mapping="camera model")
+    assert np.max([np.max(np.hypot(*(pp.points[0, k] - truth[m]).T)) for k, m in enumerate(pp.ids)]) < 1e-6
+    plain = load_layout(tmp_path / "layout.toml")  # every marker at 190 mm
+    info = mk.mapping_info(tracks, mk.to_plane(tracks, plain, camera, mapping="camera model"), plain, camera)
+    assert info.reference_misfit_px > 1.0
+
+
+def test_a_marker_side_must_be_positive(tmp_path):
+    write_layout(tmp_path / "layout.toml")
+    text = (tmp_path / "layout.toml").read_text().replace("world_mm = [-300, -705]", "world_mm = [-300, -705]\nside_mm = 0")
+    (tmp_path / "bad.toml").write_text(text)
+    with pytest.raises(InputError, match=r"side_mm"):
+        load_layout(tmp_path / "bad.toml")
