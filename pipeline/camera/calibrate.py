@@ -334,7 +334,8 @@ def calibrate_camera(source: str | Path, board_path: str | Path, out_path: str |
 class Location:
     """The camera's world pose from the reference markers: the ``camera`` (intrinsics from the
     camera file, pose found), reprojection RMS of the reference corners used (px), the reference
-    ids used, frames averaged, and the references left out ((id, RMS px off the pose), ...)."""
+    ids used, frames averaged, the references left out ((id, RMS px off the pose), ...), the
+    camera centre's standard uncertainty (m) and which end of the clip the frames are from."""
 
     camera: Camera
     rms_px: float
@@ -342,11 +343,13 @@ class Location:
     frames: int
     left_out: tuple[tuple[int, float], ...] = ()
     centre_unc: tuple[float, float, float] = (math.nan, math.nan, math.nan)  # m, world x, y, z
+    stretch: str = "start"  # of the clip the frames come from: "start" or "end"
 
     def summary(self) -> str:
         C = -cv2.Rodrigues(self.camera.rvec)[0].T @ self.camera.tvec
         u = np.asarray(self.centre_unc) * 1e3
-        text = (f"camera pose from reference markers {', '.join(map(str, self.ids))} over {self.frames} frames: "
+        text = (f"camera pose from reference markers {', '.join(map(str, self.ids))} over {self.frames} frames "
+                f"at the clip's {self.stretch}: "
                 f"RMS {self.rms_px:.3f} px; camera centre at world x {C[0]:.3f} m, y {C[1]:.3f} m, z {C[2]:.3f} m "
                 f"(+- {u[0]:.1f}, {u[1]:.1f}, {u[2]:.1f} mm)")
         if self.rms_px > LOCATE_FLOOR_PX:
@@ -418,36 +421,60 @@ def solve_pose(world: np.ndarray, img: np.ndarray, K: np.ndarray, dist: np.ndarr
 
 def locate(video: str | Path, layout_path: str | Path, camera_path: str | Path,
            n_frames: int = LOCATE_FRAMES) -> Location:
-    """The camera's world pose from the reference markers in the first ``n_frames`` frames of
-    ``video`` (corners averaged per marker over the frames it is seen in)."""
+    """The camera's world pose from the reference markers of ``video``: from its first
+    ``n_frames`` frames and from its last (corners averaged per marker over the frames of a
+    stretch it is seen in; references that agree, :func:`consistent_pose`), whichever holds
+    the camera centre better by the geometry of the references it keeps (the largest per-axis
+    uncertainty at one corner noise, LOCATE_NOISE_PX). Both ends, because what
+    stands beside a reference at rest can pull its corners (an air pad of the base over the
+    border of the ESD bracket's references: left out at rest, they fit at the end, when the
+    arm has left), and what the arm covers at the end is uncovered at rest."""
+    from collections import deque
+
+    from pipeline.track.detect import Templates, detector
     from pipeline.track.frames import open_frames
 
     video = Path(video)
     layout = load_layout(layout_path)
     camera = load_camera(camera_path)
-    from pipeline.track.detect import Templates, detector
-
     det = detector(layout.dictionary, "subpix")
     templates = Templates(layout.dictionary)
     world = reference_world_corners(layout)
-    seen: dict[int, list[np.ndarray]] = {}
+    first: list[np.ndarray] = []
+    last: deque = deque(maxlen=n_frames)
     frames = 0
     for img in open_frames(video):
         if (img.shape[1], img.shape[0]) != tuple(camera.size):
             raise PipelineError(f"{video}: frames are {img.shape[1]}x{img.shape[0]} px but {camera_path} was "
                                 f"calibrated at {camera.size[0]}x{camera.size[1]}; calibrate this camera mode")
-        for mid, c in detect_markers(img, det, templates).items():
-            if mid in world:
-                seen.setdefault(mid, []).append(c)
         frames += 1
-        if frames >= n_frames:
-            break
-    if not seen:
+        (first if len(first) < n_frames else last).append(img)
+    candidates = []
+    for where, stretch in (("start", first), ("end", list(last))):
+        seen: dict[int, list[np.ndarray]] = {}
+        for img in stretch:
+            for mid, c in detect_markers(img, det, templates).items():
+                if mid in world:
+                    seen.setdefault(mid, []).append(c)
+        if seen:
+            loc = _located(camera, world, {i: np.median(np.stack(c), axis=0) for i, c in seen.items()}, len(stretch))
+            candidates.append(replace(loc, stretch=where))
+    if not candidates:
         ids = ", ".join(str(i) for i in sorted(world))
         raise PipelineError(f"{video}: no reference marker (ids {ids} of {layout_path}, {layout.dictionary}) seen "
-                            f"in the first {frames} frames; check the layout's dictionary and reference ids, "
-                            f"and that the references are in view")
-    img = {i: np.median(np.stack(c), axis=0) for i, c in seen.items()}
+                            f"in the first or last {min(frames, n_frames)} frames; check the layout's dictionary and "
+                            f"reference ids, and that the references are in view")
+    # judged by the references' geometry alone (one corner noise for both stretches), so that
+    # the stretch with more references, or better spread, wins over a hundredth of a pixel
+    def strength(loc: Location) -> float:
+        used = np.concatenate([world[i] for i in loc.ids])
+        return max(centre_uncertainty(loc.camera, used, LOCATE_NOISE_PX))
+
+    return min(candidates, key=strength)
+
+
+def _located(camera: Camera, world: dict[int, np.ndarray], img: dict[int, np.ndarray], frames: int) -> Location:
+    """The :class:`Location` of the references' corners ``img`` (id -> (4, 2) px)."""
     ids, (rvec, tvec, rms), left_out = consistent_pose({i: world[i] for i in img}, img, camera)
     located = replace(camera, rvec=rvec, tvec=tvec)
     world_used = np.concatenate([world[i] for i in ids])

@@ -179,7 +179,7 @@ def test_locate_without_references_is_an_error(test_clip, tmp_path):
         text = text.replace(f"[[reference]]\nid = {i}\n", f"[[reference]]\nid = {44 + i}\n")
     layout = tmp_path / "layout.toml"
     layout.write_text(text)
-    with pytest.raises(PipelineError, match="no reference marker .*44, 45.* seen in the first 5 frames"):
+    with pytest.raises(PipelineError, match="no reference marker .*44, 45.* seen in the first or last 5 frames"):
         cal.locate(test_clip, layout, DEFAULT_CAMERA)
 
 
@@ -329,3 +329,33 @@ def test_locate_finds_a_reference_by_the_frame_s_edge():
     img = draw_markers((240, 320), {3: quad}, "DICT_4X4_50", np.random.default_rng(2))
     got = cal.detect_markers(img, detector("DICT_4X4_50", "subpix"), Templates("DICT_4X4_50"))
     assert 3 in got and np.abs(got[3].mean(axis=0) - quad.mean(axis=0)).max() < 0.1
+
+
+def test_locate_takes_the_end_of_the_clip_where_the_start_is_spoilt(test_clip, tmp_path):
+    """Twenty frames of the rig at rest, the first ten with a small dark pad on reference 0's
+    white border by a corner (as the base's air pads lie beside the ESD bracket's references
+    at rest): from the first ten alone reference 0 is left out (0.2-0.3 px off the others'
+    pose); from all twenty the pose comes from the last ten, with every reference."""
+    from pipeline.rig import DEFAULT_LAYOUT as LAYOUT
+
+    frames = sorted(p for p in Path(test_clip).iterdir() if p.suffix == ".png")
+    img = cv2.imread(str(frames[0]), cv2.IMREAD_UNCHANGED)
+    cam = load_camera(DEFAULT_CAMERA)
+    corners = cal.reference_world_corners(rig.load_layout(LAYOUT))[0]
+    px = cv2.projectPoints(corners, cam.rvec, cam.tvec, cam.K, cam.dist)[0].reshape(4, 2)
+    spoilt = img.copy()
+    centre = px[3] + (px[3] - px[1]) * 0.12  # on the border, just outside the bottom-left corner
+    cv2.circle(spoilt, tuple(int(round(v)) for v in centre), 3, 40, -1, lineType=cv2.LINE_AA)
+
+    def folder(name, pictures):
+        (tmp_path / name).mkdir()
+        for k, picture in enumerate(pictures):
+            cv2.imwrite(str(tmp_path / name / f"frame_{k:03d}.png"), picture)
+        return tmp_path / name
+
+    unposed = tmp_path / "camera.toml"
+    write_camera(replace(cam, rvec=np.zeros(3), tvec=np.zeros(3)), unposed, note="calibrated")
+    start = cal.locate(folder("start", [spoilt] * 10), LAYOUT, unposed)
+    assert [i for i, _ in start.left_out] == [0] and start.stretch == "start"
+    loc = cal.locate(folder("both", [spoilt] * 10 + [img] * 10), LAYOUT, unposed)
+    assert loc.stretch == "end" and len(loc.ids) == 6 and not loc.left_out
