@@ -451,14 +451,9 @@ def locate(video: str | Path, layout_path: str | Path, camera_path: str | Path,
         (first if len(first) < n_frames else last).append(img)
     candidates = []
     for where, stretch in (("start", first), ("end", list(last))):
-        seen: dict[int, list[np.ndarray]] = {}
-        for img in stretch:
-            for mid, c in detect_markers(img, det, templates).items():
-                if mid in world:
-                    seen.setdefault(mid, []).append(c)
-        if seen:
-            loc = _located(camera, world, {i: np.median(np.stack(c), axis=0) for i, c in seen.items()}, len(stretch))
-            candidates.append(replace(loc, stretch=where))
+        per_frame = [{m: c for m, c in detect_markers(img, det, templates).items() if m in world} for img in stretch]
+        if any(per_frame):
+            candidates.append(replace(_located(camera, world, per_frame), stretch=where))
     if not candidates:
         ids = ", ".join(str(i) for i in sorted(world))
         raise PipelineError(f"{video}: no reference marker (ids {ids} of {layout_path}, {layout.dictionary}) seen "
@@ -473,12 +468,36 @@ def locate(video: str | Path, layout_path: str | Path, camera_path: str | Path,
     return min(candidates, key=strength)
 
 
-def _located(camera: Camera, world: dict[int, np.ndarray], img: dict[int, np.ndarray], frames: int) -> Location:
-    """The :class:`Location` of the references' corners ``img`` (id -> (4, 2) px)."""
+def _located(camera: Camera, world: dict[int, np.ndarray], per_frame: list[dict[int, np.ndarray]]) -> Location:
+    """The :class:`Location` of the references' corners seen in a stretch of frames
+    (``per_frame``: id -> (4, 2) px in each frame). Which references agree is judged on their
+    median corners (:func:`consistent_pose`); the pose is then fitted in every frame that sees
+    them all and averaged: the camera centre, and the turns projected back onto a rotation.
+    A camera that shakes turns about its centre, so each frame's centre is the camera's, where
+    medians taken corner by corner mix different frames' turns across the references (the
+    sparse rig's last frames, shaken by 1.5 px: the centre 7.0 mm off at a stated 2.1)."""
+    seen: dict[int, list[np.ndarray]] = {}
+    for corners in per_frame:
+        for m, c in corners.items():
+            seen.setdefault(m, []).append(c)
+    img = {i: np.median(np.stack(c), axis=0) for i, c in seen.items()}
     ids, (rvec, tvec, rms), left_out = consistent_pose({i: world[i] for i in img}, img, camera)
+    obj = np.concatenate([world[i] for i in ids])
+    centres, turns, errors = [], [], []
+    for corners in per_frame:
+        if all(i in corners for i in ids):
+            r, t, e = solve_pose(obj, np.concatenate([corners[i] for i in ids]), camera.K, camera.dist,
+                                 float(obj[:, 1].max()))
+            R = cv2.Rodrigues(r)[0]
+            centres.append(-R.T @ t)
+            turns.append(R)
+            errors.append(e)
+    if centres:
+        U, _, Vt = np.linalg.svd(np.mean(turns, axis=0))
+        R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+        rvec, tvec, rms = cv2.Rodrigues(R)[0].ravel(), -R @ np.mean(centres, axis=0), float(np.median(errors))
     located = replace(camera, rvec=rvec, tvec=tvec)
-    world_used = np.concatenate([world[i] for i in ids])
-    return Location(located, rms, ids, frames, left_out, centre_uncertainty(located, world_used, rms))
+    return Location(located, rms, ids, len(per_frame), left_out, centre_uncertainty(located, obj, rms))
 
 
 def centre_uncertainty(camera: Camera, world: np.ndarray, rms_px: float) -> tuple[float, float, float]:
