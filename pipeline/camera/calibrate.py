@@ -46,12 +46,13 @@ MAX_FRAMES = 400          # a longer video is read every k-th frame
 SHARP_FRACTION = 0.4      # blurred: normalised sharpness below this fraction of the 90th percentile
 OUTLIER_FACTOR = 3.0      # a view is dropped above this many times the median per-view RMS ...
 OUTLIER_FLOOR_PX = 0.3    # ... and above this (px)
-LOCATE_FRAMES = 10        # frames at rest averaged for the pose
+LOCATE_FRAMES = 10        # frames at each end of the clip a pose is taken from
 #: A reference marker is left out of the pose if its corners sit further off the pose of the
 #: others than this many times their own RMS, and further than LOCATE_FLOOR_PX: a reference
 #: whose white border something covers (an air pad of the base at rest beside the ESD
-#: bracket's references) has its template fit pulled by up to 0.9 px, and with it in, the pose
-#: put the arm's markers 2.2 mm off (bench geometry's sparse rig; 0.3 mm without it).
+#: bracket's references) has its template fit pulled by up to 0.9 px, and with them in, the pose
+#: put the arm's markers 2.2 mm off (bench geometry's sparse rig at rest; 1.4 mm without them,
+#: from the two far references alone, 0.2 mm through the render's own pose).
 LOCATE_OUTLIER_FACTOR = 3.0
 LOCATE_FLOOR_PX = 0.1
 #: The corners' error taken for the pose's uncertainty at least (px): their steady biases.
@@ -422,8 +423,8 @@ def solve_pose(world: np.ndarray, img: np.ndarray, K: np.ndarray, dist: np.ndarr
 def locate(video: str | Path, layout_path: str | Path, camera_path: str | Path,
            n_frames: int = LOCATE_FRAMES) -> Location:
     """The camera's world pose from the reference markers of ``video``: from its first
-    ``n_frames`` frames and from its last (corners averaged per marker over the frames of a
-    stretch it is seen in; references that agree, :func:`consistent_pose`), whichever holds
+    ``n_frames`` frames and from its last (the references that agree, the pose of each frame
+    averaged: :func:`_located`), whichever holds
     the camera centre better by the geometry of the references it keeps (the largest per-axis
     uncertainty at one corner noise, LOCATE_NOISE_PX). Both ends, because what
     stands beside a reference at rest can pull its corners (an air pad of the base over the
@@ -483,21 +484,30 @@ def _located(camera: Camera, world: dict[int, np.ndarray], per_frame: list[dict[
     img = {i: np.median(np.stack(c), axis=0) for i, c in seen.items()}
     ids, (rvec, tvec, rms), left_out = consistent_pose({i: world[i] for i in img}, img, camera)
     obj = np.concatenate([world[i] for i in ids])
-    centres, turns, errors = [], [], []
+    centres, turns, residuals = [], [], []
     for corners in per_frame:
         if all(i in corners for i in ids):
-            r, t, e = solve_pose(obj, np.concatenate([corners[i] for i in ids]), camera.K, camera.dist,
-                                 float(obj[:, 1].max()))
+            px = np.concatenate([corners[i] for i in ids])
+            r, t, _ = solve_pose(obj, px, camera.K, camera.dist, float(obj[:, 1].max()))
             R = cv2.Rodrigues(r)[0]
             centres.append(-R.T @ t)
             turns.append(R)
-            errors.append(e)
+            residuals.append(px - cv2.projectPoints(obj, r, t, camera.K, camera.dist)[0].reshape(-1, 2))
+    u = np.array(centre_uncertainty(replace(camera, rvec=rvec, tvec=tvec), obj, rms))
     if centres:
         U, _, Vt = np.linalg.svd(np.mean(turns, axis=0))
         R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
-        rvec, tvec, rms = cv2.Rodrigues(R)[0].ravel(), -R @ np.mean(centres, axis=0), float(np.median(errors))
+        rvec, tvec = cv2.Rodrigues(R)[0].ravel(), -R @ np.mean(centres, axis=0)
+        rms = float(np.sqrt(np.mean(np.sum(np.square(residuals), axis=2))))
+        # the centre's uncertainty: the corners' steady error (each corner's mean residual over
+        # the frames) through the fit's geometry, and the frames' scatter of the centre over
+        # their number
+        steady = float(np.sqrt(np.mean(np.sum(np.mean(residuals, axis=0) ** 2, axis=1))))
+        u = np.array(centre_uncertainty(replace(camera, rvec=rvec, tvec=tvec), obj, steady))
+        if len(centres) > 1:
+            u = np.hypot(u, np.std(centres, axis=0, ddof=1) / math.sqrt(len(centres)))
     located = replace(camera, rvec=rvec, tvec=tvec)
-    return Location(located, rms, ids, len(per_frame), left_out, centre_uncertainty(located, obj, rms))
+    return Location(located, rms, ids, len(per_frame), left_out, tuple(float(v) for v in u))
 
 
 def centre_uncertainty(camera: Camera, world: np.ndarray, rms_px: float) -> tuple[float, float, float]:
