@@ -359,3 +359,23 @@ def test_locate_takes_the_end_of_the_clip_where_the_start_is_spoilt(test_clip, t
     assert [i for i, _ in start.left_out] == [0] and start.stretch == "start"
     loc = cal.locate(folder("both", [spoilt] * 10 + [img] * 10), LAYOUT, unposed)
     assert loc.stretch == "end" and len(loc.ids) == 6 and not loc.left_out
+
+
+def test_locate_holds_the_centre_of_a_shaking_camera():
+    """Ten frames of the four references through the rig camera turned by a random shake of
+    about 1.5 px each frame: the pose of each frame averaged puts the camera centre back within
+    0.01 mm (a shake turns the camera about its centre); the pose of the corners' medians,
+    which mix the frames' turns across the references, is 62 mm off here."""
+    true, world, _ = _reference_views(0.0)
+    rng = np.random.default_rng(11)
+    R0 = cv2.Rodrigues(true.rvec)[0]
+    per_frame = []
+    for _ in range(10):
+        S = cv2.Rodrigues(rng.normal(0.0, 1.5e-3, 3))[0]
+        r, t = cv2.Rodrigues(S @ R0)[0], S @ true.tvec
+        per_frame.append({i: cv2.projectPoints(w, r, t, true.K, true.dist)[0].reshape(-1, 2) for i, w in world.items()})
+    loc = cal._located(true, world, per_frame)
+    assert np.linalg.norm(loc.camera.centre - true.centre) < 1e-5
+    medians = {i: np.median([f[i] for f in per_frame], axis=0) for i in world}
+    _, (r, t, _), _ = cal.consistent_pose(world, medians, true)
+    assert np.linalg.norm(-cv2.Rodrigues(r)[0].T @ t - true.centre) > 1e-3
