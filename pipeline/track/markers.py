@@ -539,8 +539,8 @@ def _stack(per_frame: list[_FrameMap], n_body: int):
 #: Measured with the render's own camera (sparse rig, two references in the mapping): 0.012-0.024
 #: px on clean footage, 0.05 through the short lens, 0.06-0.07 with defocus through H.264 and on
 #: the harsh rig (the template fit's biases from the markers' surround). The camera file's k1 off
-#: by 0.01 with the pose located again from the clip reads 0.21-0.24 px, and the arm's markers
-#: 20-23 mm off; off by 0.003, 0.045 px and 2.3 mm: below this, not told apart from those biases.
+#: by 0.01 with the pose located again from the clip reads 0.22 px, and the arm's markers 21-22
+#: mm off; off by 0.003, 0.074 px and 6.6 mm: below this, not told apart from those biases.
 MISFIT_WARN_PX = 0.1
 
 
