@@ -361,8 +361,8 @@ class MarkerSprite:
     src: np.ndarray  # (N, N) float32 grey, premultiplied by alpha
     alpha: np.ndarray  # (N, N) float32 coverage of the printed square (with quiet border)
     pad: int  # source pixels of padding around the printed square
-    height: float = 0.0  # world y of the marker's face (m)
-    side: float = 0.19  # its black square's side (m)
+    height: float  # world y of the marker's face (m)
+    side: float  # its black square's side (m)
 
 
 @dataclass(frozen=True)
