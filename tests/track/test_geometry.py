@@ -294,7 +294,7 @@ def test_a_camera_file_or_layout_off_at_the_references_is_told_apart_from_their_
 def test_markers_of_their_own_sizes(tmp_path):
     """A layout whose far references are printed larger (side_mm 320 against the layout's 190)
     and one forearm marker smaller: mapped exactly through the camera model; taken at the
-    layout's side instead, the references misfit by px and the arm is millimetres off."""
+    layout's one side instead, the references misfit by over a pixel."""
     write_layout(tmp_path / "layout.toml", HEIGHTS)
     text = (tmp_path / "layout.toml").read_text()
     text = text.replace("world_mm = [-3900, -1050]", "world_mm = [-3900, -1050]\nside_mm = 320.0")
