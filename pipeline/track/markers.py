@@ -536,11 +536,12 @@ def _stack(per_frame: list[_FrameMap], n_body: int):
 
 
 #: The references' systematic misfit about the camera model (px) above which the record warns.
-#: Measured with the render's own camera (sparse rig, two references in the mapping): 0.012-0.024
-#: px on clean footage, 0.05 through the short lens, 0.06-0.07 with defocus through H.264 and on
-#: the harsh rig (the template fit's biases from the markers' surround). The camera file's k1 off
-#: by 0.01 with the pose located again from the clip reads 0.22 px, and the arm's markers 21-22
-#: mm off; off by 0.003, 0.074 px and 6.6 mm: below this, not told apart from those biases.
+#: Measured with the render's own camera (sparse rig, two references in the mapping): 0.016 px
+#: on clean footage, 0.027 through H.264 (with defocus at crf 18 too), 0.041 on the harsh rig,
+#: 0.044 through the short lens (the template fit's biases from the markers' surround; 0.018-
+#: 0.068 before a common growth of the squares was taken out). The camera file's k1 off by 0.01,
+#: with the pose located again from the clip, reads 0.19 px, and the arm's markers 21-22 mm off;
+#: off by 0.003, 0.060 px and 6.6 mm: below this, not told apart from those biases.
 MISFIT_WARN_PX = 0.1
 
 
@@ -614,30 +615,44 @@ def mapping_info(tracks: MarkerTracks, pp: PlanePoints, layout: Layout, camera: 
                             & np.any(np.isfinite(pp.points[..., 0]), axis=(1, 2)))
     pick = usable[np.unique(np.linspace(0, len(usable) - 1, min(samples, len(usable))).round().astype(int))] \
         if len(usable) else usable
-    worst, rms, resid = [], [], {}
+    worst, rms, resid, outward = [], [], {}, {}
+    column = {m: i for i, m in enumerate(tracks.ids)}
     for f in pick:
         fm = mapper.frame(tracks.corners[f], detail=True)
         if fm.unc is not None and len(fm.unc):
             worst.append(float(np.max(fm.unc)))
             rms.append(fm.rms_px)
         if fm.ref_residual_px is not None:
-            for key, r in zip(fm.ref_corners, fm.ref_residual_px):
-                resid.setdefault(key, []).append(r)
+            for (mid, c), r in zip(fm.ref_corners, fm.ref_residual_px):
+                resid.setdefault((mid, c), []).append(r)
+                if (mid, c) not in outward:
+                    sq = tracks.corners[f, column[mid]]
+                    d = sq[c] - sq.mean(axis=0)
+                    outward[(mid, c)] = d / max(float(np.hypot(*d)), 1e-9)
     return MappingInfo(pp.kind, float(np.median(pp.n_references)) if len(pp.n_references) else 0.0,
                        float(np.median(rms)) if rms else math.nan, float(np.median(worst)) if worst else math.nan,
-                       _one_plane_error(layout, camera, pp.kind), reference_misfit(resid))
+                       _one_plane_error(layout, camera, pp.kind), reference_misfit(resid, outward))
 
 
-def reference_misfit(residuals: dict) -> float:
+def reference_misfit(residuals: dict, outward: dict) -> float:
     """The references' systematic misfit (px): rms over the reference corners of each one's
-    mean residual about the per-frame mapping, ``residuals`` (id, corner) -> [(2,) px per frame].
-    The references stand still, so the corners' noise averages away over the frames and what
-    is left is the camera model's (or the layout's) error where the references are. NaN without
-    residuals (the homography, or no frame with the camera model)."""
-    means = [np.mean(r, axis=0) for r in residuals.values() if len(r) >= 2]
-    if not means:
+    mean residual about the per-frame mapping, ``residuals`` (id, corner) -> [(2,) px per
+    frame], less the one growth of every square alike that fits them best (``outward``: (id,
+    corner) -> the unit vector (2,) from the square's centre to that corner in the image). The
+    references stand still, so the corners' noise averages away over the frames and what is
+    left is the camera model's (or the layout's) error where the references are. Corners, not
+    centres: with two references the shake's turn fits their centres whatever the lens (k1 off
+    by 0.01 read 0.002 px on centres, 0.22 on corners), and only their squares' shapes show a
+    wrong distortion. Less a common growth: a template fit's bias that grows every square alike
+    (a renderer's or a printer's border unlike the template's) moves no position on the table.
+    NaN without residuals (the homography, or no frame with the camera model)."""
+    keys = [k for k, r in residuals.items() if len(r) >= 2]
+    if not keys:
         return math.nan
-    return float(np.sqrt(np.mean(np.sum(np.square(means), axis=1))))
+    R = np.array([np.mean(residuals[k], axis=0) for k in keys])
+    D = np.array([outward[k] for k in keys])
+    g = float(np.sum(R * D) / max(float(np.sum(D * D)), 1e-12))
+    return float(np.sqrt(np.mean(np.sum((R - g * D) ** 2, axis=1))))
 
 
 def _one_plane_error(layout: Layout, camera: Camera, kind: str) -> float | None:

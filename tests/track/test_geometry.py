@@ -318,3 +318,25 @@ def test_a_marker_side_must_be_positive(tmp_path):
     (tmp_path / "bad.toml").write_text(text)
     with pytest.raises(InputError, match=r"side_mm"):
         load_layout(tmp_path / "bad.toml")
+
+
+def test_a_common_growth_of_every_reference_s_square_is_no_misfit(tmp_path):
+    """Every reference's square imaged 0.15 px larger on each side (a border unlike the
+    template's: a template fit's bias that moves no centre): no misfit, no warning; the same
+    growth on one reference only is the layout's or the camera's fault, and shows."""
+    write_layout(tmp_path / "layout.toml", HEIGHTS)
+    layout, camera = load_layout(tmp_path / "layout.toml"), tilted_camera()
+    tracks = _noisy_clip(layout, camera)
+    refs = [tracks.ids.index(r.id) for r in layout.references]
+
+    def grown(cols):
+        C = tracks.corners.copy()
+        for k in cols:
+            centre = C[:, k].mean(axis=1, keepdims=True)
+            d = C[:, k] - centre
+            C[:, k] = centre + d * (1 + 0.15 / np.linalg.norm(d, axis=2, keepdims=True))
+        t = mk.MarkerTracks(tracks.ids, C, frozenset(), tracks.change)
+        return mk.mapping_info(t, mk.to_plane(t, layout, camera, mapping="camera model"), layout, camera)
+
+    assert grown(refs).reference_misfit_px < 0.03 and grown(refs).misfit_finding() is None
+    assert grown(refs[:1]).reference_misfit_px > 0.05
