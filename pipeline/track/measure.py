@@ -319,7 +319,9 @@ def held_change(t: np.ndarray, change: np.ndarray, t0: float, t_sep: float, half
     f = line(t_end)
     rate, rate_unc = f.at(t_sep, 1)
     value = rate * (t_sep - t0)
-    window = line(min(t_sep + half, t_end)).at(t_sep, 1)[0] * (t_sep - t0) - value
+    # the value's change with the stretch cut to the shortest that tells the joint is held
+    # through separation (t_sep + half; for a joint seen held less long, the stretch to t_sep)
+    window = line(t_sep + half if t_end > t_sep + half else t_sep).at(t_sep, 1)[0] * (t_sep - t0) - value
     inside = (t > t0) & (t <= t_end)
     residuals = np.where(inside, held - (f.coef[0] + f.coef[1] * (t - f.tc)), np.nan)
     slow = float(np.sqrt(np.nanmean(ev.smooth(t, residuals, hl)[inside] ** 2)))

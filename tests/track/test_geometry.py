@@ -338,5 +338,6 @@ def test_a_common_growth_of_every_reference_s_square_is_no_misfit(tmp_path):
         t = mk.MarkerTracks(tracks.ids, C, frozenset(), tracks.change)
         return mk.mapping_info(t, mk.to_plane(t, layout, camera, mapping="camera model"), layout, camera)
 
-    assert grown(refs).reference_misfit_px < 0.03 and grown(refs).misfit_finding() is None
+    common, none = grown(refs), grown([])
+    assert abs(common.reference_misfit_px - none.reference_misfit_px) < 0.002 and common.misfit_finding() is None
     assert grown(refs[:1]).reference_misfit_px > 0.05
