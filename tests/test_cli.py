@@ -99,6 +99,40 @@ def test_singular_camera_matrix_names_the_camera_file(tmp_path):
         load_camera(cam)
 
 
+def test_a_camera_file_s_uncertainty_reads_back_and_bad_ones_are_one_line(tmp_path):
+    """The [uncertainty] table round-trips; a covariance that is no 9 x 9 symmetric positive
+    semi-definite matrix, or a negative centre uncertainty, names the file and the field."""
+    from dataclasses import replace
+
+    import numpy as np
+
+    from pipeline.errors import InputError
+    from pipeline.rig import load_camera, write_camera
+
+    base = load_camera(DEFAULT_MODEL.parents[1] / "markers" / "camera.toml")
+    assert base.intrinsics_cov is None and base.centre_unc is None
+    A = np.random.default_rng(3).normal(size=(9, 9))
+    cov = A @ A.T * 1e-4
+    good = tmp_path / "good.toml"
+    write_camera(replace(base, intrinsics_cov=cov, centre_unc=np.array([1e-3, 2e-4, 3e-3])), good)
+    back = load_camera(good)
+    np.testing.assert_allclose(back.intrinsics_cov, cov, rtol=1e-12)
+    np.testing.assert_allclose(back.centre_unc, [1e-3, 2e-4, 3e-3], rtol=1e-12)
+    np.testing.assert_allclose(back.intrinsics, base.intrinsics)
+    text = good.read_text()
+    cases = {"lopsided": (text.replace(repr(float(cov[0, 1])), repr(float(cov[0, 1]) + 1.0), 1),
+                          r"lopsided.toml: uncertainty.intrinsics_covariance: expected a symmetric positive semi-definite"),
+             "short": (text.replace("intrinsics_covariance = [\n", "intrinsics_covariance = [\n  [1, 2],\n"),
+                       r"short.toml: uncertainty.intrinsics_covariance: expected a symmetric"),
+             "negative": (text.replace("centre_mm = [1.0", "centre_mm = [-1.0"),
+                          r"negative.toml: uncertainty.centre_mm: expected three standard uncertainties >= 0 mm"),
+             "unknown": (text.replace("centre_mm =", "centre_m ="), r"unknown.toml: .*centre_m")}
+    for name, (body, message) in cases.items():
+        (tmp_path / f"{name}.toml").write_text(body)
+        with pytest.raises(InputError, match=message):
+            load_camera(tmp_path / f"{name}.toml")
+
+
 def test_a_stop_message_starts_its_own_line_after_an_open_progress_bar(capsys):
     """A progress bar a stop left open (Ctrl-C or SIGTERM mid-stage) is closed before the
     message, which then stands on a line of its own."""

@@ -38,6 +38,13 @@ model and through the one-plane homography, against the render stage's truth:
   ``heights`` rig's three. Their verdict lines give the located centre's error beside the
   uncertainty ``locate`` states for it.
 
+- ``calibrated``: the same clips once more, through a camera file calibrated (``pipeline camera
+  calibrate``) from a board clip rendered through the clip's camera (30 views, the clip's
+  seed) and then located from the clip: the lab's whole chain, with its own draw of a
+  calibration's error, which the record carries from the file's stated covariance
+  (:mod:`pipeline.track.camera_error`). Their verdict lines say whether the worst position
+  lies within twice the stated position uncertainty.
+
 Every clip has camera shake after the push (``SHAKE_PX``), which the camera model takes out
 as a small turn of the camera per frame.
 
@@ -121,6 +128,8 @@ CAMERA_SEEDS = (41, 51)
 #: Lossless sparse-rig seeds (through the bench's camera; the other cameras: CAMERA_SEEDS)
 #: also tracked with the camera located from the clip (mapping "located").
 LOCATED_SEEDS = (41, 51, 52, 53)
+#: Board views of each calibration behind a "calibrated" row (the calibrate tests' count).
+CALIBRATION_VIEWS = 30
 
 
 @dataclass(frozen=True)
@@ -167,6 +176,7 @@ class Row:
     v_unc_fit: float = math.nan
     located_off: float = math.nan  # m: the located camera centre's distance from the render's
     located_unc: float = math.nan  # m: the largest per-axis standard uncertainty locate stated
+    camera_pos_unc: float = math.nan  # m: the camera file's stated uncertainty at the arm (record's camera_file)
 
     @property
     def dq(self) -> float:
@@ -205,12 +215,13 @@ def _mappings(case: Case) -> tuple[str, ...]:
     clips of the first seed and attitudes 4 and 5 (what the camera model saves); the camera
     model through a camera located from the clip ("located") for the sparse rig's lossless
     :data:`LOCATED_SEEDS` (:data:`CAMERA_SEEDS` through the other cameras) and the heights rig
-    through the bench's camera."""
+    through the bench's camera, and on those clips once more through a camera calibrated from a
+    rendered board clip and then located ("calibrated")."""
     out = ("camera model", "homography") if case.writer == "mp4v" and case.seed in (SEEDS[0], 44, 45) else ("camera model",)
     located = ((case.rig == "sparse" and case.writer == "ffv1"
                 and case.seed in (LOCATED_SEEDS if case.camera == "tilt" else CAMERA_SEEDS))
                or (case.rig == "heights" and case.camera == "tilt"))
-    return out + ("located",) if located else out
+    return out + ("located", "calibrated") if located else out
 
 
 def realism_of(rig_: str):
@@ -326,15 +337,17 @@ def _measure(case: Case, video: Path, mapping: str) -> Row:
     layout = rig.load_layout(sc.layout)
     camera = rig.load_camera(sc.camera)
     located_off = located_unc = math.nan
-    if mapping == "located":
+    if mapping in ("located", "calibrated"):
         from pipeline.camera.calibrate import locate
 
-        loc = locate(video, sc.layout, sc.camera)  # the file's intrinsics, the pose from the clip
+        # the file's intrinsics (the render's, or calibrated from a board clip), the pose from the clip
+        source = sc.camera if mapping == "located" else _calibrated(camera, case, video.parent)
+        loc = locate(video, sc.layout, source)
         located_off = float(np.linalg.norm(loc.camera.centre - camera.centre))
         located_unc = float(max(loc.centre_unc))
         camera = loc.camera
     clip = Clip(sc.capture_fps, sc.start_time, layout, camera, am, np.asarray(sc.joints, float), sc.frames,
-                str(video), "camera model" if mapping == "located" else mapping)
+                str(video), "camera model" if mapping in ("located", "calibrated") else mapping)
     r = track(open_frames(video), clip, progress=False)
     truth = json.loads(video.with_suffix(".truth.json").read_text())
     m = r.measured
@@ -348,8 +361,30 @@ def _measure(case: Case, video: Path, mapping: str) -> Row:
     dq_unc_joints = tuple(m["joint_change_at_separation_deg_unc"][k] * DEG for k in truth["joint_change_at_separation_deg"])
     t_unc = m["ejection_time_s_unc"] * sc.capture_fps
     v_unc_fit = m["ejection_velocity_mm_s_budget"]["fit"] / m["ejection_velocity_mm_s"]
+    cam_file = (m.get("mapping") or {}).get("camera_file") or {}
     return Row(case, mapping, float(np.max(err)), float(np.sqrt(np.mean(err**2))), v_rel, dq_joints, t_frames,
-               r.mapping, sys_, float(v_unc), dq_unc_joints, float(t_unc), float(v_unc_fit), located_off, located_unc)
+               r.mapping, sys_, float(v_unc), dq_unc_joints, float(t_unc), float(v_unc_fit), located_off, located_unc,
+               float(cam_file.get("position_unc_mm", math.nan)) * MM)
+
+
+def _calibrated(camera, case: Case, root: Path) -> Path:
+    """A camera file calibrated (``pipeline camera calibrate``) from a board clip rendered
+    through ``camera``'s intrinsics (30 views, seed the clip's; cached in ``root``): its own
+    draw of a calibration's error, and the covariance it states."""
+    from dataclasses import replace
+
+    from pipeline.camera.calibrate import calibrate_camera
+    from pipeline.render.board import render_board_clip
+    from pipeline.rig import DEFAULT_BOARD, load_board
+
+    folder = root / f"board-{case.camera}-s{case.seed}"
+    out = root / f"calibrated-{case.camera}-s{case.seed}.toml"
+    if not (folder / "views.toml").exists():
+        render_board_clip(replace(camera, rvec=np.zeros(3), tvec=np.zeros(3)), load_board(DEFAULT_BOARD), folder,
+                          n_views=CALIBRATION_VIEWS, seed=case.seed, ss=2)
+    if not out.exists():
+        calibrate_camera(folder, DEFAULT_BOARD, out, progress=False)
+    return out
 
 
 def _position_errors(tracks, truth, layout, seen: set[int], window: int = 21) -> tuple[np.ndarray, float]:
@@ -457,28 +492,36 @@ def _verdicts(rows: list[Row]) -> list[str]:
                                    f"joint change {w['dq_deg']:.4f} deg" for c, w in cams)
                        + f": {'ok' if ok else 'MISSED'}"
                        + (f"; one-plane homography {hom['position_mm']:.2f} mm, {hom['v_pct']:.2f} %" if hom else ""))
-    for camera in ("tilt",) + tuple(CAMERAS):
-        for rig_ in ("sparse", "heights"):
-            sel = [r for r in rows if r.mapping == "located" and r.case.rig == rig_ and r.case.camera == camera]
-            if not sel:
-                continue
-            worst = {"position_mm": max(r.pos_sys for r in sel) / MM, "v_pct": max(abs(r.v_rel) for r in sel) * 100,
-                     "dq_deg": max(r.dq for r in sel) / DEG}
-            ok = all(worst[k] <= TARGETS[k] for k in worst)
-            out.append(f"{rig_} through camera {camera} located from the clip ({len(sel)} clips): worst position "
-                       f"{worst['position_mm']:.2f} mm, velocity {worst['v_pct']:.3f} %, joint change "
-                       f"{worst['dq_deg']:.4f} deg: {'ok' if ok else 'MISSED'}; the located centre off by up to "
-                       f"{max(r.located_off for r in sel) / MM:.1f} mm, locate's stated u (largest axis) up to "
-                       f"{max(r.located_unc for r in sel) / MM:.1f} mm")
+    for mapping, how in (("located", "located from the clip"), ("calibrated", "calibrated from a board clip and located")):
+        for camera in ("tilt",) + tuple(CAMERAS):
+            for rig_ in ("sparse", "heights"):
+                sel = [r for r in rows if r.mapping == mapping and r.case.rig == rig_ and r.case.camera == camera]
+                if not sel:
+                    continue
+                worst = {"position_mm": max(r.pos_sys for r in sel) / MM,
+                         "v_pct": max(abs(r.v_rel) for r in sel) * 100, "dq_deg": max(r.dq for r in sel) / DEG}
+                ok = all(worst[k] <= TARGETS[k] for k in worst)
+                stated = ""
+                if mapping == "calibrated":  # the positions' stated u: the camera file's and the per-frame fit's
+                    u_pos = [math.hypot(r.camera_pos_unc, r.info.position_unc) for r in sel]
+                    stated = (f"; stated position u (camera file and per-frame fit) up to {max(u_pos) / MM:.2f} mm, "
+                              f"worst position within 2u {sum(r.pos_sys < 2 * u for r, u in zip(sel, u_pos))}/{len(sel)}")
+                out.append(f"{rig_} through camera {camera} {how} ({len(sel)} clips): worst position "
+                           f"{worst['position_mm']:.2f} mm, velocity {worst['v_pct']:.3f} %, joint change "
+                           f"{worst['dq_deg']:.4f} deg: {'ok' if ok else 'MISSED'}; the located centre off by up to "
+                           f"{max(r.located_off for r in sel) / MM:.1f} mm, locate's stated u (largest axis) up to "
+                           f"{max(r.located_unc for r in sel) / MM:.1f} mm{stated}")
     for coding in ("mp4v", "ffv1", "h264", "h264 crf 18"):
         for rig_ in ("harsh",) + SINGLE:
             line = _cost(rows, rig_, coding)
             if line:
                 out.append(line)
     out.append(_coverage([r for r in rows if r.mapping == "camera model"]))
-    located = [r for r in rows if r.mapping == "located"]
-    if located:
-        out.append(_coverage(located).replace("camera model,", "camera located from the clip,"))
+    for mapping, how in (("located", "camera located from the clip,"),
+                         ("calibrated", "camera calibrated from a board clip and located,")):
+        sel = [r for r in rows if r.mapping == mapping]
+        if sel:
+            out.append(_coverage(sel).replace("camera model,", how))
     return out
 
 

@@ -80,8 +80,8 @@ class BoardView:
 class CalibrationReport:
     """What calibration found: the ``camera`` written to ``out``, the RMS reprojection error
     (px) of the views used, per-view RMS (label, px), views dropped as outliers (label, px),
-    frames read, frames with the board found, frames dropped as blurred, 1-sigma of
-    (fx, fy, cx, cy) (px), and notes."""
+    frames read, frames with the board found, frames dropped as blurred, and notes; the
+    parameters' covariance is the camera's (:attr:`Camera.intrinsics_cov`, written to the file)."""
 
     camera: Camera
     out: str
@@ -91,19 +91,23 @@ class CalibrationReport:
     frames_read: int
     frames_with_board: int
     blurred: int
-    sigma_px: tuple[float, float, float, float]
     notes: tuple[str, ...] = ()
+
+    @property
+    def sigma(self) -> np.ndarray:
+        """1-sigma (9,) of fx, fy, cx, cy (px), k1, k2, p1, p2, k3."""
+        return np.sqrt(np.diag(self.camera.intrinsics_cov))
 
     def lines(self) -> list[str]:
         """A short human-readable summary, one item a line."""
         K, d = self.camera.K, self.camera.dist
-        s = self.sigma_px
+        s = self.sigma
         out = [f"wrote {self.out}",
                f"frames read {self.frames_read}, board found in {self.frames_with_board}, "
                f"{self.blurred} too blurred, {len(self.per_view_px)} views used",
                f"fx {K[0, 0]:.2f} +- {s[0]:.2f} px, fy {K[1, 1]:.2f} +- {s[1]:.2f} px, "
                f"cx {K[0, 2]:.2f} +- {s[2]:.2f} px, cy {K[1, 2]:.2f} +- {s[3]:.2f} px",
-               "distortion k1 k2 p1 p2 k3 = " + " ".join(f"{v:+.5f}" for v in d),
+               "distortion k1 k2 p1 p2 k3 = " + " ".join(f"{v:+.5f} +- {u:.5f}" for v, u in zip(d, s[4:])),
                f"RMS reprojection error {self.rms_px:.3f} px",
                "per view (px): " + ", ".join(f"{label} {e:.3f}" for label, e in self.per_view_px)]
         if self.dropped_px:
@@ -266,13 +270,35 @@ def select_views(views: list[BoardView], max_views: int = MAX_VIEWS) -> tuple[li
 
 def fit_camera(views: list[BoardView], board: Board, size: tuple[int, int]):
     """``cv2.calibrateCameraExtended`` on ``views``: (rms px, K (3, 3), dist (5,), per-view
-    RMS (V,) px, 1-sigma of fx, fy, cx, cy (4,) px)."""
+    RMS (V,) px, covariance (9, 9) of :data:`pipeline.rig.camera.INTRINSICS`)."""
     obj = board.corners()
-    objs = [obj[v.ids].astype(np.float32).reshape(-1, 1, 3) for v in views]
-    imgs = [v.corners.astype(np.float32).reshape(-1, 1, 2) for v in views]
-    rms, K, dist, _, _, std_in, _, per_view = cv2.calibrateCameraExtended(
-        objs, imgs, size, None, None, flags=0, criteria=CALIB_CRITERIA)
-    return float(rms), K, dist.ravel()[:5], per_view.ravel(), std_in.ravel()[:4]
+    objs = [obj[v.ids].astype(np.float64).reshape(-1, 1, 3) for v in views]
+    imgs = [v.corners.astype(np.float64).reshape(-1, 1, 2) for v in views]
+    rms, K, dist, rvecs, tvecs, _, _, per_view = cv2.calibrateCameraExtended(
+        [o.astype(np.float32) for o in objs], [i.astype(np.float32) for i in imgs], size, None, None, flags=0,
+        criteria=CALIB_CRITERIA)
+    dist = dist.ravel()[:5]
+    return float(rms), K, dist, per_view.ravel(), intrinsics_covariance(objs, imgs, rvecs, tvecs, K, dist)
+
+
+def intrinsics_covariance(objs, imgs, rvecs, tvecs, K: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Covariance (9, 9) of the calibrated fx, fy, cx, cy (px), k1, k2, p1, p2, k3 with every
+    view's pose (``rvecs``, ``tvecs``) marginalised out: the fit's normal matrix reduced by
+    each view's Schur complement, times the residual variance (sum of squares over the
+    observations less the parameters). Board points ``objs`` (V of (N, 1, 3)) m, their image
+    points ``imgs`` (V of (N, 1, 2)) px. Its diagonal is OpenCV's ``stdDeviationsIntrinsics``
+    squared (the same to 1e-5 on the test board clip); OpenCV gives no correlations, and k1, k2
+    and k3 are correlated by up to 0.97: without them a lens's uncertainty is overstated."""
+    info = np.zeros((9, 9))
+    ss, n = 0.0, 0
+    for o, i, r, t in zip(objs, imgs, rvecs, tvecs):
+        p, J = cv2.projectPoints(o, r, t, K, dist)
+        res = (p - i).ravel()
+        ss, n = ss + float(res @ res), n + len(res)
+        Je, Ji = J[:, :6], J[:, 6:15]  # the view's rvec, tvec; then fx, fy, cx, cy, k1, k2, p1, p2, k3
+        info += Ji.T @ Ji - Ji.T @ Je @ np.linalg.solve(Je.T @ Je, Je.T @ Ji)
+    s2 = ss / max(n - 9 - 6 * len(objs), 1)
+    return s2 * np.linalg.pinv(info)
 
 
 def calibrate_camera(source: str | Path, board_path: str | Path, out_path: str | Path, *,
@@ -307,7 +333,7 @@ def calibrate_camera(source: str | Path, board_path: str | Path, out_path: str |
                             f"positions and tilts over the whole view, sharp and well lit")
     dropped: list[tuple[str, float]] = []
     for _ in range(3):
-        rms, K, dist, per_view, sigma = fit_camera(chosen, board, size)
+        rms, K, dist, per_view, cov = fit_camera(chosen, board, size)
         limit = max(OUTLIER_FACTOR * float(np.median(per_view)), OUTLIER_FLOOR_PX)
         bad = [k for k, e in enumerate(per_view) if e > limit]
         if not bad or len(chosen) - len(bad) < MIN_VIEWS:
@@ -317,14 +343,14 @@ def calibrate_camera(source: str | Path, board_path: str | Path, out_path: str |
                      f"({OUTLIER_FACTOR:g} x median, at least {OUTLIER_FLOOR_PX} px) and re-fitted")
         chosen = [v for k, v in enumerate(chosen) if k not in bad]
     else:
-        rms, K, dist, per_view, sigma = fit_camera(chosen, board, size)
+        rms, K, dist, per_view, cov = fit_camera(chosen, board, size)
     notes.append("note: pose not located yet; run `pipeline camera locate` on a test clip")
-    camera = Camera(K, dist, size, np.zeros(3), np.zeros(3), str(out_path))
+    camera = Camera(K, dist, size, np.zeros(3), np.zeros(3), str(out_path), intrinsics_cov=cov)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     write_camera(camera, out_path, note=f"calibrated from {source.name} ({len(chosen)} views, RMS {rms:.3f} px, "
                                         f"board {Path(board_path).name}); pose not located yet")
     return CalibrationReport(camera, str(out_path), rms, tuple((v.label, float(e)) for v, e in zip(chosen, per_view)),
-                             tuple(dropped), n_read, len(views), blurred, tuple(float(s) for s in sigma), tuple(notes))
+                             tuple(dropped), n_read, len(views), blurred, tuple(notes))
 
 
 # --------------------------------------------------------------------------------------------
@@ -506,7 +532,8 @@ def _located(camera: Camera, world: dict[int, np.ndarray], per_frame: list[dict[
         u = np.array(centre_uncertainty(replace(camera, rvec=rvec, tvec=tvec), obj, steady))
         if len(centres) > 1:
             u = np.hypot(u, np.std(centres, axis=0, ddof=1) / math.sqrt(len(centres)))
-    located = replace(camera, rvec=rvec, tvec=tvec)
+    # the centre's uncertainty goes into the camera file, which the track stage carries to the arm
+    located = replace(camera, rvec=rvec, tvec=tvec, centre_unc=np.asarray(u, float))
     return Location(located, rms, ids, len(per_frame), left_out, tuple(float(v) for v in u))
 
 

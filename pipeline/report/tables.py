@@ -72,6 +72,8 @@ _BUDGET_LINES = {
              "jump): change of the value when the stick's measured instant moves by its uncertainty",
     "unconfirmed": "captures that may have been lost unseen inside the fit's window",
     "shake": "change of the value with the camera shake taken the other way (per frame or held)",
+    "camera_file": "the camera file's stated uncertainty (calibration covariance, located centre) through the "
+                   "travel's scale over the fit's window",
 }
 
 

@@ -10,7 +10,11 @@ import numpy as np
 from pipeline.common import MM, PROJECT_ROOT, TomlTable, read_toml
 from pipeline.errors import InputError
 
-__all__ = ["Camera", "DEFAULT_CAMERA", "UNDISTORT_CRITERIA", "load_camera", "require_pose", "write_camera"]
+__all__ = ["Camera", "DEFAULT_CAMERA", "INTRINSICS", "UNDISTORT_CRITERIA", "load_camera", "require_pose", "write_camera"]
+
+#: The calibrated parameters, in the order of :attr:`Camera.intrinsics_cov` and of the camera
+#: file's ``[uncertainty] intrinsics_covariance``: the pinhole's (px) and the distortion's.
+INTRINSICS = ("fx_px", "fy_px", "cx_px", "cy_px", "k1", "k2", "p1", "p2", "k3")
 
 DEFAULT_CAMERA = PROJECT_ROOT / "markers" / "camera.toml"
 
@@ -28,7 +32,10 @@ class Camera:
 
     ``K`` (3, 3) px; ``dist`` (5,) [k1, k2, p1, p2, k3]; ``size`` (width, height) px;
     ``rvec``, ``tvec`` map world (m) to camera: X_cam = R(rvec) X_world + tvec (both zero: the
-    pose is not located yet, :attr:`located`).
+    pose is not located yet, :attr:`located`). What the file states of its own uncertainty
+    (None: nothing): ``intrinsics_cov`` (9, 9), the covariance of :data:`INTRINSICS` from the
+    calibration (px^2, px, dimensionless products); ``centre_unc`` (3,) m, the standard
+    uncertainty of the camera centre's world x, y, z from ``pipeline camera locate``.
     """
 
     K: np.ndarray
@@ -37,6 +44,22 @@ class Camera:
     rvec: np.ndarray
     tvec: np.ndarray
     source: str = ""
+    intrinsics_cov: np.ndarray | None = None
+    centre_unc: np.ndarray | None = None
+
+    def with_intrinsics(self, p: np.ndarray) -> "Camera":
+        """This camera with its :data:`INTRINSICS` set to ``p`` (9,), pose and the rest kept."""
+        from dataclasses import replace
+
+        p = np.asarray(p, float)
+        K = np.array([[p[0], 0.0, p[2]], [0.0, p[1], p[3]], [0.0, 0.0, 1.0]])
+        return replace(self, K=K, dist=p[4:9].copy())
+
+    @property
+    def intrinsics(self) -> np.ndarray:
+        """The :data:`INTRINSICS` (9,) of this camera."""
+        K = self.K
+        return np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2], *np.asarray(self.dist, float)[:5]])
 
     def project(self, world_xyz: np.ndarray) -> np.ndarray:
         """Pixel coordinates (N, 2) of world points (N, 3) in metres, with distortion."""
@@ -80,10 +103,13 @@ def load_camera(path: str | Path = DEFAULT_CAMERA) -> Camera:
     """Read a camera file: ``[intrinsics]`` fx_px, fy_px, cx_px, cy_px, width_px, height_px;
     ``[distortion]`` k1, k2, p1, p2, k3 (OpenCV model, dimensionless); ``[pose]`` rvec_rad
     (3, Rodrigues world->camera) and tvec_mm (3); without ``[pose]`` (a camera calibrated but
-    not located) both are zero and :attr:`Camera.located` is False."""
+    not located) both are zero and :attr:`Camera.located` is False. An optional
+    ``[uncertainty]`` (1-sigma) holds ``intrinsics_covariance`` (9 x 9 over :data:`INTRINSICS`,
+    written by ``pipeline camera calibrate``) and ``centre_mm`` (3, the camera centre's world
+    x, y, z, written by ``pipeline camera locate``)."""
     path = Path(path)
     top = TomlTable(path, "", read_toml(path))
-    top.check_keys({"intrinsics", "distortion"}, {"units", "note", "pose"})
+    top.check_keys({"intrinsics", "distortion"}, {"units", "note", "pose", "uncertainty"})
     it = top.sub("intrinsics")
     it.check_keys({"fx_px", "fy_px", "cx_px", "cy_px", "width_px", "height_px"})
     K = np.array([[it.number("fx_px", positive=True), 0.0, it.number("cx_px")],
@@ -98,22 +124,60 @@ def load_camera(path: str | Path = DEFAULT_CAMERA) -> Camera:
     ds = top.sub("distortion")
     ds.check_keys({"k1", "k2", "p1", "p2", "k3"})
     dist = np.array([ds.number(k) for k in ("k1", "k2", "p1", "p2", "k3")])
+    cov, centre_unc = _uncertainty(top) if "uncertainty" in top.data else (None, None)
     if "pose" not in top.data:
-        return Camera(K, dist, size, np.zeros(3), np.zeros(3), str(path))
+        return Camera(K, dist, size, np.zeros(3), np.zeros(3), str(path), cov, centre_unc)
     po = top.sub("pose")
     po.check_keys({"rvec_rad", "tvec_mm"})
-    return Camera(K, dist, size, po.vector("rvec_rad", 3), po.vector("tvec_mm", 3) * MM, str(path))
+    return Camera(K, dist, size, po.vector("rvec_rad", 3), po.vector("tvec_mm", 3) * MM, str(path), cov, centre_unc)
+
+
+def _uncertainty(top: TomlTable) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """The ``[uncertainty]`` table: (intrinsics covariance (9, 9) or None, centre u (3,) m or None)."""
+    un = top.sub("uncertainty")
+    un.check_keys(set(), {"intrinsics_covariance", "centre_mm"})
+    cov = centre = None
+    if "intrinsics_covariance" in un.data:
+        rows = un.data["intrinsics_covariance"]
+        expected = (f"a symmetric positive semi-definite 9 x 9 matrix over {', '.join(INTRINSICS)} "
+                    "(as pipeline camera calibrate writes it)")
+        if not isinstance(rows, list) or len(rows) != 9:
+            raise InputError(top.path, "uncertainty.intrinsics_covariance", f"expected {expected}")
+        cov = np.array([TomlTable(top.path, f"uncertainty.intrinsics_covariance[{i}]", {"row": r}).vector("row", 9)
+                        for i, r in enumerate(rows)])
+        scale = np.sqrt(np.abs(np.diag(cov))) + 1e-300
+        unit = cov / np.outer(scale, scale)  # the correlations: unit-free, so one tolerance for all
+        if not np.allclose(unit, unit.T, atol=1e-9) or np.linalg.eigvalsh(0.5 * (unit + unit.T)).min() < -1e-9:
+            raise InputError(top.path, "uncertainty.intrinsics_covariance", f"expected {expected}")
+        cov = 0.5 * (cov + cov.T)
+    if "centre_mm" in un.data:
+        centre = un.vector("centre_mm", 3)
+        if np.any(centre < 0):
+            raise InputError(top.path, "uncertainty.centre_mm", f"expected three standard uncertainties >= 0 mm, "
+                             f"got {centre.tolist()}")
+        centre = centre * MM
+    return cov, centre
 
 
 def write_camera(camera: Camera, path: str | Path, note: str = "") -> None:
     """Write ``camera`` in the format :func:`load_camera` reads."""
     K, d = camera.K, camera.dist
     r, t = camera.rvec, camera.tvec / MM
-    text = (f'units = "px; distortion dimensionless; rvec rad (Rodrigues, world->camera); tvec mm"\n'
+    text = (f'units = "px; distortion dimensionless; rvec rad (Rodrigues, world->camera); tvec mm; '
+            f'uncertainty 1-sigma (covariance in the parameters\' units, centre mm)"\n'
             f'note = "{note}"\n\n[intrinsics]\nfx_px = {float(K[0, 0])!r}\nfy_px = {float(K[1, 1])!r}\n'
             f'cx_px = {float(K[0, 2])!r}\ncy_px = {float(K[1, 2])!r}\nwidth_px = {camera.size[0]}\n'
             f'height_px = {camera.size[1]}\n\n[distortion]\n'
             + "".join(f"{k} = {float(v)!r}\n" for k, v in zip(("k1", "k2", "p1", "p2", "k3"), d))
             + f"\n[pose]\nrvec_rad = [{', '.join(repr(float(v)) for v in r)}]\n"
             f"tvec_mm = [{', '.join(repr(float(v)) for v in t)}]\n")
+    if camera.intrinsics_cov is not None or camera.centre_unc is not None:
+        text += "\n[uncertainty]\n"
+        if camera.intrinsics_cov is not None:
+            text += "".join(["# 1-sigma covariance over ", ", ".join(INTRINSICS), " (their units' products)\n",
+                             "intrinsics_covariance = [\n"]
+                            + [f"  [{', '.join(repr(float(v)) for v in row)}],\n" for row in camera.intrinsics_cov]
+                            + ["]\n"])
+        if camera.centre_unc is not None:
+            text += f"centre_mm = [{', '.join(repr(float(v) / MM) for v in camera.centre_unc)}]\n"
     Path(path).write_text(text)

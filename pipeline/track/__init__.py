@@ -317,9 +317,23 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
             change = _shake_rate_change(pp, clip.layout, groups, gp, capture, repeated, t, m, am, half)
             u_shake = abs(change) if math.isfinite(change) else 0.0  # NaN: no crossing the other way
         findings.append(pp.shake.finding(change))
+    # the camera file's own stated uncertainty, which the clip cannot show, carried to the arm
+    cam_effect = None
+    if pp.kind == "camera model":
+        cam_effect = _camera_file_effect(tracks, clip.layout, clip.camera, groups, m, pp, gp, capture, t, half)
+        findings.append(cam_effect.finding())
     unc = dict(m.uncertainty)
-    unc["ejection_time"] = float(np.sqrt(unc["ejection_time"] ** 2 + u_timing**2 + u_blind**2))
+    u_cam_t = 0.0 if cam_effect is None else cam_effect.scale * am.arm.esd.compression / abs(
+        m.characteristics.ejection_velocity)  # the stroke's crossing moves with the travel's scale
+    unc["ejection_time"] = float(np.sqrt(unc["ejection_time"] ** 2 + u_timing**2 + u_blind**2 + u_cam_t**2))
+    if cam_effect is not None:
+        for key, extra in (("joint_change_at_separation", cam_effect.joints),
+                           ("joint_change_at_stable", cam_effect.joints_stable)):
+            if isinstance(unc.get(key), dict):
+                unc[key] = {k: float(math.hypot(u, extra.get(k, 0.0))) for k, u in unc[key].items()}
     budget = {**m.extra["velocity_budget"], "unconfirmed": u_blind_v, "shake": u_shake}
+    if cam_effect is not None:
+        budget["camera_file"] = cam_effect.scale * abs(m.characteristics.ejection_velocity)
     unc["ejection_velocity"] = float(np.sqrt(sum(u**2 for u in budget.values())))  # the budget's root sum square
     m = replace(m, uncertainty=unc, extra={**m.extra, "velocity_budget": budget})
     if clip.start_time is None:  # put the tables on the push clock too
@@ -332,8 +346,36 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
     measured = record.measured_json(m, clip.fps, n, findings)
     measured["timing"] = {**timing.to_json(), "u_t_r_timing_s": u_timing, "u_t_r_unconfirmed_s": u_blind,
                           "u_v_unconfirmed_m_s": u_blind_v}
+    measured["mapping"] = {**mapping.to_json(), "camera_file": None if cam_effect is None else cam_effect.to_json()}
     frames = _pictures(kept.kept, t[capture], measured)
     return TrackResult(track_cols, signal_cols, measured, tuple(findings), n, m, frames, mapping, tracks, pp)
+
+
+def _camera_file_effect(tracks, layout, camera, groups, m, pp, gp, capture, t, half, samples: int = 12):
+    """:func:`camera_error.camera_file_effect` at this clip's moments: a frame at rest (20 ms
+    before the push), the ends of the velocity's window about separation, separation, the
+    stable time if any, and ``samples`` frames spread over the clip (decoded frames that see
+    every group)."""
+    from pipeline.track import camera_error as ce
+
+    seen = np.flatnonzero(np.all(np.isfinite(gp.poses[:, :, 2]), axis=1))
+    if not len(seen):
+        seen = np.arange(len(gp.poses))
+    times = t[capture[seen]]
+    t_r = m.extra["separation"][0]
+
+    def near(when: float) -> int:
+        return int(seen[np.argmin(np.abs(times - when))])
+
+    frames = {"rest": near(m.extra["push_start"][0] - 0.02), "before": near(t_r - half), "after": near(t_r + half),
+              "separation": near(t_r)}
+    stable = m.characteristics.stable_time
+    if stable is not None:
+        origin = 0.0 if m.extra["push_clock"] else m.extra["push_start"][0]
+        frames["stable"] = near(stable + origin)
+    spread = seen[np.unique(np.linspace(0, len(seen) - 1, min(samples, len(seen))).round().astype(int))]
+    return ce.camera_file_effect(tracks.corners, tracks.ids, layout, camera, groups, m.joints, frames, spread,
+                                 pp.excluded)
 
 
 def _shake_rate_change(pp, layout, groups, gp, capture, repeated, t, m, am, half) -> float:

@@ -334,8 +334,9 @@ class _FrameMap:
     ref_corners: tuple[tuple[int, int], ...] = ()
 
 
-class _PlaneMap:
-    """:func:`to_plane`, one frame at a time."""
+class PlaneMap:
+    """The image -> table mapping of one camera file and layout: :func:`to_plane`'s, frame by
+    frame (:meth:`frame`) or for the whole clip (:meth:`frames`)."""
 
     def __init__(self, ids: tuple[int, ...], layout: Layout, camera: Camera, kind: str,
                  min_references: int | None = None, exclude: frozenset[int] = frozenset()):
@@ -519,7 +520,7 @@ def to_plane(tracks: MarkerTracks, layout: Layout, camera: Camera, min_reference
     if no frame shows ``min_references`` references (default: 1 for the camera model, 2 for
     the homography)."""
     kind = choose_mapping(camera, mapping)
-    mapper = _PlaneMap(tracks.ids, layout, camera, kind, min_references, frozenset(exclude))
+    mapper = PlaneMap(tracks.ids, layout, camera, kind, min_references, frozenset(exclude))
     out, res, n_refs, params, shake, other = mapper.frames(tracks.corners)
     if not np.any(n_refs >= mapper.min_references):
         raise ValueError(f"no frame shows {mapper.min_references} of the reference markers")
@@ -610,7 +611,7 @@ def mapping_info(tracks: MarkerTracks, pp: PlanePoints, layout: Layout, camera: 
                  samples: int = 25) -> MappingInfo:
     """:class:`MappingInfo` for ``pp`` (the mapping :func:`to_plane` made of ``tracks``), from
     up to ``samples`` frames spread over the clip that show the arm."""
-    mapper = _PlaneMap(tracks.ids, layout, camera, pp.kind, exclude=frozenset(pp.excluded))
+    mapper = PlaneMap(tracks.ids, layout, camera, pp.kind, exclude=frozenset(pp.excluded))
     usable = np.flatnonzero((pp.n_references >= mapper.min_references)
                             & np.any(np.isfinite(pp.points[..., 0]), axis=(1, 2)))
     pick = usable[np.unique(np.linspace(0, len(usable) - 1, min(samples, len(usable))).round().astype(int))] \

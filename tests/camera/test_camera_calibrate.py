@@ -93,6 +93,26 @@ def test_independent_views_reproject_within_0p2_px(calibrated, clip):
     assert rms < 0.2, rms
 
 
+def test_the_calibration_states_its_covariance(calibrated, clip):
+    """The camera file carries the intrinsics' covariance: its diagonal is OpenCV's standard
+    deviations squared for the same views, and it holds the calibration's actual error (the
+    Mahalanobis distance of the nine parameters' error is chi-square with 9 degrees of freedom:
+    under 27.9 but for one clip in a thousand)."""
+    board = rig.load_board(BOARD)
+    det = cal.charuco_detector(board)
+    used = {label for label, _ in calibrated.per_view_px}
+    views = [v for f in sorted(clip[0].iterdir()) if f.name in used
+             and (v := cal.find_board(cv2.imread(str(f), cv2.IMREAD_GRAYSCALE), board, det, f.name))]
+    obj = board.corners()
+    *_, std, _, _ = cv2.calibrateCameraExtended([obj[v.ids].astype(np.float32) for v in views],
+                                                [v.corners.astype(np.float32) for v in views], TRUE.size, None, None,
+                                                flags=0, criteria=cal.CALIB_CRITERIA)
+    cov = load_camera(calibrated.out).intrinsics_cov
+    np.testing.assert_allclose(np.sqrt(np.diag(cov)), std.ravel()[:9], rtol=1e-3)
+    error = calibrated.camera.intrinsics - TRUE.intrinsics
+    assert float(error @ np.linalg.solve(cov, error)) < 27.9
+
+
 def test_blurred_frames_are_not_used(calibrated, clip):
     planted = {name for name, v in clip[2].items() if v["blur"] >= 2.0}
     assert len(planted) == N_BLURRED

@@ -94,3 +94,26 @@ def test_clips_through_a_located_camera_get_their_own_verdict_and_coverage():
     assert "velocity 0/2" in cov  # 3e-3 against u 6e-4
     assert "located" in _mappings(Case("sparse", "attitude1", 41, "ffv1"))
     assert "located" not in _mappings(Case("sparse", "attitude1", 41, "h264"))
+
+
+def test_clips_through_a_calibrated_camera_are_judged_against_the_stated_position_u():
+    """Rows through a camera calibrated from a board clip and located get their own verdict,
+    with the worst position against twice the stated position u (the camera file's at the arm
+    and the per-frame fit's), and their own coverage line."""
+    from dataclasses import replace
+    from types import SimpleNamespace
+
+    from pipeline.bench.geometry import _mappings, _verdicts
+
+    rows = [_row("sparse", s, 1e-3, 6e-4, 5e-4) for s in (1, 2)]
+    fit = SimpleNamespace(position_unc=0.05e-3)
+    calibrated = [replace(r, mapping="calibrated", pos_sys=p, located_off=2e-3, located_unc=1e-3, camera_pos_unc=0.3e-3,
+                          info=fit) for r, p in zip(rows, (0.4e-3, 0.7e-3))]
+    lines = _verdicts(rows + calibrated)
+    (line,) = [x for x in lines if "calibrated from a board clip and located (2 clips)" in x]
+    assert "position 0.70 mm" in line and "MISSED" in line
+    assert "stated position u (camera file and per-frame fit) up to 0.30 mm" in line
+    assert "worst position within 2u 1/2" in line  # 0.4 < 2 x 0.304, 0.7 is not
+    (cov,) = [x for x in lines if x.startswith("camera calibrated from a board clip and located")]
+    assert "velocity 2/2" in cov  # 1e-3 against u 6e-4
+    assert "calibrated" in _mappings(Case("sparse", "attitude1", 41, "ffv1"))

@@ -41,9 +41,10 @@ HEIGHTS = "[height_mm]\nbase = 400.0\nlink2 = 300.0\nlink4 = 330.0\nreferences =
 POSES = {"base": (0.0, 0.3, 0.1), "link2": (0.2, 0.4, -0.6), "link4": (1.6, 2.6, 0.9)}
 
 
-def scene_corners(layout, camera: Camera, shake=np.zeros(3)):
+def scene_corners(layout, camera: Camera, shake=np.zeros(3), poses=POSES):
     """Image corners (M, 4, 2) px in the layout's sorted id order, the camera turned by
-    ``shake`` (rad, camera frame), and the true world (x, z) corners of the body markers."""
+    ``shake`` (rad, camera frame), the bodies at ``poses`` (name -> X, Z m, phi rad), and the
+    true world (x, z) corners of the body markers."""
     from pipeline.rig import planar_to_world
 
     S = cv2.Rodrigues(shake.reshape(3, 1))[0]
@@ -59,7 +60,7 @@ def scene_corners(layout, camera: Camera, shake=np.zeros(3)):
         xz = square_corners(r.position, r.angle, side(r))
         out[ids.index(r.id)] = cam.project(np.column_stack([xz[:, 0], np.full(4, heights[r.id]), xz[:, 1]]))
     for m in layout.markers:
-        xz = planar_to_world(np.array(POSES[m.body]), square_corners(m.position, m.angle, side(m)))
+        xz = planar_to_world(np.array(poses[m.body]), square_corners(m.position, m.angle, side(m)))
         truth[m.id] = xz
         out[ids.index(m.id)] = cam.project(np.column_stack([xz[:, 0], np.full(4, heights[m.id]), xz[:, 1]]))
     return ids, out, truth
@@ -341,3 +342,105 @@ def test_a_common_growth_of_every_reference_s_square_is_no_misfit(tmp_path):
     common, none = grown(refs), grown([])
     assert abs(common.reference_misfit_px - none.reference_misfit_px) < 0.002 and common.misfit_finding() is None
     assert grown(refs[:1]).reference_misfit_px > 0.05
+
+
+# --------------------------------------------------------------------------------------------
+# the camera file's stated uncertainty carried to the arm (pipeline.track.camera_error)
+
+MOVED = {"base": (0.0, 0.35, 0.1), "link2": (0.2, 0.45, -0.59), "link4": (1.6, 2.65, 0.92)}  # 50 mm on
+
+
+def _two_frames(layout, camera):
+    """Corners (2, M, 4, 2) px of the arm at POSES then MOVED, and the true corners of each."""
+    (ids, a, ta), (_, b, tb) = scene_corners(layout, camera), scene_corners(layout, camera, poses=MOVED)
+    return ids, np.stack([a, b]), (ta, tb)
+
+
+def _located_again(camera: Camera, layout, ids, corners) -> Camera:
+    """The pose refitted to the references (what `camera locate` does) with ``camera``'s intrinsics."""
+    from dataclasses import replace as _replace
+
+    heights = layout.marker_heights()
+    world = np.concatenate([np.column_stack([c[:, 0], np.full(4, heights[r.id]), c[:, 1]])
+                            for r in layout.references for c in [square_corners(r.position, r.angle, layout.side)]])
+    img = np.concatenate([corners[0, ids.index(r.id)] for r in layout.references])
+    ok, r, t = cv2.solvePnP(world, img, camera.K, camera.dist, camera.rvec.copy(), camera.tvec.copy(), True)
+    return _replace(camera, rvec=r.ravel(), tvec=t.ravel())
+
+
+def _actual(layout, camera, ids, corners, truths):
+    """Through ``camera``: the worst corner's table error (m), the base travel's relative error
+    and the error of link2 - base relative heading's change (rad)."""
+    tr = mk.MarkerTracks(ids, corners, frozenset(), np.full(2, math.nan))
+    pp = mk.to_plane(tr, layout, camera, mapping="camera model")
+    worst = max(float(np.max(np.hypot(*(pp.points[f, k] - truths[f][m]).T))) for f in range(2)
+                for k, m in enumerate(pp.ids))
+    poses = mk.fit_groups(pp, layout, ("base", "link2", "link4")).poses
+    travel = poses[1, 0, 1] - poses[0, 0, 1]
+    rel = np.diff(poses[:, :, 2], axis=1)
+    true_rel = np.diff([[POSES[g][2] for g in ("base", "link2", "link4")],
+                        [MOVED[g][2] for g in ("base", "link2", "link4")]], axis=1)
+    return worst, travel / 0.05 - 1, (rel[1] - rel[0]) - (true_rel[1] - true_rel[0])
+
+
+@pytest.mark.parametrize("step", [(3.0, 2.5, 1.5, -1.0, 0.002, -0.001, 0.0, 0.0, 0.0),
+                                  (-2.0, -2.0, 0.0, 0.0, -0.003, 0.002, 2e-4, -1e-4, 0.0005)])
+def test_the_stated_intrinsics_uncertainty_is_the_error_it_would_make(tmp_path, step):
+    """A camera file whose intrinsics are off by one stated standard deviation (its covariance
+    the one direction step step^T): located again from the references, the track's table
+    positions, travel scale and joint change are off by what the file's stated uncertainty
+    carries to them (linear, so within a few per cent)."""
+    from dataclasses import replace as _replace
+
+    from pipeline.track import camera_error as ce
+
+    write_layout(tmp_path / "layout.toml", HEIGHTS)
+    layout, true = load_layout(tmp_path / "layout.toml"), tilted_camera()
+    ids, corners, truths = _two_frames(layout, true)
+    step = np.array(step)
+    file = _located_again(true.with_intrinsics(true.intrinsics - step), layout, ids, corners)
+    worst, scale, dq = _actual(layout, file, ids, corners, truths)
+    assert worst > 1e-3  # millimetres: the case is not noise
+    stated = ce.camera_file_effect(corners, ids, layout, _replace(file, intrinsics_cov=np.outer(step, step)),
+                                   ("base", "link2", "link4"), (2, 4),
+                                   {"rest": 0, "before": 0, "after": 1, "separation": 1}, np.array([0, 1]))
+    assert stated.stated == "intrinsics"
+    assert stated.position == pytest.approx(worst, rel=0.05)
+    assert stated.scale == pytest.approx(abs(scale), rel=0.1, abs=2e-6)
+    assert stated.joints[2] == pytest.approx(abs(dq[0]), rel=0.1, abs=2e-7)
+
+
+def test_the_stated_centre_uncertainty_is_the_error_it_would_make(tmp_path):
+    """The camera centre 20 mm off where the file says 20 mm is its standard uncertainty: the
+    track holds the centre and fits the turn, and is off by what the file's uncertainty says."""
+    from dataclasses import replace as _replace
+
+    from pipeline.track import camera_error as ce
+
+    write_layout(tmp_path / "layout.toml", HEIGHTS)
+    layout, true = load_layout(tmp_path / "layout.toml"), tilted_camera()
+    ids, corners, truths = _two_frames(layout, true)
+    R = cv2.Rodrigues(true.rvec)[0]
+    for axis in range(3):
+        off = np.eye(3)[axis] * 0.02
+        file = _replace(true, tvec=-R @ (true.centre - off))
+        worst, scale, dq = _actual(layout, file, ids, corners, truths)
+        stated = ce.camera_file_effect(corners, ids, layout, _replace(file, centre_unc=np.abs(off)),
+                                       ("base", "link2", "link4"), (2, 4),
+                                       {"rest": 0, "before": 0, "after": 1, "separation": 1}, np.array([0, 1]))
+        assert stated.stated == "centre"
+        assert stated.position == pytest.approx(worst, rel=0.05), axis
+        assert stated.scale == pytest.approx(abs(scale), rel=0.1, abs=2e-6), axis
+
+
+def test_a_camera_file_without_uncertainty_says_so(tmp_path):
+    from pipeline.track import camera_error as ce
+
+    write_layout(tmp_path / "layout.toml", HEIGHTS)
+    layout, camera = load_layout(tmp_path / "layout.toml"), tilted_camera()
+    ids, corners, _ = _two_frames(layout, camera)
+    e = ce.camera_file_effect(corners, ids, layout, camera, ("base", "link2", "link4"), (2, 4),
+                              {"rest": 0, "before": 0, "after": 1, "separation": 1}, np.array([0, 1]))
+    assert e.stated == "" and e.position == 0.0 and e.joints == {2: 0.0, 4: 0.0}
+    f = e.finding()
+    assert f.code == "camera_file" and f.severity == "info" and "states no uncertainty" in f.message

@@ -49,15 +49,15 @@ def test_fit_shake_covariance_matches_the_scatter():
 
 
 def test_batched_mapping_equals_frame_by_frame():
-    """markers._PlaneMap.frames (the camera model's frames fitted together, grouped by the
+    """markers.PlaneMap.frames (the camera model's frames fitted together, grouped by the
     references they see) gives the frame-by-frame mapping to 1e-9 m, shakes to 1e-12 rad,
     with frames that lack a reference or a body marker."""
     from pipeline.rig import load_camera, load_layout, square_corners
-    from pipeline.track.markers import _PlaneMap
+    from pipeline.track.markers import PlaneMap
 
     layout, camera = load_layout(), load_camera()
     ids = tuple(sorted(layout.ids()))
-    mapper = _PlaneMap(ids, layout, camera, "camera model")
+    mapper = PlaneMap(ids, layout, camera, "camera model")
     rng = np.random.default_rng(4)
     K, dist = camera.K, camera.dist
     # every fifth frame without shake
@@ -127,12 +127,12 @@ def test_shake_evidence_is_about_one_for_the_references_noise_alone(kind):
     under the held homography): each reference's own noise (no shake, nothing common) -> ~1,
     and the mapping is held; a real shake of 0.1 mrad (0.1 px) against the same noise ->
     above SHAKE_EVIDENT (seen 68 and 25), frame by frame."""
-    from pipeline.track.markers import SHAKE_EVIDENT, _PlaneMap
+    from pipeline.track.markers import SHAKE_EVIDENT, PlaneMap
 
     # noise alone: the mean of 200 frames' chi-square/3, about 6 % of scatter (seen 1.01, 1.00)
     for shake, lo, hi in ((0.0, 0.8, 1.25), (1e-4, SHAKE_EVIDENT, np.inf)):
         layout, camera, ids, corners = _frames_of(shake, 0.0, 0.03)
-        *_, choice, other = _PlaneMap(ids, layout, camera, kind).frames(corners)
+        *_, choice, other = PlaneMap(ids, layout, camera, kind).frames(corners)
         assert lo < choice.evidence < hi, (shake, choice.evidence)
         assert choice.per_frame == (shake > 0) and (other is None) == (shake > 0)
 
@@ -142,10 +142,10 @@ def test_a_shake_fitted_to_what_moves_the_references_together_is_held():
     of the camera and would add it to every body marker; the bodies are steadier without it,
     and the clip's mean shake is used (one shake for every frame), the per-frame mapping kept
     beside it for u(v)."""
-    from pipeline.track.markers import SHAKE_EVIDENT, _PlaneMap
+    from pipeline.track.markers import SHAKE_EVIDENT, PlaneMap
 
     layout, camera, ids, corners = _frames_of(0.0, 0.03, 0.02)
-    mapper = _PlaneMap(ids, layout, camera, "camera model")
+    mapper = PlaneMap(ids, layout, camera, "camera model")
     out, res, n_refs, params, choice, other = mapper.frames(corners)
     assert choice.evidence < SHAKE_EVIDENT and not choice.per_frame
     assert other is not None and not np.allclose(other, out, equal_nan=True)  # the per-frame mapping, kept
