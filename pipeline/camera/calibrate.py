@@ -371,6 +371,11 @@ class Location:
     left_out: tuple[tuple[int, float], ...] = ()
     centre_unc: tuple[float, float, float] = (math.nan, math.nan, math.nan)  # m, world x, y, z
     stretch: str = "start"  # of the clip the frames come from: "start" or "end"
+    #: m, world x, y, z: what the camera file's intrinsics covariance adds to the centre's
+    #: uncertainty (the pose found again through intrinsics moved along each of its directions;
+    #: None: the file states none). Not written to the file's centre_mm: the track stage moves
+    #: the intrinsics and locates again itself (pipeline.track.camera_error).
+    centre_unc_intrinsics: tuple[float, float, float] | None = None
 
     def summary(self) -> str:
         C = -cv2.Rodrigues(self.camera.rvec)[0].T @ self.camera.tvec
@@ -378,7 +383,12 @@ class Location:
         text = (f"camera pose from reference markers {', '.join(map(str, self.ids))} over {self.frames} frames "
                 f"at the clip's {self.stretch}: "
                 f"RMS {self.rms_px:.3f} px; camera centre at world x {C[0]:.3f} m, y {C[1]:.3f} m, z {C[2]:.3f} m "
-                f"(+- {u[0]:.1f}, {u[1]:.1f}, {u[2]:.1f} mm)")
+                f"(+- {u[0]:.1f}, {u[1]:.1f}, {u[2]:.1f} mm from the references")
+        ui = None if self.centre_unc_intrinsics is None else np.asarray(self.centre_unc_intrinsics) * 1e3
+        text += ("; the camera file states no uncertainty of its intrinsics)" if ui is None else
+                 f"; +- {ui[0]:.1f}, {ui[1]:.1f}, {ui[2]:.1f} mm more from the intrinsics' stated uncertainty, "
+                 "mostly the height traded against the focal length, which leaves the table's scale: the track stage's "
+                 "camera_file finding says what it does at the arm)")
         if self.rms_px > LOCATE_FLOOR_PX:
             text += (f"; the references fit one pose to {self.rms_px:.2f} px only (their template fits reach "
                      "0.03 px): the camera file's distortion or the layout's reference positions are off")
@@ -534,7 +544,29 @@ def _located(camera: Camera, world: dict[int, np.ndarray], per_frame: list[dict[
             u = np.hypot(u, np.std(centres, axis=0, ddof=1) / math.sqrt(len(centres)))
     # the centre's uncertainty goes into the camera file, which the track stage carries to the arm
     located = replace(camera, rvec=rvec, tvec=tvec, centre_unc=np.asarray(u, float))
-    return Location(located, rms, ids, len(per_frame), left_out, tuple(float(v) for v in u))
+    return Location(located, rms, ids, len(per_frame), left_out, tuple(float(v) for v in u),
+                    centre_unc_intrinsics=centre_from_intrinsics(located, obj, np.concatenate([img[i] for i in ids])))
+
+
+def centre_from_intrinsics(camera: Camera, world: np.ndarray, img: np.ndarray) -> tuple[float, float, float] | None:
+    """Standard uncertainty (m) of the camera centre's world x, y, z that ``camera``'s stated
+    intrinsics covariance makes in a pose fitted to world points ``world`` (N, 3) m seen at
+    ``img`` (N, 2) px: the pose fitted again (LM from ``camera``'s) through the intrinsics moved
+    one standard deviation either way along each of the covariance's directions, the centre's
+    half differences root-sum-squared. None if the file states no covariance."""
+    steps = camera.intrinsics_steps()
+    if not steps:
+        return None
+
+    def centre(p: np.ndarray) -> np.ndarray:
+        moved = camera.with_intrinsics(camera.intrinsics + p)
+        r, t = cv2.solvePnPRefineLM(world.reshape(-1, 1, 3), img.reshape(-1, 1, 2).astype(np.float64), moved.K,
+                                    moved.dist, camera.rvec.reshape(3, 1).copy(), camera.tvec.reshape(3, 1).copy(),
+                                    (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14))
+        return -cv2.Rodrigues(r)[0].T @ t.ravel()
+
+    d = np.array([0.5 * (centre(p) - centre(-p)) for p in steps])
+    return tuple(float(v) for v in np.sqrt(np.sum(d**2, axis=0)))
 
 
 def centre_uncertainty(camera: Camera, world: np.ndarray, rms_px: float) -> tuple[float, float, float]:

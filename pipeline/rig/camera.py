@@ -55,6 +55,15 @@ class Camera:
         K = np.array([[p[0], 0.0, p[2]], [0.0, p[1], p[3]], [0.0, 0.0, 1.0]])
         return replace(self, K=K, dist=p[4:9].copy())
 
+    def intrinsics_steps(self) -> list[np.ndarray]:
+        """One standard deviation (9,) of :data:`INTRINSICS` along each independent direction of
+        :attr:`intrinsics_cov` (its eigenvectors times the roots of their eigenvalues: together
+        they make up the covariance, correlations included); none without one."""
+        if self.intrinsics_cov is None:
+            return []
+        w, V = np.linalg.eigh(self.intrinsics_cov)
+        return [V[:, k] * float(np.sqrt(w[k])) for k in range(len(w)) if w[k] > 0]
+
     @property
     def intrinsics(self) -> np.ndarray:
         """The :data:`INTRINSICS` (9,) of this camera."""

@@ -81,13 +81,9 @@ class CameraFileEffect:
 
 def directions(camera: Camera) -> list[tuple[str, np.ndarray]]:
     """One standard deviation along each independent direction of the file's uncertainty:
-    ("intrinsics", (9,) step of :data:`pipeline.rig.camera.INTRINSICS`) for each eigenvector of
-    the covariance (times the root of its eigenvalue: together they make up the covariance,
-    correlations included), then ("centre", (3,) m step) for each world axis."""
-    out: list[tuple[str, np.ndarray]] = []
-    if camera.intrinsics_cov is not None:
-        w, V = np.linalg.eigh(camera.intrinsics_cov)
-        out += [("intrinsics", V[:, k] * math.sqrt(w[k])) for k in range(len(w)) if w[k] > 0]
+    ("intrinsics", (9,) step of :data:`pipeline.rig.camera.INTRINSICS`) for each of
+    :meth:`Camera.intrinsics_steps`, then ("centre", (3,) m step) for each world axis."""
+    out: list[tuple[str, np.ndarray]] = [("intrinsics", step) for step in camera.intrinsics_steps()]
     if camera.centre_unc is not None:
         out += [("centre", np.eye(3)[k] * float(camera.centre_unc[k])) for k in range(3) if camera.centre_unc[k] > 0]
     return out

@@ -308,6 +308,23 @@ def test_the_camera_centre_s_uncertainty_covers_its_error():
     assert np.median(np.max(u2, axis=1)) > 2 * np.median(np.max(u4, axis=1))
 
 
+def test_the_centre_s_uncertainty_from_the_intrinsics_is_the_error_they_make():
+    """A camera file whose intrinsics are off by one stated standard deviation (covariance
+    step step^T): the pose located through it has its centre off by what
+    centre_from_intrinsics states, axis by axis (linear: within 10 %); without a covariance
+    it states nothing."""
+    true, world, img = _reference_views(0.0)
+    obj, px = np.concatenate([world[i] for i in range(4)]), np.concatenate([img[i] for i in range(4)])
+    step = np.array([4.0, 4.0, 2.0, -1.5, 0.003, -0.001, 0.0, 0.0, 0.0])
+    file = true.with_intrinsics(true.intrinsics - step)
+    r, t, _ = cal.solve_pose(obj, px, file.K, file.dist, 0.25)
+    located = replace(file, rvec=r, tvec=t, intrinsics_cov=np.outer(step, step))
+    error = np.abs(located.centre - true.centre)
+    assert np.max(error) > 1e-3  # millimetres: the case is not noise
+    np.testing.assert_allclose(cal.centre_from_intrinsics(located, obj, px), error, rtol=0.1, atol=2e-5)
+    assert cal.centre_from_intrinsics(replace(located, intrinsics_cov=None), obj, px) is None
+
+
 def test_locate_says_when_the_references_fit_no_pose_well():
     """Every reference's corners off by 0.4 px in its own way (a wrong distortion spreads its
     error over all of them, so none is left out): the summary says the fit is poor."""

@@ -517,6 +517,40 @@ def test_sidecar_attitude_and_frame_count(synthetic, attitudes):
 
 
 @pytest.mark.slow
+def test_the_camera_file_s_stated_uncertainty_reaches_the_record(synthetic, attitudes, tmp_path):
+    """The same clip through the camera file with an [uncertainty] table: the record's
+    camera_file finding, velocity budget line and mapping block carry it, the joint changes'
+    and the separation instant's u grow by it and the values stay; without one, an info line
+    says it is left out."""
+    from dataclasses import replace
+
+    folder, truth = synthetic
+    att = attitudes["attitude1"]
+    plain, _ = _tracked(folder, sidecar=_sidecar(folder, truth, att))
+    (said,) = [f for f in plain.findings if f.code == "camera_file"]
+    assert said.severity == "info" and "states no uncertainty" in said.message
+    assert plain.measured["mapping"]["camera_file"]["stated"] == ""
+    camera = rig.load_camera(rig.DEFAULT_CAMERA)
+    cov = np.diag(np.array([1.0, 1.0, 1.0, 1.0, 1e-3, 4e-3, 2e-4, 2e-4, 1e-2]) ** 2)
+    stated = tmp_path / "camera.toml"
+    rig.write_camera(replace(camera, intrinsics_cov=cov, centre_unc=np.array([1e-3, 5e-4, 1e-3])), stated)
+    r, _ = _tracked(folder, sidecar=_sidecar(folder, truth, att, camera=stated))
+    (f,) = [f for f in r.findings if f.code == "camera_file"]
+    block = r.measured["mapping"]["camera_file"]
+    assert block["stated"] == "intrinsics and centre" and block["position_unc_mm"] > 0
+    assert f.value == pytest.approx(block["position_unc_mm"])
+    m, m0 = r.measured, plain.measured
+    budget = m["ejection_velocity_mm_s_budget"]
+    assert budget["camera_file"] == pytest.approx(block["velocity_unc_rel"] * m["ejection_velocity_mm_s"])
+    assert np.isclose(np.sqrt(sum(u**2 for u in budget.values())), m["ejection_velocity_mm_s_unc"], rtol=1e-9)
+    assert m["ejection_velocity_mm_s"] == m0["ejection_velocity_mm_s"]
+    for k, u in m["joint_change_at_separation_deg_unc"].items():
+        assert u == pytest.approx(math.hypot(m0["joint_change_at_separation_deg_unc"][k],
+                                             block["joint_change_unc_deg"][k]))
+    assert m["ejection_time_s_unc"] > m0["ejection_time_s_unc"]
+
+
+@pytest.mark.slow
 def test_base_markers_never_found(tmp_path, am, attitudes):
     folder = tmp_path / "clip"
     make_clip(folder, am, attitudes["attitude1"], drop_bodies=("base",), duration=0.04)
