@@ -31,7 +31,7 @@ from pipeline.rig import Board, load_board
 from pipeline.errors import PipelineError
 from pipeline.rig import Camera, Layout, load_camera, load_layout, write_camera
 
-__all__ = ["CALIB_CRITERIA", "LOCATE_FLOOR_PX", "LOCATE_FRAMES", "LOCATE_NOISE_PX",
+__all__ = ["CALIB_CRITERIA", "FIT_LIMIT_PX", "LOCATE_FLOOR_PX", "SYSTEMATIC_LIMIT", "LOCATE_FRAMES", "LOCATE_NOISE_PX",
            "LOCATE_OUTLIER_FACTOR", "MAX_FRAMES", "MAX_VIEWS", "MIN_CORNERS", "MIN_VIEWS",
            "OUTLIER_FACTOR", "OUTLIER_FLOOR_PX", "SHARP_FRACTION", "SUBPIX_CRITERIA", "WEAK_CENTRE_MM",
            "BoardView", "CalibrationReport", "Location", "calibrate_camera", "centre_uncertainty",
@@ -46,6 +46,17 @@ MAX_FRAMES = 400          # a longer video is read every k-th frame
 SHARP_FRACTION = 0.4      # blurred: normalised sharpness below this fraction of the 90th percentile
 OUTLIER_FACTOR = 3.0      # a view is dropped above this many times the median per-view RMS ...
 OUTLIER_FLOOR_PX = 0.3    # ... and above this (px)
+#: A calibration whose views fit the camera model to more than this RMS (px) is refused: no
+#: one lens explains them (sharp board corners fit to 0.04-0.07 px on rendered clips, 0.1-0.3
+#: on real ones).
+FIT_LIMIT_PX = 1.0
+#: ... and so is one whose neighbouring corners' residuals are this alike (neighbour_correlation)
+#: at an RMS over SYSTEMATIC_FLOOR_PX: a model error, not the corners' noise (rendered board clips
+#: -0.08 to -0.10; two cameras' views in one folder 0.65 at 0.48 px). Over SYSTEMATIC_NOTE the
+#: report says the covariance understates the error.
+SYSTEMATIC_LIMIT = 0.5
+SYSTEMATIC_FLOOR_PX = 0.1
+SYSTEMATIC_NOTE = 0.25
 LOCATE_FRAMES = 10        # frames at each end of the clip a pose is taken from
 #: A reference marker is left out of the pose if its corners sit further off the pose of the
 #: others than this many times their own RMS, and further than LOCATE_FLOOR_PX: a reference
@@ -92,6 +103,7 @@ class CalibrationReport:
     frames_with_board: int
     blurred: int
     notes: tuple[str, ...] = ()
+    alike: float = math.nan  # neighbouring corners' residual correlation (neighbour_correlation)
 
     @property
     def sigma(self) -> np.ndarray:
@@ -108,7 +120,8 @@ class CalibrationReport:
                f"fx {K[0, 0]:.2f} +- {s[0]:.2f} px, fy {K[1, 1]:.2f} +- {s[1]:.2f} px, "
                f"cx {K[0, 2]:.2f} +- {s[2]:.2f} px, cy {K[1, 2]:.2f} +- {s[3]:.2f} px",
                "distortion k1 k2 p1 p2 k3 = " + " ".join(f"{v:+.5f} +- {u:.5f}" for v, u in zip(d, s[4:])),
-               f"RMS reprojection error {self.rms_px:.3f} px",
+               f"RMS reprojection error {self.rms_px:.3f} px; neighbouring corners' residuals alike by "
+               f"{self.alike:+.2f} (about 0 for the corners' own noise)",
                "per view (px): " + ", ".join(f"{label} {e:.3f}" for label, e in self.per_view_px)]
         if self.dropped_px:
             out.append("dropped as outliers (px): " + ", ".join(f"{label} {e:.3f}" for label, e in self.dropped_px))
@@ -270,15 +283,45 @@ def select_views(views: list[BoardView], max_views: int = MAX_VIEWS) -> tuple[li
 
 def fit_camera(views: list[BoardView], board: Board, size: tuple[int, int]):
     """``cv2.calibrateCameraExtended`` on ``views``: (rms px, K (3, 3), dist (5,), per-view
-    RMS (V,) px, covariance (9, 9) of :data:`pipeline.rig.camera.INTRINSICS`)."""
+    RMS (V,) px, covariance (9, 9) of :data:`pipeline.rig.camera.INTRINSICS`, the residuals'
+    correlation between neighbouring corners (:func:`neighbour_correlation`)).
+
+    Fitted from two starts, and the better kept: OpenCV's own (the pinhole from the views'
+    homographies, no distortion) and the fit with k3 held at zero. From the first, a strongly
+    distorted lens can end in a wrong minimum: the geometry bench's short lens (k1 = -0.22) from
+    rendered board clips came out at fx 923 and 3655 px (true 650), RMS 1.2 and 3.7 px, in 2 of
+    10 clips, where the second start gave 0.077 px and the true camera."""
     obj = board.corners()
     objs = [obj[v.ids].astype(np.float64).reshape(-1, 1, 3) for v in views]
     imgs = [v.corners.astype(np.float64).reshape(-1, 1, 2) for v in views]
-    rms, K, dist, rvecs, tvecs, _, _, per_view = cv2.calibrateCameraExtended(
-        [o.astype(np.float32) for o in objs], [i.astype(np.float32) for i in imgs], size, None, None, flags=0,
-        criteria=CALIB_CRITERIA)
+    o32, i32 = [o.astype(np.float32) for o in objs], [i.astype(np.float32) for i in imgs]
+    fits = [cv2.calibrateCameraExtended(o32, i32, size, None, None, flags=0, criteria=CALIB_CRITERIA)]
+    _, K3, d3, *_ = cv2.calibrateCamera(o32, i32, size, None, None, flags=cv2.CALIB_FIX_K3, criteria=CALIB_CRITERIA)
+    fits.append(cv2.calibrateCameraExtended(o32, i32, size, K3, d3, flags=cv2.CALIB_USE_INTRINSIC_GUESS,
+                                            criteria=CALIB_CRITERIA))
+    rms, K, dist, rvecs, tvecs, _, _, per_view = min(fits, key=lambda f: f[0])
     dist = dist.ravel()[:5]
-    return float(rms), K, dist, per_view.ravel(), intrinsics_covariance(objs, imgs, rvecs, tvecs, K, dist)
+    return (float(rms), K, dist, per_view.ravel(), intrinsics_covariance(objs, imgs, rvecs, tvecs, K, dist),
+            neighbour_correlation(objs, imgs, rvecs, tvecs, K, dist, board.square))
+
+
+def neighbour_correlation(objs, imgs, rvecs, tvecs, K: np.ndarray, dist: np.ndarray, square: float) -> float:
+    """How alike the reprojection residuals of neighbouring board corners are (``square`` m
+    apart on the board): sum of r_a . r_b over the neighbouring pairs of every view over the sum
+    of (|r_a|^2 + |r_b|^2) / 2 (dimensionless; board points ``objs`` (V of (N, 1, 3)) m, image
+    points ``imgs`` (V of (N, 1, 2)) px, the views' poses). About 0 where the residuals are the
+    corners' own noise (-0.08 to -0.10 on rendered board clips: the fitted poses take a little);
+    near 1 where the model is wrong in a way that varies slowly over the view (0.65 for two
+    cameras' views in one folder), and then the stated covariance, which takes the residuals to
+    be independent, understates the calibration's error. NaN without neighbours."""
+    num = den = 0.0
+    for o, i, r, t in zip(objs, imgs, rvecs, tvecs):
+        res = (i - cv2.projectPoints(o, r, t, K, dist)[0]).reshape(-1, 2)
+        P = o.reshape(-1, 3)
+        a, b = np.nonzero(np.triu(np.abs(np.linalg.norm(P[:, None] - P[None], axis=2) - square) < 1e-6 * square))
+        num += float(np.sum(res[a] * res[b]))
+        den += float(0.5 * np.sum(res[a] ** 2 + res[b] ** 2))
+    return num / den if den > 0 else math.nan
 
 
 def intrinsics_covariance(objs, imgs, rvecs, tvecs, K: np.ndarray, dist: np.ndarray) -> np.ndarray:
@@ -333,7 +376,7 @@ def calibrate_camera(source: str | Path, board_path: str | Path, out_path: str |
                             f"positions and tilts over the whole view, sharp and well lit")
     dropped: list[tuple[str, float]] = []
     for _ in range(3):
-        rms, K, dist, per_view, cov = fit_camera(chosen, board, size)
+        rms, K, dist, per_view, cov, alike = fit_camera(chosen, board, size)
         limit = max(OUTLIER_FACTOR * float(np.median(per_view)), OUTLIER_FLOOR_PX)
         bad = [k for k, e in enumerate(per_view) if e > limit]
         if not bad or len(chosen) - len(bad) < MIN_VIEWS:
@@ -343,14 +386,24 @@ def calibrate_camera(source: str | Path, board_path: str | Path, out_path: str |
                      f"({OUTLIER_FACTOR:g} x median, at least {OUTLIER_FLOOR_PX} px) and re-fitted")
         chosen = [v for k, v in enumerate(chosen) if k not in bad]
     else:
-        rms, K, dist, per_view, cov = fit_camera(chosen, board, size)
+        rms, K, dist, per_view, cov, alike = fit_camera(chosen, board, size)
+    if rms > FIT_LIMIT_PX or (rms > SYSTEMATIC_FLOOR_PX and alike > SYSTEMATIC_LIMIT):
+        raise PipelineError(f"{source}: the camera model fits the board views to {rms:.2f} px RMS only, neighbouring "
+                            f"corners' residuals alike by {alike:.2f} (the corners' own noise: about 0; refused above "
+                            f"{SYSTEMATIC_LIMIT:g} at over {SYSTEMATIC_FLOOR_PX:g} px, or above {FIT_LIMIT_PX:g} px): "
+                            "frames from more than one camera or lens setting, a board file unlike the print, or a "
+                            "lens beyond the model (k1, k2, p1, p2, k3)")
+    if alike > SYSTEMATIC_NOTE:
+        notes.append(f"note: neighbouring corners' residuals are alike by {alike:.2f} (about 0 for the corners' own "
+                     "noise): part of the residual is the lens model's, and the stated covariance understates the "
+                     "calibration's error")
     notes.append("note: pose not located yet; run `pipeline camera locate` on a test clip")
     camera = Camera(K, dist, size, np.zeros(3), np.zeros(3), str(out_path), intrinsics_cov=cov)
     out_path.parent.mkdir(parents=True, exist_ok=True)
     write_camera(camera, out_path, note=f"calibrated from {source.name} ({len(chosen)} views, RMS {rms:.3f} px, "
                                         f"board {Path(board_path).name}); pose not located yet")
     return CalibrationReport(camera, str(out_path), rms, tuple((v.label, float(e)) for v, e in zip(chosen, per_view)),
-                             tuple(dropped), n_read, len(views), blurred, tuple(notes))
+                             tuple(dropped), n_read, len(views), blurred, tuple(notes), alike)
 
 
 # --------------------------------------------------------------------------------------------

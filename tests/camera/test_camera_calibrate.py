@@ -113,6 +113,44 @@ def test_the_calibration_states_its_covariance(calibrated, clip):
     assert float(error @ np.linalg.solve(cov, error)) < 27.9
 
 
+#: The geometry bench's short lens (4.6 m over the table): strong barrel distortion.
+SHORT = Camera(np.array([[650.0, 0.0, 652.0], [0.0, 655.0, 498.0], [0.0, 0.0, 1.0]]),
+               np.array([-0.22, 0.05, 0.0, 0.0, -0.004]), (1280, 1024), np.zeros(3), np.zeros(3))
+
+
+@pytest.mark.slow
+def test_a_short_lens_is_calibrated_whatever_opencv_s_start(tmp_path):
+    """Board clip seed 3 through the short lens: from OpenCV's own start (no distortion) the fit
+    ended at fx 923 px, RMS 1.2 px; the fit from the k3-held start recovers the lens (measured:
+    fx within 0.04 %, RMS 0.077 px), its error within the stated covariance."""
+    folder = bd.render_board_clip(SHORT, rig.load_board(BOARD), tmp_path / "short", n_views=30, seed=3, ss=2)
+    rep = cal.calibrate_camera(folder, BOARD, tmp_path / "short.toml", progress=False)
+    assert rep.rms_px < 0.15
+    assert abs(rep.camera.K[0, 0] / SHORT.K[0, 0] - 1) < 0.005
+    error = rep.camera.intrinsics - SHORT.intrinsics
+    assert float(error @ np.linalg.solve(rep.camera.intrinsics_cov, error)) < 27.9
+
+
+@pytest.mark.slow
+def test_views_no_one_lens_explains_are_refused(tmp_path):
+    """Board views from two cameras (focal lengths 1500 and 1200 px) in one folder: a fit with
+    distortion terms bent to both reaches 0.48 px RMS, under any plain RMS limit a real lens
+    would pass, but neighbouring corners' residuals are alike (0.65; -0.08 to -0.10 for one
+    camera's views): refused in one line rather than written."""
+    other = replace(TRUE, K=np.array([[1200.0, 0.0, 600.0], [0.0, 1200.0, 530.0], [0.0, 0.0, 1.0]]))
+    mixed = tmp_path / "mixed"
+    mixed.mkdir()
+    for k, cam in enumerate((TRUE, other)):
+        folder = bd.render_board_clip(cam, rig.load_board(BOARD), tmp_path / f"cam{k}", n_views=10, seed=20 + k, ss=2)
+        for f in sorted(folder.glob("frame_*.png")):
+            shutil.copy(f, mixed / f"{k}_{f.name}")
+    out = tmp_path / "camera.toml"
+    with pytest.raises(PipelineError, match=r"mixed: the camera model fits the board views to [0-9.]+ px RMS only, "
+                       r"neighbouring corners. residuals alike by 0\.[5-9]"):
+        cal.calibrate_camera(mixed, BOARD, out, progress=False)
+    assert not out.exists()
+
+
 def test_blurred_frames_are_not_used(calibrated, clip):
     planted = {name for name, v in clip[2].items() if v["blur"] >= 2.0}
     assert len(planted) == N_BLURRED
