@@ -332,7 +332,7 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
             if isinstance(unc.get(key), dict):
                 unc[key] = {k: float(math.hypot(u, extra.get(k, 0.0))) for k, u in unc[key].items()}
     budget = {**m.extra["velocity_budget"], "unconfirmed": u_blind_v, "shake": u_shake}
-    if cam_effect is not None:
+    if cam_effect is not None and cam_effect.stated:  # (a file stating nothing: its finding says so)
         budget["camera_file"] = cam_effect.scale * abs(m.characteristics.ejection_velocity)
     unc["ejection_velocity"] = float(np.sqrt(sum(u**2 for u in budget.values())))  # the budget's root sum square
     m = replace(m, uncertainty=unc, extra={**m.extra, "velocity_budget": budget})
