@@ -318,6 +318,7 @@ def _slow_error(t, sd_rad, seed, corr_s=0.003):
     return np.where(t < 0, rng.normal(0, sd_rad), e)
 
 
+@pytest.mark.slow  # 40 analyses (4 s): the fast suite keeps the creep test of the same reading
 def test_a_joint_held_through_separation_is_read_off_a_line(clip, am, monkeypatch):
     """Joint 6, held throughout at attitude 1, under a slow heading error of 0.03 deg rms on
     its last link (correlated over 3 ms, an error of the size H.264 leaves on two moving
