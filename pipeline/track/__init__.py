@@ -322,6 +322,10 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
     if pp.kind == "camera model":
         cam_effect = _camera_file_effect(tracks, clip.layout, clip.camera, groups, m, pp, gp, capture, t, half)
         findings.append(cam_effect.finding())
+    elif clip.camera.intrinsics_cov is not None:
+        findings.append(Finding("camera_file", "the camera file's stated uncertainty is not carried through the "
+                                "homography, which uses only its distortion (the mapping finding says what the "
+                                "homography implies)", "info"))
     unc = dict(m.uncertainty)
     u_cam_t = 0.0 if cam_effect is None else cam_effect.scale * am.arm.esd.compression / abs(
         m.characteristics.ejection_velocity)  # the stroke's crossing moves with the travel's scale

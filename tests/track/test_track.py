@@ -548,6 +548,12 @@ def test_the_camera_file_s_stated_uncertainty_reaches_the_record(synthetic, atti
         assert u == pytest.approx(math.hypot(m0["joint_change_at_separation_deg_unc"][k],
                                              block["joint_change_unc_deg"][k]))
     assert m["ejection_time_s_unc"] > m0["ejection_time_s_unc"]
+    # calibrated, not located: the homography, which carries none of it, and says so
+    unlocated = tmp_path / "unlocated.toml"
+    rig.write_camera(replace(camera, rvec=np.zeros(3), tvec=np.zeros(3), intrinsics_cov=cov), unlocated)
+    h, _ = _tracked(folder, sidecar=_sidecar(folder, truth, att, camera=unlocated))
+    (f,) = [f for f in h.findings if f.code == "camera_file"]
+    assert "not carried through the homography" in f.message and h.measured["mapping"]["camera_file"] is None
 
 
 @pytest.mark.slow
