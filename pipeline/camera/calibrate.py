@@ -31,9 +31,10 @@ from pipeline.rig import Board, load_board
 from pipeline.errors import PipelineError
 from pipeline.rig import Camera, Layout, load_camera, load_layout, write_camera
 
-__all__ = ["CALIB_CRITERIA", "FIT_LIMIT_PX", "LOCATE_FLOOR_PX", "SYSTEMATIC_LIMIT", "LOCATE_FRAMES", "LOCATE_NOISE_PX",
+__all__ = ["CALIB_CRITERIA", "FIT_LIMIT_PX", "LOCATE_FLOOR_PX", "LOCATE_FRAMES", "LOCATE_NOISE_PX",
            "LOCATE_OUTLIER_FACTOR", "MAX_FRAMES", "MAX_VIEWS", "MIN_CORNERS", "MIN_VIEWS",
-           "OUTLIER_FACTOR", "OUTLIER_FLOOR_PX", "SHARP_FRACTION", "SUBPIX_CRITERIA", "WEAK_CENTRE_MM",
+           "OUTLIER_FACTOR", "OUTLIER_FLOOR_PX", "SHARP_FRACTION", "SUBPIX_CRITERIA", "SYSTEMATIC_LIMIT",
+           "WEAK_CENTRE_MM",
            "BoardView", "CalibrationReport", "Location", "calibrate_camera", "centre_uncertainty",
            "charuco_detector", "consistent_pose", "detect_markers", "find_board", "fit_camera",
            "locate", "locate_camera", "reference_world_corners", "refine_corners", "select_views",
@@ -612,11 +613,7 @@ def centre_from_intrinsics(camera: Camera, world: np.ndarray, img: np.ndarray) -
         return None
 
     def centre(p: np.ndarray) -> np.ndarray:
-        moved = camera.with_intrinsics(camera.intrinsics + p)
-        r, t = cv2.solvePnPRefineLM(world.reshape(-1, 1, 3), img.reshape(-1, 1, 2).astype(np.float64), moved.K,
-                                    moved.dist, camera.rvec.reshape(3, 1).copy(), camera.tvec.reshape(3, 1).copy(),
-                                    (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14))
-        return -cv2.Rodrigues(r)[0].T @ t.ravel()
+        return camera.with_intrinsics(camera.intrinsics + p).refit_pose(world, img).centre
 
     d = np.array([0.5 * (centre(p) - centre(-p)) for p in steps])
     return tuple(float(v) for v in np.sqrt(np.sum(d**2, axis=0)))

@@ -64,6 +64,19 @@ class Camera:
         w, V = np.linalg.eigh(self.intrinsics_cov)
         return [V[:, k] * float(np.sqrt(w[k])) for k in range(len(w)) if w[k] > 0]
 
+    def refit_pose(self, world: np.ndarray, img: np.ndarray) -> "Camera":
+        """This camera with its pose refitted (Levenberg-Marquardt from its own) to world points
+        ``world`` (N, 3) m seen at ``img`` (N, 2) px, its intrinsics held."""
+        import cv2
+        from dataclasses import replace
+
+        r, t = cv2.solvePnPRefineLM(np.asarray(world, np.float64).reshape(-1, 1, 3),
+                                    np.asarray(img, np.float64).reshape(-1, 1, 2), self.K, self.dist,
+                                    np.asarray(self.rvec, float).reshape(3, 1).copy(),
+                                    np.asarray(self.tvec, float).reshape(3, 1).copy(),
+                                    (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14))
+        return replace(self, rvec=r.ravel(), tvec=t.ravel())
+
     @property
     def intrinsics(self) -> np.ndarray:
         """The :data:`INTRINSICS` (9,) of this camera."""

@@ -327,17 +327,19 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
                                 "homography, which uses only its distortion (the mapping finding says what the "
                                 "homography implies)", "info"))
     unc = dict(m.uncertainty)
-    u_cam_t = 0.0 if cam_effect is None else cam_effect.scale * am.arm.esd.compression / abs(
-        m.characteristics.ejection_velocity)  # the stroke's crossing moves with the travel's scale
+    # (a value it could not carry, NaN, is left out here: its finding says so)
+    cam_scale = cam_effect.scale if cam_effect is not None and math.isfinite(cam_effect.scale) else 0.0
+    u_cam_t = cam_scale * am.arm.esd.compression / abs(m.characteristics.ejection_velocity)  # the stroke's crossing
     unc["ejection_time"] = float(np.sqrt(unc["ejection_time"] ** 2 + u_timing**2 + u_blind**2 + u_cam_t**2))
     if cam_effect is not None:
         for key, extra in (("joint_change_at_separation", cam_effect.joints),
                            ("joint_change_at_stable", cam_effect.joints_stable)):
             if isinstance(unc.get(key), dict):
-                unc[key] = {k: float(math.hypot(u, extra.get(k, 0.0))) for k, u in unc[key].items()}
+                unc[key] = {k: float(math.hypot(u, e if math.isfinite(e := extra.get(k, 0.0)) else 0.0))
+                            for k, u in unc[key].items()}
     budget = {**m.extra["velocity_budget"], "unconfirmed": u_blind_v, "shake": u_shake}
     if cam_effect is not None and cam_effect.stated:  # (a file stating nothing: its finding says so)
-        budget["camera_file"] = cam_effect.scale * abs(m.characteristics.ejection_velocity)
+        budget["camera_file"] = cam_scale * abs(m.characteristics.ejection_velocity)
     unc["ejection_velocity"] = float(np.sqrt(sum(u**2 for u in budget.values())))  # the budget's root sum square
     m = replace(m, uncertainty=unc, extra={**m.extra, "velocity_budget": budget})
     if clip.start_time is None:  # put the tables on the push clock too

@@ -13,9 +13,9 @@ How each direction moves the camera, as a lab's would have: intrinsics moved, th
 located again from the references (their median corners over the clip), since ``camera
 locate`` would have found another pose through other intrinsics, and each frame's shake is
 fitted as the track stage fits it; the centre moved, the turn is fitted again per frame (the
-track stage holds the centre and fits only a turn). Differences are taken against the same
-procedure through the file's own values, central (plus and minus), so that a direction the
-references cannot see moves nothing, and one they see only in part moves what they leave.
+track stage holds the centre and fits only a turn). The differences are central (the camera
+moved plus and minus one standard deviation), halved; a direction the references fix wholly
+moves nothing at the arm, one they fix in part moves what they leave.
 """
 
 from __future__ import annotations
@@ -56,10 +56,14 @@ class CameraFileEffect:
             return ("the camera file states no uncertainty (no [uncertainty] table: a file from `pipeline camera "
                     "calibrate` and `pipeline camera locate` has one), so the stated uncertainties leave out "
                     "the calibration's error")
-        worst = max(self.joints.values(), default=0.0)
+        worst = max((u for u in self.joints.values() if math.isfinite(u)), default=math.nan)
         text = (f"the camera file's stated uncertainty ({self.stated}) carried to the arm: +/-{self.position * 1e3:.2f} "
                 f"mm on the table, {100 * self.scale:.3f} % of the velocity, up to {math.degrees(worst):.4f} deg on "
                 "the joint changes (in their uncertainties)")
+        unseen = [k for k, u in self.joints.items() if not math.isfinite(u)] + (
+            ["the velocity"] if not math.isfinite(self.scale) else [])
+        if unseen:  # (the arm not seen whole at the moments it is judged at)
+            text += f"; not carried to {', '.join(map(str, unseen))}: the arm was not seen whole where it is judged"
         if self.position * 1e3 > WEAK_POSITION_MM:
             text += (f"; over {WEAK_POSITION_MM:g} mm: calibrate the lens over the whole view and locate the camera "
                      "from references spread over it")
@@ -87,16 +91,6 @@ def directions(camera: Camera) -> list[tuple[str, np.ndarray]]:
     if camera.centre_unc is not None:
         out += [("centre", np.eye(3)[k] * float(camera.centre_unc[k])) for k in range(3) if camera.centre_unc[k] > 0]
     return out
-
-
-def _relocated(camera: Camera, world: np.ndarray, img: np.ndarray) -> Camera:
-    """``camera`` with its pose refitted (LM from its own) to world points (N, 3) m seen at
-    ``img`` (N, 2) px."""
-    r, t = cv2.solvePnPRefineLM(world.reshape(-1, 1, 3), img.reshape(-1, 1, 2), camera.K, camera.dist,
-                                np.asarray(camera.rvec, float).reshape(3, 1).copy(),
-                                np.asarray(camera.tvec, float).reshape(3, 1).copy(),
-                                (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-14))
-    return replace(camera, rvec=r.ravel(), tvec=t.ravel())
 
 
 def _moved_centre(camera: Camera, step: np.ndarray) -> Camera:
@@ -161,7 +155,7 @@ def camera_file_effect(corners: np.ndarray, ids: tuple[int, ...], layout: Layout
         for sign in (1.0, -1.0):
             if kind == "intrinsics":
                 cam = camera.with_intrinsics(camera.intrinsics + sign * step)
-                cam = _relocated(cam, world, img) if relocate else cam
+                cam = cam.refit_pose(world, img) if relocate else cam
             else:
                 cam = _moved_centre(camera, sign * step)
             moved.append(measure(cam))

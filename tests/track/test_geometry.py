@@ -444,3 +444,21 @@ def test_a_camera_file_without_uncertainty_says_so(tmp_path):
     assert e.stated == "" and e.position == 0.0 and e.joints == {2: 0.0, 4: 0.0}
     f = e.finding()
     assert f.code == "camera_file" and f.severity == "info" and "states no uncertainty" in f.message
+
+
+def test_what_the_camera_file_s_uncertainty_cannot_reach_is_said(tmp_path):
+    """The base unseen in the frame after separation: the velocity's and the joints' terms
+    cannot be carried (NaN, left out of their uncertainties) and the finding says so."""
+    from dataclasses import replace as _replace
+
+    from pipeline.track import camera_error as ce
+
+    write_layout(tmp_path / "layout.toml", HEIGHTS)
+    layout, camera = load_layout(tmp_path / "layout.toml"), tilted_camera()
+    ids, corners, _ = _two_frames(layout, camera)
+    corners[1, [ids.index(10), ids.index(11)]] = np.nan  # the base's two markers
+    e = ce.camera_file_effect(corners, ids, layout, _replace(camera, centre_unc=np.array([0.01, 0.0, 0.0])),
+                              ("base", "link2", "link4"), (2, 4),
+                              {"rest": 0, "before": 0, "after": 1, "separation": 1}, np.array([0, 1]))
+    assert math.isnan(e.scale) and math.isnan(e.joints[2]) and e.position > 0
+    assert "not carried to 2, the velocity: the arm was not seen whole" in e.message()
