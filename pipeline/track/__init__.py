@@ -332,6 +332,9 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
     u_cam_t = cam_scale * am.arm.esd.compression / abs(m.characteristics.ejection_velocity)  # the stroke's crossing
     unc["ejection_time"] = float(np.sqrt(unc["ejection_time"] ** 2 + u_timing**2 + u_blind**2 + u_cam_t**2))
     if cam_effect is not None:
+        if m.extra["angular_velocity_slope"][0] is not None and cam_effect.spin is not None \
+                and math.isfinite(cam_effect.spin):  # (the slope's spin; its finding says where not)
+            unc["angular_velocity"] = float(math.hypot(unc["angular_velocity"], cam_effect.spin))
         for key, extra in (("joint_change_at_separation", cam_effect.joints),
                            ("joint_change_at_stable", cam_effect.joints_stable)):
             if isinstance(unc.get(key), dict):
@@ -360,8 +363,8 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
 def _camera_file_effect(tracks, layout, camera, groups, m, pp, gp, capture, t, half, samples: int = 12):
     """:func:`camera_error.camera_file_effect` at this clip's moments: a frame at rest (20 ms
     before the push), the ends of the velocity's window about separation, separation, the
-    stable time if any, and ``samples`` frames spread over the clip (decoded frames that see
-    every group)."""
+    stable time and the last frame if there is a stable time, and ``samples`` frames spread over
+    the clip (decoded frames that see every group)."""
     from pipeline.track import camera_error as ce
 
     seen = np.flatnonzero(np.all(np.isfinite(gp.poses[:, :, 2]), axis=1))
@@ -375,13 +378,14 @@ def _camera_file_effect(tracks, layout, camera, groups, m, pp, gp, capture, t, h
 
     frames = {"rest": near(m.extra["push_start"][0] - 0.02), "before": near(t_r - half), "after": near(t_r + half),
               "separation": near(t_r)}
-    stable = m.characteristics.stable_time
+    stable, flight = m.characteristics.stable_time, None
     if stable is not None:
         origin = 0.0 if m.extra["push_clock"] else m.extra["push_start"][0]
-        frames["stable"] = near(stable + origin)
+        frames["stable"], frames["end"] = near(stable + origin), int(seen[-1])
+        flight = float(times[-1] - t[capture[frames["stable"]]])
     spread = seen[np.unique(np.linspace(0, len(seen) - 1, min(samples, len(seen))).round().astype(int))]
     return ce.camera_file_effect(tracks.corners, tracks.ids, layout, camera, groups, m.joints, frames, spread,
-                                 pp.excluded)
+                                 pp.excluded, flight if flight and flight > 0 else None)
 
 
 def _shake_rate_change(pp, layout, groups, gp, capture, repeated, t, m, am, half) -> float:

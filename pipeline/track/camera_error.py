@@ -43,13 +43,16 @@ class CameraFileEffect:
     window (the ejection velocity's, relative); ``joints`` joint -> the joint change's (rad),
     at separation, and ``joints_stable`` at the stable time (empty without one); ``stated``:
     what the file states ("intrinsics", "centre", both joined by " and ", or "" for nothing,
-    when every value is zero)."""
+    when every value is zero); ``spin`` (rad/s) the common heading rate's over the flight
+    (the groups' headings from the stable time to the clip's end; None without a stable time,
+    where the spin is read from the momentum instead and this is not carried to it)."""
 
     position: float
     scale: float
     joints: dict[int, float]
     stated: str
     joints_stable: dict[int, float] = field(default_factory=dict)
+    spin: float | None = None
 
     def message(self) -> str:
         if not self.stated:
@@ -59,9 +62,12 @@ class CameraFileEffect:
         worst = max((u for u in self.joints.values() if math.isfinite(u)), default=math.nan)
         text = (f"the camera file's stated uncertainty ({self.stated}) carried to the arm: +/-{self.position * 1e3:.2f} "
                 f"mm on the table, {100 * self.scale:.3f} % of the velocity, up to {math.degrees(worst):.4f} deg on "
-                "the joint changes (in their uncertainties)")
+                "the joint changes" + ("" if self.spin is None else f", {math.degrees(self.spin):.4f} deg/s on the spin")
+                + " (in their uncertainties)" + ("; not carried to the spin, read from the momentum"
+                                                  if self.spin is None else ""))
         unseen = [k for k, u in self.joints.items() if not math.isfinite(u)] + (
-            ["the velocity"] if not math.isfinite(self.scale) else [])
+            ["the velocity"] if not math.isfinite(self.scale) else []) + (
+            ["the spin"] if self.spin is not None and not math.isfinite(self.spin) else [])
         if unseen:  # (the arm not seen whole at the moments it is judged at)
             text += f"; not carried to {', '.join(map(str, unseen))}: the arm was not seen whole where it is judged"
         if self.position * 1e3 > WEAK_POSITION_MM:
@@ -80,7 +86,8 @@ class CameraFileEffect:
 
     def to_json(self) -> dict:
         return {"stated": self.stated, "position_unc_mm": self.position * 1e3, "velocity_unc_rel": self.scale,
-                "joint_change_unc_deg": {str(k): math.degrees(v) for k, v in self.joints.items()}}
+                "joint_change_unc_deg": {str(k): math.degrees(v) for k, v in self.joints.items()},
+                "angular_velocity_unc_deg_s": None if self.spin is None else math.degrees(self.spin)}
 
 
 def directions(camera: Camera) -> list[tuple[str, np.ndarray]]:
@@ -112,16 +119,16 @@ def _poses(camera: Camera, corners: np.ndarray, ids, layout: Layout, groups, exc
 
 def camera_file_effect(corners: np.ndarray, ids: tuple[int, ...], layout: Layout, camera: Camera,
                        groups: tuple[str, ...], joints: tuple[int, ...], frames: dict[str, int],
-                       samples: np.ndarray, exclude=()) -> CameraFileEffect:
+                       samples: np.ndarray, exclude=(), flight_s: float | None = None) -> CameraFileEffect:
     """The camera file's stated uncertainty carried to the measurement (module docstring).
 
     ``corners`` (F, M, 4, 2) px of the markers ``ids`` in the decoded frames (tracks.corners);
     ``groups`` the rigid groups' names (base first) and ``joints`` the plane joint before each
     group after the first; ``frames``: decoded frame indices "rest" (the arm at rest), "before"
-    and "after" (the ends of the velocity's window), "separation", and "stable" if there is a
-    stable time; ``samples`` more frame
-    indices over the clip where the positions are judged; ``exclude`` references left out of
-    the mapping. The camera model only (the homography uses no calibration but the lens')."""
+    and "after" (the ends of the velocity's window), "separation", and "stable" and "end" (the
+    last frame) if there is a stable time, ``flight_s`` (s) between those two; ``samples`` more
+    frame indices over the clip where the positions are judged; ``exclude`` references left out
+    of the mapping. The camera model only (the homography uses no calibration but the lens')."""
     steps = directions(camera)
     stated = " and ".join(dict.fromkeys(kind for kind, _ in steps))
     if not steps:
@@ -146,10 +153,15 @@ def camera_file_effect(corners: np.ndarray, ids: tuple[int, ...], layout: Layout
         travel = poses[row[frames["after"]], 0, 1] - poses[row[frames["before"]], 0, 1]
         rel = np.diff(poses[:, :, 2], axis=1)
         at = [rel[row[frames[k]]] - rel[row[frames["rest"]]] for k in ("separation", "stable") if k in frames]
-        return pts, travel, np.array(at)  # (1 or 2, G - 1) rad
+        # the spin is the headings' common slope over the flight: their mean turn over its span
+        turn = (float(np.mean(wrap(poses[row[frames["end"]], :, 2] - poses[row[frames["stable"]], :, 2])))
+                if spin else 0.0)
+        return pts, travel, np.array(at), turn  # ..., (1 or 2, G - 1) rad, rad
+
+    spin = "stable" in frames and "end" in frames and bool(flight_s)
 
     span = measure(camera)[1]
-    d_pts, d_scale, d_dq = [], [], []
+    d_pts, d_scale, d_dq, d_spin = [], [], [], []
     for kind, step in steps:
         moved = []
         for sign in (1.0, -1.0):
@@ -162,10 +174,12 @@ def camera_file_effect(corners: np.ndarray, ids: tuple[int, ...], layout: Layout
         d_pts.append(0.5 * (moved[0][0] - moved[1][0]))
         d_scale.append(0.5 * (moved[0][1] - moved[1][1]) / span if span else math.nan)
         d_dq.append(0.5 * wrap(moved[0][2] - moved[1][2]))
+        d_spin.append(0.5 * (moved[0][3] - moved[1][3]) / flight_s if spin else 0.0)
     with np.errstate(all="ignore"):
         u_pts = np.sqrt(np.sum(np.sum(np.square(d_pts), axis=-1), axis=0))  # (F, Mb, 4) m
     position = float(np.nanmax(u_pts)) if np.isfinite(u_pts).any() else math.nan
     scale = float(math.sqrt(sum(s * s for s in d_scale)))
     u_dq = np.sqrt(np.sum(np.square(d_dq), axis=0))  # (1 or 2, G - 1)
     stable = {k: float(u) for k, u in zip(joints, u_dq[1])} if len(u_dq) > 1 else {}
-    return CameraFileEffect(position, scale, {k: float(u) for k, u in zip(joints, u_dq[0])}, stated, stable)
+    return CameraFileEffect(position, scale, {k: float(u) for k, u in zip(joints, u_dq[0])}, stated, stable,
+                            float(math.sqrt(sum(w * w for w in d_spin))) if spin else None)

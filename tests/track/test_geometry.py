@@ -378,9 +378,14 @@ def _actual(layout, camera, ids, corners, truths):
     poses = mk.fit_groups(pp, layout, ("base", "link2", "link4")).poses
     travel = poses[1, 0, 1] - poses[0, 0, 1]
     rel = np.diff(poses[:, :, 2], axis=1)
-    true_rel = np.diff([[POSES[g][2] for g in ("base", "link2", "link4")],
-                        [MOVED[g][2] for g in ("base", "link2", "link4")]], axis=1)
-    return worst, travel / 0.05 - 1, (rel[1] - rel[0]) - (true_rel[1] - true_rel[0])
+    true = np.array([[POSES[g][2] for g in ("base", "link2", "link4")], [MOVED[g][2] for g in ("base", "link2", "link4")]])
+    true_rel = np.diff(true, axis=1)
+    turn = float(np.mean((poses[1, :, 2] - true[1]) - (poses[0, :, 2] - true[0])))  # the groups' mean turn error
+    return worst, travel / 0.05 - 1, (rel[1] - rel[0]) - (true_rel[1] - true_rel[0]), turn
+
+
+#: The moments camera_file_effect judges at, on the two frames (the second also the flight's end).
+MOMENTS = {"rest": 0, "before": 0, "after": 1, "separation": 1, "stable": 0, "end": 1}
 
 
 @pytest.mark.parametrize("step", [(3.0, 2.5, 1.5, -1.0, 0.002, -0.001, 0.0, 0.0, 0.0),
@@ -399,12 +404,12 @@ def test_the_stated_intrinsics_uncertainty_is_the_error_it_would_make(tmp_path, 
     ids, corners, truths = _two_frames(layout, true)
     step = np.array(step)
     file = _located_again(true.with_intrinsics(true.intrinsics - step), layout, ids, corners)
-    worst, scale, dq = _actual(layout, file, ids, corners, truths)
+    worst, scale, dq, turn = _actual(layout, file, ids, corners, truths)
     assert worst > 1e-3  # millimetres: the case is not noise
     stated = ce.camera_file_effect(corners, ids, layout, _replace(file, intrinsics_cov=np.outer(step, step)),
-                                   ("base", "link2", "link4"), (2, 4),
-                                   {"rest": 0, "before": 0, "after": 1, "separation": 1}, np.array([0, 1]))
+                                   ("base", "link2", "link4"), (2, 4), MOMENTS, np.array([0, 1]), flight_s=0.1)
     assert stated.stated == "intrinsics"
+    assert stated.spin == pytest.approx(abs(turn) / 0.1, rel=0.1, abs=2e-6)
     assert stated.position == pytest.approx(worst, rel=0.05)
     assert stated.scale == pytest.approx(abs(scale), rel=0.1, abs=2e-6)
     assert stated.joints[2] == pytest.approx(abs(dq[0]), rel=0.1, abs=2e-7)
@@ -424,11 +429,11 @@ def test_the_stated_centre_uncertainty_is_the_error_it_would_make(tmp_path):
     for axis in range(3):
         off = np.eye(3)[axis] * 0.02
         file = _replace(true, tvec=-R @ (true.centre - off))
-        worst, scale, dq = _actual(layout, file, ids, corners, truths)
+        worst, scale, dq, turn = _actual(layout, file, ids, corners, truths)
         stated = ce.camera_file_effect(corners, ids, layout, _replace(file, centre_unc=np.abs(off)),
-                                       ("base", "link2", "link4"), (2, 4),
-                                       {"rest": 0, "before": 0, "after": 1, "separation": 1}, np.array([0, 1]))
+                                       ("base", "link2", "link4"), (2, 4), MOMENTS, np.array([0, 1]), flight_s=0.1)
         assert stated.stated == "centre"
+        assert stated.spin == pytest.approx(abs(turn) / 0.1, rel=0.1, abs=2e-6), axis
         assert stated.position == pytest.approx(worst, rel=0.05), axis
         assert stated.scale == pytest.approx(abs(scale), rel=0.1, abs=2e-6), axis
 
