@@ -93,6 +93,7 @@ def test_independent_views_reproject_within_0p2_px(calibrated, clip):
     assert rms < 0.2, rms
 
 
+@pytest.mark.slow
 def test_the_calibration_states_its_covariance(calibrated, clip):
     """The camera file carries the intrinsics' covariance: its diagonal is OpenCV's standard
     deviations squared for the same views, and it holds the calibration's actual error (the
@@ -151,6 +152,7 @@ def test_views_no_one_lens_explains_are_refused(tmp_path):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_blurred_frames_are_not_used(calibrated, clip):
     planted = {name for name, v in clip[2].items() if v["blur"] >= 2.0}
     assert len(planted) == N_BLURRED
@@ -159,6 +161,7 @@ def test_blurred_frames_are_not_used(calibrated, clip):
     assert calibrated.blurred >= N_BLURRED
 
 
+@pytest.mark.slow
 def test_views_are_capped_and_spread(clip, tmp_path):
     rep = cal.calibrate_camera(clip[0], BOARD, tmp_path / "c.toml", progress=False, max_views=12)
     assert len(rep.per_view_px) + len(rep.dropped_px) == 12
@@ -177,10 +180,17 @@ def test_farthest_point_selection_prefers_coverage():
     assert blurred == 1 and {"tl", "br", "tr"} <= labels and "blurred" not in labels
 
 
-def test_wrong_dictionary_is_a_one_line_error(clip, tmp_path):
+@pytest.fixture(scope="module")
+def few_views(tmp_path_factory):
+    """Four board views (the error paths need no more; the 38-view clip is the slow tests')."""
+    return bd.render_board_clip(TRUE, rig.load_board(BOARD), tmp_path_factory.mktemp("few") / "all", n_views=4,
+                                seed=7, ss=2)
+
+
+def test_wrong_dictionary_is_a_one_line_error(few_views, tmp_path):
     few = tmp_path / "few"
     few.mkdir()
-    for f in sorted(clip[0].iterdir())[:3]:
+    for f in sorted(few_views.glob("frame_*.png"))[:3]:
         shutil.copy(f, few / f.name)
     wrong = tmp_path / "board.toml"
     wrong.write_text(Path(BOARD).read_text().replace("DICT_5X5_100", "DICT_4X4_50"))
@@ -193,10 +203,10 @@ def test_wrong_dictionary_is_a_one_line_error(clip, tmp_path):
         cal.calibrate_camera(few, squares, tmp_path / "c.toml", progress=False)
 
 
-def test_too_few_views_is_an_error(clip, tmp_path):
+def test_too_few_views_is_an_error(few_views, tmp_path):
     few = tmp_path / "few"
     few.mkdir()
-    for f in sorted(clip[0].iterdir())[:4]:
+    for f in sorted(few_views.glob("frame_*.png"))[:4]:
         shutil.copy(f, few / f.name)
     with pytest.raises(PipelineError, match=r"only \d usable board views.*more positions"):
         cal.calibrate_camera(few, BOARD, tmp_path / "c.toml", progress=False)
