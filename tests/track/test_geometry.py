@@ -369,8 +369,8 @@ def _located_again(camera: Camera, layout, ids, corners) -> Camera:
 
 
 def _actual(layout, camera, ids, corners, truths):
-    """Through ``camera``: the worst corner's table error (m), the base travel's relative error
-    and the error of link2 - base relative heading's change (rad)."""
+    """Through ``camera``: the worst corner's table error (m), the base travel's relative error,
+    the errors of the relative headings' changes (G - 1,) rad and of the groups' mean turn (rad)."""
     tr = mk.MarkerTracks(ids, corners, frozenset(), np.full(2, math.nan))
     pp = mk.to_plane(tr, layout, camera, mapping="camera model")
     worst = max(float(np.max(np.hypot(*(pp.points[f, k] - truths[f][m]).T))) for f in range(2)
@@ -393,8 +393,9 @@ MOMENTS = {"rest": 0, "before": 0, "after": 1, "separation": 1, "stable": 0, "en
 def test_the_stated_intrinsics_uncertainty_is_the_error_it_would_make(tmp_path, step):
     """A camera file whose intrinsics are off by one stated standard deviation (its covariance
     the one direction step step^T): located again from the references, the track's table
-    positions, travel scale and joint change are off by what the file's stated uncertainty
-    carries to them (linear, so within a few per cent)."""
+    positions, travel scale, joint change and the groups' turn over the flight (the spin's, over
+    0.1 s) are off by what the file's stated uncertainty carries to them (linear, so within a
+    few per cent)."""
     from dataclasses import replace as _replace
 
     from pipeline.track import camera_error as ce
