@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -49,8 +49,6 @@ class Camera:
 
     def with_intrinsics(self, p: np.ndarray) -> "Camera":
         """This camera with its :data:`INTRINSICS` set to ``p`` (9,), pose and the rest kept."""
-        from dataclasses import replace
-
         p = np.asarray(p, float)
         K = np.array([[p[0], 0.0, p[2]], [0.0, p[1], p[3]], [0.0, 0.0, 1.0]])
         return replace(self, K=K, dist=p[4:9].copy())
@@ -68,7 +66,6 @@ class Camera:
         """This camera with its pose refitted (Levenberg-Marquardt from its own) to world points
         ``world`` (N, 3) m seen at ``img`` (N, 2) px, its intrinsics held."""
         import cv2
-        from dataclasses import replace
 
         r, t = cv2.solvePnPRefineLM(np.asarray(world, np.float64).reshape(-1, 1, 3),
                                     np.asarray(img, np.float64).reshape(-1, 1, 2), self.K, self.dist,

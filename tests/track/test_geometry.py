@@ -410,10 +410,10 @@ def test_the_stated_intrinsics_uncertainty_is_the_error_it_would_make(tmp_path, 
     stated = ce.camera_file_effect(corners, ids, layout, _replace(file, intrinsics_cov=np.outer(step, step)),
                                    ("base", "link2", "link4"), (2, 4), MOMENTS, np.array([0, 1]), flight_s=0.1)
     assert stated.stated == "intrinsics"
-    assert stated.spin == pytest.approx(abs(turn) / 0.1, rel=0.1, abs=2e-6)
+    assert stated.spin == pytest.approx(abs(turn) / 0.1, rel=0.1, abs=2e-7)
     assert stated.position == pytest.approx(worst, rel=0.05)
     assert stated.scale == pytest.approx(abs(scale), rel=0.1, abs=2e-6)
-    assert stated.joints[2] == pytest.approx(abs(dq[0]), rel=0.1, abs=2e-7)
+    assert stated.joints[2] == pytest.approx(abs(dq[0]), rel=0.05, abs=2e-7)
 
 
 def test_the_stated_centre_uncertainty_is_the_error_it_would_make(tmp_path):
@@ -434,7 +434,7 @@ def test_the_stated_centre_uncertainty_is_the_error_it_would_make(tmp_path):
         stated = ce.camera_file_effect(corners, ids, layout, _replace(file, centre_unc=np.abs(off)),
                                        ("base", "link2", "link4"), (2, 4), MOMENTS, np.array([0, 1]), flight_s=0.1)
         assert stated.stated == "centre"
-        assert stated.spin == pytest.approx(abs(turn) / 0.1, rel=0.1, abs=2e-6), axis
+        assert stated.spin == pytest.approx(abs(turn) / 0.1, rel=0.1, abs=2e-7), axis
         assert stated.position == pytest.approx(worst, rel=0.05), axis
         assert stated.scale == pytest.approx(abs(scale), rel=0.1, abs=2e-6), axis
 
