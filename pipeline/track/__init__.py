@@ -332,9 +332,13 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
     u_cam_t = cam_scale * am.arm.esd.compression / abs(m.characteristics.ejection_velocity)  # the stroke's crossing
     unc["ejection_time"] = float(np.sqrt(unc["ejection_time"] ** 2 + u_timing**2 + u_blind**2 + u_cam_t**2))
     if cam_effect is not None:
-        if m.extra["angular_velocity_slope"][0] is not None and cam_effect.spin is not None \
-                and math.isfinite(cam_effect.spin):  # (the slope's spin; its finding says where not)
+        # the spin (the slope's, or the momentum's: both follow the headings' common turn) and
+        # the stable velocity (the centre of mass's displacement over the flight)
+        if cam_effect.spin is not None and math.isfinite(cam_effect.spin):
             unc["angular_velocity"] = float(math.hypot(unc["angular_velocity"], cam_effect.spin))
+        if cam_effect.flight_scale is not None and math.isfinite(cam_effect.flight_scale):
+            unc["stable_velocity"] = float(math.hypot(unc["stable_velocity"],
+                                                      cam_effect.flight_scale * m.characteristics.stable_velocity))
         for key, extra in (("joint_change_at_separation", cam_effect.joints),
                            ("joint_change_at_stable", cam_effect.joints_stable)):
             if isinstance(unc.get(key), dict):
@@ -363,9 +367,12 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
 def _camera_file_effect(tracks, layout, camera, groups, m, pp, gp, capture, t, half, samples: int = 12):
     """:func:`camera_error.camera_file_effect` at this clip's moments: a frame at rest (20 ms
     before the push), the ends of the velocity's window about separation, separation, the
-    stable time and the last frame if there is a stable time, and ``samples`` frames spread over
-    the clip (decoded frames that see every group)."""
+    stable time if there is one, the flight's (where the momentum's and the stable velocity's
+    frames start, 2 HALF_SMOOTH after separation; where the spin's start: the stable time, or
+    there; the last frame), and ``samples`` frames spread over the clip (decoded frames that
+    see every group)."""
     from pipeline.track import camera_error as ce
+    from pipeline.track import measure as ms
 
     seen = np.flatnonzero(np.all(np.isfinite(gp.poses[:, :, 2]), axis=1))
     if not len(seen):
@@ -378,14 +385,16 @@ def _camera_file_effect(tracks, layout, camera, groups, m, pp, gp, capture, t, h
 
     frames = {"rest": near(m.extra["push_start"][0] - 0.02), "before": near(t_r - half), "after": near(t_r + half),
               "separation": near(t_r)}
-    stable, flight = m.characteristics.stable_time, None
+    stable = m.characteristics.stable_time
     if stable is not None:
         origin = 0.0 if m.extra["push_clock"] else m.extra["push_start"][0]
-        frames["stable"], frames["end"] = near(stable + origin), int(seen[-1])
-        flight = float(times[-1] - t[capture[frames["stable"]]])
+        frames["stable"] = near(stable + origin)
+    frames["flight"], frames["end"] = near(t_r + 2 * ms.HALF_SMOOTH), int(seen[-1])
+    frames["spin"] = frames.get("stable", frames["flight"])
+    spin_s = float(times[-1] - t[capture[frames["spin"]]])
     spread = seen[np.unique(np.linspace(0, len(seen) - 1, min(samples, len(seen))).round().astype(int))]
     return ce.camera_file_effect(tracks.corners, tracks.ids, layout, camera, groups, m.joints, frames, spread,
-                                 pp.excluded, flight if flight and flight > 0 else None)
+                                 pp.excluded, spin_s if spin_s > 0 and frames["end"] > frames["flight"] else None)
 
 
 def _shake_rate_change(pp, layout, groups, gp, capture, repeated, t, m, am, half) -> float:
@@ -471,12 +480,12 @@ def _correction_findings(m, source) -> list[Finding]:
                            f"+- {math.degrees(unc) * 1e3:.1f} mdeg from the frames at rest, which share one draw of the "
                            f"tracker's and the codec's error){scattered}", "info",
                            value=float(math.degrees(shift)), unit="deg"))
-    for k, (change, unc, until, weight) in sorted(through.items()):
+    for k, (change, unc, until, weight, span) in sorted(through.items()):
         how = ("off a straight line over all the frames it is held for, not a local fit at separation" if weight >= 1
                else f"{weight:.2f} off a straight line over all the frames it is held for and {1 - weight:.2f} off a "
                     "local fit at separation (held that little after separation)")
         out.append(Finding("held_through", f"joint {k} stays held by friction from the push start through separation "
-                           f"(within {math.degrees(ms.HELD_SPAN):g} deg for {(until - m.t0) * 1e3:.0f} ms): its change at "
+                           f"(within {math.degrees(span):.2g} deg for {(until - m.t0) * 1e3:.0f} ms): its change at "
                            f"separation, {math.degrees(change) * 1e3:+.1f} +- {math.degrees(unc) * 1e3:.1f} mdeg, is read "
                            + how, "info", value=float(math.degrees(change)), unit="deg"))
     jump, own = m.extra.get("separation_jump"), m.extra.get("separation_jump_samples")

@@ -6,8 +6,9 @@ Neither shows in the clip: the references' residuals about the mapping say how w
 fits where the references are, not how wrong it is where the arm goes. So it is carried
 through linearly: the clip's frames are mapped again through cameras moved one standard
 deviation along each independent direction of that uncertainty, and what moves is taken as
-the uncertainty of the table positions, of the base travel's scale over the velocity's window
-and of the joint changes.
+the uncertainty of the table positions, of the base travel's scale over the velocity's window,
+of the arm's displacement over its flight (the stable velocity's scale), of the joint changes
+and of the spin.
 
 How each direction moves the camera, as a lab's would have: intrinsics moved, the pose is
 located again from the references (their median corners over the clip), since ``camera
@@ -44,8 +45,11 @@ class CameraFileEffect:
     at separation, and ``joints_stable`` at the stable time (empty without one); ``stated``:
     what the file states ("intrinsics", "centre", both joined by " and ", or "" for nothing,
     when every value is zero); ``spin`` (rad/s) the common heading rate's over the flight
-    (the groups' headings from the stable time to the clip's end; None without a stable time,
-    where the spin is read from the momentum instead and this is not carried to it)."""
+    (the groups' mean turn over it, divided by its span: from the stable time, or where the
+    momentum is read from after separation, to the clip's end; None without a flight);
+    ``flight_scale`` (dimensionless) the relative uncertainty of the groups' mean displacement
+    from where the momentum is read to the clip's end (the stable velocity's, relative; None
+    without a flight)."""
 
     position: float
     scale: float
@@ -53,6 +57,7 @@ class CameraFileEffect:
     stated: str
     joints_stable: dict[int, float] = field(default_factory=dict)
     spin: float | None = None
+    flight_scale: float | None = None
 
     def message(self) -> str:
         if not self.stated:
@@ -63,11 +68,12 @@ class CameraFileEffect:
         text = (f"the camera file's stated uncertainty ({self.stated}) carried to the arm: +/-{self.position * 1e3:.2f} "
                 f"mm on the table, {100 * self.scale:.3f} % of the velocity, up to {math.degrees(worst):.4f} deg on "
                 "the joint changes" + ("" if self.spin is None else f", {math.degrees(self.spin):.4f} deg/s on the spin")
-                + " (in their uncertainties)" + ("; not carried to the spin, read from the momentum"
-                                                  if self.spin is None else ""))
+                + ("" if self.flight_scale is None else f", {100 * self.flight_scale:.3f} % of the stable velocity")
+                + " (in their uncertainties)")
         unseen = [k for k, u in self.joints.items() if not math.isfinite(u)] + (
             ["the velocity"] if not math.isfinite(self.scale) else []) + (
-            ["the spin"] if self.spin is not None and not math.isfinite(self.spin) else [])
+            ["the spin"] if self.spin is not None and not math.isfinite(self.spin) else []) + (
+            ["the stable velocity"] if self.flight_scale is not None and not math.isfinite(self.flight_scale) else [])
         if unseen:  # (the arm not seen whole at the moments it is judged at)
             text += f"; not carried to {', '.join(map(str, unseen))}: the arm was not seen whole where it is judged"
         if self.position * 1e3 > WEAK_POSITION_MM:
@@ -87,7 +93,8 @@ class CameraFileEffect:
     def to_json(self) -> dict:
         return {"stated": self.stated, "position_unc_mm": self.position * 1e3, "velocity_unc_rel": self.scale,
                 "joint_change_unc_deg": {str(k): math.degrees(v) for k, v in self.joints.items()},
-                "angular_velocity_unc_deg_s": None if self.spin is None else math.degrees(self.spin)}
+                "angular_velocity_unc_deg_s": None if self.spin is None else math.degrees(self.spin),
+                "stable_velocity_unc_rel": self.flight_scale}
 
 
 def directions(camera: Camera) -> list[tuple[str, np.ndarray]]:
@@ -119,14 +126,16 @@ def _poses(camera: Camera, corners: np.ndarray, ids, layout: Layout, groups, exc
 
 def camera_file_effect(corners: np.ndarray, ids: tuple[int, ...], layout: Layout, camera: Camera,
                        groups: tuple[str, ...], joints: tuple[int, ...], frames: dict[str, int],
-                       samples: np.ndarray, exclude=(), flight_s: float | None = None) -> CameraFileEffect:
+                       samples: np.ndarray, exclude=(), spin_s: float | None = None) -> CameraFileEffect:
     """The camera file's stated uncertainty carried to the measurement (module docstring).
 
     ``corners`` (F, M, 4, 2) px of the markers ``ids`` in the decoded frames (tracks.corners);
     ``groups`` the rigid groups' names (base first) and ``joints`` the plane joint before each
     group after the first; ``frames``: decoded frame indices "rest" (the arm at rest), "before"
-    and "after" (the ends of the velocity's window), "separation", and "stable" and "end" (the
-    last frame) if there is a stable time, ``flight_s`` (s) between those two; ``samples`` more
+    and "after" (the ends of the velocity's window), "separation", "stable" if there is a stable
+    time, and "flight", "spin" and "end" if the arm is seen in flight: where the stable
+    velocity's (and the momentum's) frames start, where the spin's start (the stable time or
+    "flight"), ``spin_s`` (s) before the last; ``samples`` more
     frame indices over the clip where the positions are judged; ``exclude`` references left out
     of the mapping. The camera model only (the homography uses no calibration but the lens')."""
     steps = directions(camera)
@@ -153,15 +162,17 @@ def camera_file_effect(corners: np.ndarray, ids: tuple[int, ...], layout: Layout
         travel = poses[row[frames["after"]], 0, 1] - poses[row[frames["before"]], 0, 1]
         rel = np.diff(poses[:, :, 2], axis=1)
         at = [rel[row[frames[k]]] - rel[row[frames["rest"]]] for k in ("separation", "stable") if k in frames]
-        # the spin is the headings' common slope over the flight: their mean turn over its span
-        turn = (float(np.mean(wrap(poses[row[frames["end"]], :, 2] - poses[row[frames["stable"]], :, 2])))
-                if spin else 0.0)
-        return pts, travel, np.array(at), turn  # ..., (1 or 2, G - 1) rad, rad
+        # the spin is the headings' common slope over the flight: their mean turn over its span;
+        # the stable velocity the centre of mass's, here the groups' mean displacement over it
+        a, b, c = (row[frames["spin"]], row[frames["flight"]], row[frames["end"]]) if flight else (0, 0, 0)
+        turn = float(np.mean(wrap(poses[c, :, 2] - poses[a, :, 2])))
+        moved = np.mean(poses[c, :, :2] - poses[b, :, :2], axis=0)
+        return pts, travel, np.array(at), turn, moved  # ..., (1 or 2, G - 1) rad, rad, (2,) m
 
-    spin = "stable" in frames and "end" in frames and bool(flight_s)
+    flight = all(k in frames for k in ("flight", "spin", "end")) and bool(spin_s)
 
-    span = measure(camera)[1]
-    d_pts, d_scale, d_dq, d_spin = [], [], [], []
+    _, span, _, _, moved_by = measure(camera)
+    d_pts, d_scale, d_dq, d_spin, d_flight = [], [], [], [], []
     for kind, step in steps:
         moved = []
         for sign in (1.0, -1.0):
@@ -174,7 +185,9 @@ def camera_file_effect(corners: np.ndarray, ids: tuple[int, ...], layout: Layout
         d_pts.append(0.5 * (moved[0][0] - moved[1][0]))
         d_scale.append(0.5 * (moved[0][1] - moved[1][1]) / span if span else math.nan)
         d_dq.append(0.5 * wrap(moved[0][2] - moved[1][2]))
-        d_spin.append(0.5 * (moved[0][3] - moved[1][3]) / flight_s if spin else 0.0)
+        d_spin.append(0.5 * (moved[0][3] - moved[1][3]) / spin_s if flight else 0.0)
+        d_flight.append(0.5 * float(np.dot(moved[0][4] - moved[1][4], moved_by)) / float(np.dot(moved_by, moved_by))
+                        if flight and np.any(moved_by) else math.nan)
     with np.errstate(all="ignore"):
         u_pts = np.sqrt(np.sum(np.sum(np.square(d_pts), axis=-1), axis=0))  # (F, Mb, 4) m
     position = float(np.nanmax(u_pts)) if np.isfinite(u_pts).any() else math.nan
@@ -182,4 +195,5 @@ def camera_file_effect(corners: np.ndarray, ids: tuple[int, ...], layout: Layout
     u_dq = np.sqrt(np.sum(np.square(d_dq), axis=0))  # (1 or 2, G - 1)
     stable = {k: float(u) for k, u in zip(joints, u_dq[1])} if len(u_dq) > 1 else {}
     return CameraFileEffect(position, scale, {k: float(u) for k, u in zip(joints, u_dq[0])}, stated, stable,
-                            float(math.sqrt(sum(w * w for w in d_spin))) if spin else None)
+                            float(math.sqrt(sum(w * w for w in d_spin))) if flight else None,
+                            float(math.sqrt(sum(f * f for f in d_flight))) if flight else None)

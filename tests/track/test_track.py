@@ -519,9 +519,9 @@ def test_sidecar_attitude_and_frame_count(synthetic, attitudes):
 @pytest.mark.slow
 def test_the_camera_file_s_stated_uncertainty_reaches_the_record(synthetic, attitudes, tmp_path):
     """The same clip through the camera file with an [uncertainty] table: the record's
-    camera_file finding, velocity budget line and mapping block carry it, the joint changes'
-    and the separation instant's u grow by it and the values stay; without one, an info line
-    says it is left out."""
+    camera_file finding, velocity budget line and mapping block carry it, the joint changes',
+    the separation instant's, the stable velocity's and the spin's u grow by it and the values
+    stay; without one, an info line says it is left out."""
     from dataclasses import replace
 
     folder, truth = synthetic
@@ -548,6 +548,12 @@ def test_the_camera_file_s_stated_uncertainty_reaches_the_record(synthetic, atti
         assert u == pytest.approx(math.hypot(m0["joint_change_at_separation_deg_unc"][k],
                                              block["joint_change_unc_deg"][k]))
     assert m["ejection_time_s_unc"] > m0["ejection_time_s_unc"]
+    # the flight's: the stable velocity's scale and the spin's (slope or momentum) alike
+    assert block["stable_velocity_unc_rel"] > 0 and block["angular_velocity_unc_deg_s"] > 0
+    assert m["stable_velocity_mm_s_unc"] == pytest.approx(math.hypot(
+        m0["stable_velocity_mm_s_unc"], block["stable_velocity_unc_rel"] * m["stable_velocity_mm_s"]))
+    assert m["angular_velocity_deg_s_unc"] == pytest.approx(math.hypot(
+        m0["angular_velocity_deg_s_unc"], block["angular_velocity_unc_deg_s"]))
     # calibrated, not located: the homography, which carries none of it, and says so
     unlocated = tmp_path / "unlocated.toml"
     rig.write_camera(replace(camera, rvec=np.zeros(3), tvec=np.zeros(3), intrinsics_cov=cov), unlocated)
