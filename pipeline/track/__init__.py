@@ -344,11 +344,15 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
             if isinstance(unc.get(key), dict):
                 unc[key] = {k: float(math.hypot(u, e if math.isfinite(e := extra.get(k, 0.0)) else 0.0))
                             for k, u in unc[key].items()}
+    initial_unc = m.initial_measured_unc
+    if cam_effect is not None and cam_effect.joints_rest:  # the rest attitude, the theory's input
+        extra = np.array([cam_effect.joints_rest.get(k, 0.0) for k in m.joints])
+        initial_unc = np.hypot(initial_unc, np.where(np.isfinite(extra), extra, 0.0))
     budget = {**m.extra["velocity_budget"], "unconfirmed": u_blind_v, "shake": u_shake}
     if cam_effect is not None and cam_effect.stated:  # (a file stating nothing: its finding says so)
         budget["camera_file"] = cam_scale * abs(m.characteristics.ejection_velocity)
     unc["ejection_velocity"] = float(np.sqrt(sum(u**2 for u in budget.values())))  # the budget's root sum square
-    m = replace(m, uncertainty=unc, extra={**m.extra, "velocity_budget": budget})
+    m = replace(m, uncertainty=unc, initial_measured_unc=initial_unc, extra={**m.extra, "velocity_budget": budget})
     if clip.start_time is None:  # put the tables on the push clock too
         t = t - t0
 

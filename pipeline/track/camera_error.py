@@ -49,7 +49,8 @@ class CameraFileEffect:
     momentum is read from after separation, to the clip's end; None without a flight);
     ``flight_scale`` (dimensionless) the relative uncertainty of the groups' mean displacement
     from where the momentum is read to the clip's end (the stable velocity's, relative; None
-    without a flight)."""
+    without a flight); ``joints_rest`` joint -> the rest attitude's (rad: the joint angles
+    measured from the frames at rest, which the theory takes as its input)."""
 
     position: float
     scale: float
@@ -58,6 +59,7 @@ class CameraFileEffect:
     joints_stable: dict[int, float] = field(default_factory=dict)
     spin: float | None = None
     flight_scale: float | None = None
+    joints_rest: dict[int, float] = field(default_factory=dict)
 
     def message(self) -> str:
         if not self.stated:
@@ -94,7 +96,8 @@ class CameraFileEffect:
         return {"stated": self.stated, "position_unc_mm": self.position * 1e3, "velocity_unc_rel": self.scale,
                 "joint_change_unc_deg": {str(k): math.degrees(v) for k, v in self.joints.items()},
                 "angular_velocity_unc_deg_s": None if self.spin is None else math.degrees(self.spin),
-                "stable_velocity_unc_rel": self.flight_scale}
+                "stable_velocity_unc_rel": self.flight_scale,
+                "initial_joints_unc_deg": {str(k): math.degrees(v) for k, v in self.joints_rest.items()}}
 
 
 def directions(camera: Camera) -> list[tuple[str, np.ndarray]]:
@@ -142,7 +145,7 @@ def camera_file_effect(corners: np.ndarray, ids: tuple[int, ...], layout: Layout
     stated = " and ".join(dict.fromkeys(kind for kind, _ in steps))
     if not steps:
         return CameraFileEffect(0.0, 0.0, {k: 0.0 for k in joints}, "",
-                                {k: 0.0 for k in joints} if "stable" in frames else {})
+                                {k: 0.0 for k in joints} if "stable" in frames else {}, joints_rest={k: 0.0 for k in joints})
     from pipeline.track import markers as mk
     from pipeline.track.joints import wrap
 
@@ -162,12 +165,13 @@ def camera_file_effect(corners: np.ndarray, ids: tuple[int, ...], layout: Layout
         travel = poses[row[frames["after"]], 0, 1] - poses[row[frames["before"]], 0, 1]
         rel = np.diff(poses[:, :, 2], axis=1)
         at = [rel[row[frames[k]]] - rel[row[frames["rest"]]] for k in ("separation", "stable") if k in frames]
+        at.append(rel[row[frames["rest"]]])  # the rest attitude itself (last)
         # the spin is the headings' common slope over the flight: their mean turn over its span;
         # the stable velocity the centre of mass's, here the groups' mean displacement over it
         a, b, c = (row[frames["spin"]], row[frames["flight"]], row[frames["end"]]) if flight else (0, 0, 0)
         turn = float(np.mean(wrap(poses[c, :, 2] - poses[a, :, 2])))
         moved = np.mean(poses[c, :, :2] - poses[b, :, :2], axis=0)
-        return pts, travel, np.array(at), turn, moved  # ..., (1 or 2, G - 1) rad, rad, (2,) m
+        return pts, travel, np.array(at), turn, moved  # ..., (2 or 3, G - 1) rad, rad, (2,) m
 
     flight = all(k in frames for k in ("flight", "spin", "end")) and bool(spin_s)
 
@@ -192,8 +196,9 @@ def camera_file_effect(corners: np.ndarray, ids: tuple[int, ...], layout: Layout
         u_pts = np.sqrt(np.sum(np.sum(np.square(d_pts), axis=-1), axis=0))  # (F, Mb, 4) m
     position = float(np.nanmax(u_pts)) if np.isfinite(u_pts).any() else math.nan
     scale = float(math.sqrt(sum(s * s for s in d_scale)))
-    u_dq = np.sqrt(np.sum(np.square(d_dq), axis=0))  # (1 or 2, G - 1)
-    stable = {k: float(u) for k, u in zip(joints, u_dq[1])} if len(u_dq) > 1 else {}
+    u_dq = np.sqrt(np.sum(np.square(d_dq), axis=0))  # (2 or 3, G - 1): separation, [stable,] rest
+    stable = {k: float(u) for k, u in zip(joints, u_dq[1])} if len(u_dq) > 2 else {}
+    rest = {k: float(u) for k, u in zip(joints, u_dq[-1])}
     return CameraFileEffect(position, scale, {k: float(u) for k, u in zip(joints, u_dq[0])}, stated, stable,
                             float(math.sqrt(sum(w * w for w in d_spin))) if flight else None,
-                            float(math.sqrt(sum(f * f for f in d_flight))) if flight else None)
+                            float(math.sqrt(sum(f * f for f in d_flight))) if flight else None, rest)

@@ -371,7 +371,8 @@ def _located_again(camera: Camera, layout, ids, corners) -> Camera:
 def _actual(layout, camera, ids, corners, truths):
     """Through ``camera``: the worst corner's table error (m), the base travel's relative error,
     the errors of the relative headings' changes (G - 1,) rad and of the groups' mean turn (rad),
-    and the relative error of the groups' mean displacement along it."""
+    the relative error of the groups' mean displacement along it, and the errors of the relative
+    headings in the first frame (G - 1,) rad (the rest attitude's)."""
     tr = mk.MarkerTracks(ids, corners, frozenset(), np.full(2, math.nan))
     pp = mk.to_plane(tr, layout, camera, mapping="camera model")
     worst = max(float(np.max(np.hypot(*(pp.points[f, k] - truths[f][m]).T))) for f in range(2)
@@ -385,7 +386,7 @@ def _actual(layout, camera, ids, corners, truths):
     moved = np.mean(poses[1, :, :2] - poses[0, :, :2], axis=0)
     true_moved = np.mean([np.subtract(MOVED[g][:2], POSES[g][:2]) for g in ("base", "link2", "link4")], axis=0)
     flight = float(np.dot(moved - true_moved, true_moved) / np.dot(true_moved, true_moved))
-    return worst, travel / 0.05 - 1, (rel[1] - rel[0]) - (true_rel[1] - true_rel[0]), turn, flight
+    return worst, travel / 0.05 - 1, (rel[1] - rel[0]) - (true_rel[1] - true_rel[0]), turn, flight, rel[0] - true_rel[0]
 
 
 #: The moments camera_file_effect judges at, on the two frames (the second also the flight's end).
@@ -398,8 +399,8 @@ def test_the_stated_intrinsics_uncertainty_is_the_error_it_would_make(tmp_path, 
     """A camera file whose intrinsics are off by one stated standard deviation (its covariance
     the one direction step step^T): located again from the references, the track's table
     positions, travel scale, joint change, the groups' turn over the flight (the spin's, over
-    0.1 s) and their mean displacement (the stable velocity's) are off by what the file's
-    stated uncertainty carries to them (linear, so within a few per cent)."""
+    0.1 s), their mean displacement (the stable velocity's) and the rest attitude are off by what
+    the file's stated uncertainty carries to them (linear, so within a few per cent)."""
     from dataclasses import replace as _replace
 
     from pipeline.track import camera_error as ce
@@ -409,7 +410,7 @@ def test_the_stated_intrinsics_uncertainty_is_the_error_it_would_make(tmp_path, 
     ids, corners, truths = _two_frames(layout, true)
     step = np.array(step)
     file = _located_again(true.with_intrinsics(true.intrinsics - step), layout, ids, corners)
-    worst, scale, dq, turn, flight = _actual(layout, file, ids, corners, truths)
+    worst, scale, dq, turn, flight, rest = _actual(layout, file, ids, corners, truths)
     assert worst > 1e-3  # millimetres: the case is not noise
     stated = ce.camera_file_effect(corners, ids, layout, _replace(file, intrinsics_cov=np.outer(step, step)),
                                    ("base", "link2", "link4"), (2, 4), MOMENTS, np.array([0, 1]), spin_s=0.1)
@@ -420,6 +421,7 @@ def test_the_stated_intrinsics_uncertainty_is_the_error_it_would_make(tmp_path, 
     assert stated.joints[2] == pytest.approx(abs(dq[0]), rel=0.05, abs=2e-7)
     # (the second case's is 6e-5: second order terms show; the stable velocity's own u is 0.4-2 %)
     assert stated.flight_scale == pytest.approx(abs(flight), rel=0.05, abs=1e-5)
+    assert [stated.joints_rest[k] for k in (2, 4)] == pytest.approx(np.abs(rest), rel=0.05, abs=2e-7)
 
 
 def test_the_stated_centre_uncertainty_is_the_error_it_would_make(tmp_path):
@@ -436,7 +438,7 @@ def test_the_stated_centre_uncertainty_is_the_error_it_would_make(tmp_path):
     for axis in range(3):
         off = np.eye(3)[axis] * 0.02
         file = _replace(true, tvec=-R @ (true.centre - off))
-        worst, scale, dq, turn, flight = _actual(layout, file, ids, corners, truths)
+        worst, scale, dq, turn, flight, rest = _actual(layout, file, ids, corners, truths)
         stated = ce.camera_file_effect(corners, ids, layout, _replace(file, centre_unc=np.abs(off)),
                                        ("base", "link2", "link4"), (2, 4), MOMENTS, np.array([0, 1]), spin_s=0.1)
         assert stated.stated == "centre"
@@ -444,6 +446,7 @@ def test_the_stated_centre_uncertainty_is_the_error_it_would_make(tmp_path):
         assert stated.position == pytest.approx(worst, rel=0.05), axis
         assert stated.scale == pytest.approx(abs(scale), rel=0.1, abs=2e-6), axis
         assert stated.flight_scale == pytest.approx(abs(flight), rel=0.05, abs=1e-5), axis
+        assert [stated.joints_rest[k] for k in (2, 4)] == pytest.approx(np.abs(rest), rel=0.05, abs=2e-7), axis
 
 
 def test_a_camera_file_without_uncertainty_says_so(tmp_path):

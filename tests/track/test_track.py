@@ -520,8 +520,8 @@ def test_sidecar_attitude_and_frame_count(synthetic, attitudes):
 def test_the_camera_file_s_stated_uncertainty_reaches_the_record(synthetic, attitudes, tmp_path):
     """The same clip through the camera file with an [uncertainty] table: the record's
     camera_file finding, velocity budget line and mapping block carry it, the joint changes',
-    the separation instant's, the stable velocity's and the spin's u grow by it and the values
-    stay; without one, an info line says it is left out."""
+    the separation instant's, the stable velocity's, the spin's and the rest attitude's u grow
+    by it and the values stay; without one, an info line says it is left out."""
     from dataclasses import replace
 
     folder, truth = synthetic
@@ -554,6 +554,9 @@ def test_the_camera_file_s_stated_uncertainty_reaches_the_record(synthetic, atti
         m0["stable_velocity_mm_s_unc"], block["stable_velocity_unc_rel"] * m["stable_velocity_mm_s"]))
     assert m["angular_velocity_deg_s_unc"] == pytest.approx(math.hypot(
         m0["angular_velocity_deg_s_unc"], block["angular_velocity_unc_deg_s"]))
+    for k, u in m["initial_joints_measured_deg_unc"].items():  # the rest attitude, the theory's input
+        assert u == pytest.approx(math.hypot(m0["initial_joints_measured_deg_unc"][k], block["initial_joints_unc_deg"][k]))
+        assert block["initial_joints_unc_deg"][k] > 0
     # calibrated, not located: the homography, which carries none of it, and says so
     unlocated = tmp_path / "unlocated.toml"
     rig.write_camera(replace(camera, rvec=np.zeros(3), tvec=np.zeros(3), intrinsics_cov=cov), unlocated)
