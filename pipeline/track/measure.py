@@ -31,6 +31,7 @@ __all__ = [
     "RAIL_HEADING_FRAMES",
     "HELD_REST",
     "HELD_SPAN",
+    "HELD_SPAN_SLOW",
     "BEND_MODEL_REL",
     "JERK_MODEL_REL",
     "JUMP_MODEL_REL",
@@ -51,6 +52,7 @@ __all__ = [
     "VelocityFit",
     "analyse",
     "held_change",
+    "held_span",
     "held_rests",
     "rail_heading",
     "keyframe_footing",
@@ -109,6 +111,12 @@ HELD_MAX = 0.300
 #: joints that slip (0.9-4 deg by separation at the paper's attitudes) leave that span 35-130 ms
 #: after the push start, before separation (0.23-0.37 s).
 HELD_THROUGH_SMOOTH = 0.050
+#: ... where the tracker's own slow error on the joint is larger, the span is this many times
+#: that error (the scatter of its readings while held, :func:`held_rests`): on the short lens's
+#: far link (two markers 32 px apart near the frame's edge) a held joint 6 scatters by 23 mdeg
+#: and its angle smoothed over +-50 ms strays by 50 mdeg, so the fixed span read it as slipping
+#: and its change came off the local fit at separation (37 mdeg off at u 31).
+HELD_SPAN_SLOW = 3.0
 #: Relative standard uncertainty of the model's acceleration jump at separation from its
 #: inputs: model/uncertainty.toml's masses, centroids, inertias and friction (B before
 #: calibration) sampled through dynamics.separation_jump at each attitude's simulated state
@@ -283,8 +291,15 @@ def held_rests(t: np.ndarray, changes: np.ndarray, joints: tuple[int, ...], t0: 
     return out
 
 
+def held_span(scatter: float) -> float:
+    """The span (rad) a held joint's smoothed angle may stray by and still count as held through
+    separation: :data:`HELD_SPAN`, or :data:`HELD_SPAN_SLOW` times the tracker's slow error on
+    the joint (``scatter`` rad, its readings' scatter while held) where that is larger."""
+    return max(HELD_SPAN, HELD_SPAN_SLOW * scatter)
+
+
 def held_change(t: np.ndarray, change: np.ndarray, t0: float, t_sep: float, half: float,
-                cluster: np.ndarray | None = None) -> tuple[float, float, float, float] | None:
+                cluster: np.ndarray | None = None, span: float = HELD_SPAN) -> tuple[float, float, float, float] | None:
     """A joint's change (F,) rad at the separation instant ``t_sep`` (s) where friction holds it
     from the push start ``t0`` (s) through ``t_sep``: (change, standard uncertainty, rad; the
     end of the stretch it is held for, s; the reading's weight against the local fit's, 0-1),
@@ -297,7 +312,7 @@ def held_change(t: np.ndarray, change: np.ndarray, t0: float, t_sep: float, half
     Held joints keep their angle, and the tracker's error on their links' headings (the codec's
     on moving markers, above all) is all a local fit at separation would read: a straight line
     over the whole held stretch (from ``t0``, where the joint still is at its rest angle, to
-    where its angle smoothed over :data:`HELD_THROUGH_SMOOTH` leaves :data:`HELD_SPAN`) averages
+    where its angle smoothed over :data:`HELD_THROUGH_SMOOTH` leaves ``span`` rad) averages
     that error over several times the frames (up to 550 against 100 on the benches' clips), and
     its change from ``t0`` to ``t_sep`` (its slope times the time between) needs no rest value.
     Its uncertainty holds the slope's (the
@@ -307,7 +322,7 @@ def held_change(t: np.ndarray, change: np.ndarray, t0: float, t_sep: float, half
     :data:`HELD_THROUGH_SMOOTH`."""
     dt = float(t[1] - t[0])
     hl = max(3, int(round(HELD_THROUGH_SMOOTH / dt)))
-    t_end = min(ev.held_until(t, change, t0 + hl * dt, HELD_SPAN, hl), float(t[np.isfinite(change)][-1]))
+    t_end = min(ev.held_until(t, change, t0 + hl * dt, span, hl), float(t[np.isfinite(change)][-1]))
     if t_end <= t_sep:
         return None
     weight = min(1.0, (t_end - t_sep) / half)
@@ -823,7 +838,8 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
         # a joint held through separation: a straight line over the held stretch reads its
         # change, where it agrees with the local fit (a slow creep it missed would not), with
         # the weight of how long after separation it is seen held (see held_change)
-        line = held_change(t, changes[:, i], t0, t_r, half, interval)
+        span = held_span(held[k][2]) if k in held else HELD_SPAN
+        line = held_change(t, changes[:, i], t0, t_r, half, interval, span)
         if line is not None:
             u_local = math.sqrt(unc**2 + f.sigma**2 + window**2)
             if abs(line[0] - value) <= 2 * math.hypot(line[1], u_local):
@@ -833,7 +849,7 @@ def analyse(t: np.ndarray, poses: np.ndarray, am: ArmModel, q0: np.ndarray | Non
                 # a mixture's spread: each reading's, and the readings' difference between them
                 u_mixed = math.sqrt(w * u_line**2 + (1 - w) * change_sep_unc[k] ** 2 + w * (1 - w) * (line[0] - value) ** 2)
                 change_sep[k], change_sep_unc[k] = mixed, u_mixed
-                held_through[k] = (mixed, u_mixed, line[2], w)
+                held_through[k] = (mixed, u_mixed, line[2], w, span)
 
     velocity = ev.smooth(t, travel, hf, deriv=1)
     t_end = float(t[np.isfinite(travel)][-1])

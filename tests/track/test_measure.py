@@ -383,3 +383,25 @@ def test_the_held_reading_weighs_in_by_how_long_the_joint_is_seen_held():
     w = np.array([g[3] for g in got[1:]])
     assert np.all(np.diff(w) > 0) and 0.0 < w[0] and w[-1] == 1.0
     assert np.max(np.diff(w[:-1])) < 0.25  # 10 ms later: a fifth of the weight more (5 ms: 0 or 1 before)
+
+
+def test_a_held_joint_s_span_follows_the_tracker_s_slow_error_on_it():
+    """A joint's change (rad) held at zero under a slow error of 0.06 deg (a 150 ms wave, as
+    pixel locking on a far link's small markers leaves it) and white noise: smoothed, it leaves
+    the fixed held span before separation, so held_change reads nothing; with the span widened
+    to HELD_SPAN_SLOW times its readings' scatter it is held through separation, and the line's
+    change is within 2u of zero. A joint that slips (2 deg/s from 0.1 s) still is not held, and
+    a small scatter leaves the fixed span as it was."""
+    t = np.arange(-0.03, 0.6, 0.001)
+    rng = np.random.default_rng(5)
+    t0, t_sep, half = 0.0, 0.27, 0.05
+    wave = math.radians(0.06) * np.sin(2 * np.pi * t / 0.15 + 0.5)
+    change = np.where(t > 0, wave, 0.0) + rng.normal(0, math.radians(0.01), len(t))
+    scatter = ev.held_scatter(t, change, 0.0, 0.015, 0.6, half)
+    assert ms.HELD_SPAN < ms.held_span(scatter) == pytest.approx(ms.HELD_SPAN_SLOW * scatter)
+    assert ms.held_change(t, change, t0, t_sep, half) is None
+    value, unc, t_end, weight = ms.held_change(t, change, t0, t_sep, half, span=ms.held_span(scatter))
+    assert abs(value) < 2 * unc and weight == 1.0 and t_end > t_sep + half
+    slip = change + np.where(t > 0.1, math.radians(2.0) * (t - 0.1), 0.0)
+    assert ms.held_change(t, slip, t0, t_sep, half, span=ms.held_span(scatter)) is None
+    assert ms.held_span(0.1 * ms.HELD_SPAN) == ms.HELD_SPAN
