@@ -107,14 +107,16 @@ SINGLE = ("flicker", "vignetting", "defocus", "glint")
 #: clips one draw far out (a seed whose fit the tension rule narrows) made an effect's ratio
 #: x2 or x1 by itself.
 SEEDS = (41, 51, 52, 53, 54, 55, 56, 57)
-#: ... and those written through H.264 as well, at its default quality and at crf 18: all
-#: eight (four until session 14: defocus's cost on the position through crf 18 read x1.54 on
-#: four clips, each rig's rms over four draws of a codec's error being uncertain by about 35 %).
-H264_SEEDS = SEEDS
 #: ... and those written lossless: sixteen. There the velocity errors are smallest (about 0.05 %
 #: rms) and one draw weighs most: flicker's cost on seeds 41-57 read x1.60, on seeds 58-65 x0.99
 #: (session 13; its fit's noise x1.22 and x1.13).
 LOSSLESS_SEEDS = SEEDS + (58, 59, 60, 61, 62, 63, 64, 65)
+#: ... and those written through H.264 as well, at its default quality and at crf 18: sixteen
+#: too (four until session 14, eight until session 21): defocus's velocity cost at crf 18 read
+#: x1.75 on eight clips and x1.55 on sixteen, its fits' noise x1.12 and x1.14 (the sparse rig's
+#: eight crf-18 draws fell below their own noise, rms 0.068 % against 0.11); an rms over n draws
+#: is uncertain by about 1/sqrt(2n), a ratio of two by 1/sqrt(n): 35 % at eight, 25 % at sixteen.
+H264_SEEDS = LOSSLESS_SEEDS
 #: Cameras besides the bench's own ("tilt": the rig camera tilted 2.2 deg), as (intrinsics fx,
 #: fy, cx, cy px; distortion k1, k2, p1, p2, k3; size px; tilt deg; height of the centre m;
 #: turn about the optical axis deg). The centre stays over the rig camera's (x, z).
