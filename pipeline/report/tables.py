@@ -71,6 +71,8 @@ _BUDGET_LINES = {
     "stick": "where a joint sticks within the fit's window, the travel's kink there (fitted with the model's "
              "jump): change of the value when the stick's measured instant moves by its uncertainty",
     "unconfirmed": "captures that may have been lost unseen inside the fit's window",
+    "timing": "the time-base decision's own spread at the places it examined inside the fit's window (an "
+              "undecided lost capture or repeat)",
     "shake": "change of the value with the camera shake taken the other way (per frame or held)",
     "camera_file": "the camera file's stated uncertainty (calibration covariance, located centre) through the "
                    "travel's scale over the fit's window",

@@ -878,7 +878,13 @@ def _findings(timing: FrameTiming, lossy: bool = False) -> list[Finding]:
                            "(codec artefacts; not lost captures)", "info", _span(spikes), float(len(spikes)), "frames"))
     undecided = [e.frame for e in timing.events if not e.decided]
     if undecided:
+        # the likelier reading is taken at each: for a gap that may be a lost capture
+        taken = [e.frame for e in timing.events if not e.decided and e.shift]
+        how = (f"at {taken[:8]} the likelier reading, a step of the time base, is taken"
+               + (", elsewhere the frames as they come" if len(taken) < len(undecided) else "")
+               if taken else "frames taken as they come")
         out.append(Finding("timing_ambiguous", f"the motion cannot decide the time base at frame(s) "
-                           f"{undecided[:8]}; frames taken as they come, timing uncertainty widened by "
-                           f"{timing.u_t_extra_s * 1e3:.2f} ms", "degraded", _span(undecided), timing.u_t_extra_s, "s"))
+                           f"{undecided[:8]}; {how}; timing uncertainty widened by {timing.u_t_extra_s * 1e3:.2f} ms "
+                           "(and the velocity's where they fall in its fit window: the budget's timing line)",
+                           "degraded", _span(undecided), timing.u_t_extra_s, "s"))
     return out

@@ -127,6 +127,15 @@ def test_a_repeat_at_rest_cannot_be_decided_and_widens_the_uncertainty():
     assert timing.u_between(-1.0, 0.3) * FPS >= 0.6 and timing.u_between(0.05, 0.3) * FPS < 0.4
     js = timing.to_json()
     assert js["method"] == "inferred" and js["repeated"] == 1 and 11 in js["frames_affected"]
+    (said,) = [f for f in findings if f.code == "timing_ambiguous"]
+    assert "frames taken as they come" in said.message
+    # an undecided gap taken as the likelier reading (a lost capture) is said to be taken
+    from dataclasses import replace
+
+    taken = replace(timing, events=[*timing.events, tm.TimingEvent(300, "gap", "lost", 1, 1.2, 0.3, False, 0.6)])
+    (said,) = [f for f in tm._findings(taken) if f.code == "timing_ambiguous"]
+    assert "at [300] the likelier reading, a step of the time base, is taken" in said.message
+    assert "elsewhere the frames as they come" in said.message
 
 
 def test_in_lossy_video_an_undecided_repeat_is_less_likely_inserted():
@@ -249,6 +258,32 @@ def test_a_capture_lost_unseen_moves_the_velocity_as_predicted():
     assert abs(t[150] - t_r) > 0.1
     assert lost_capture_rates(t, s, STROKE, 0.1, np.array([150]))[0] == 0.0
     assert abs(crossing(t, s, STROKE, 0.1).rate - v_true) < 5e-4 * v_true  # the fit's own model bias
+
+
+def test_an_undecided_step_in_the_velocity_window_is_in_its_uncertainty():
+    """A place the decision could not settle inside the velocity's fit window (taken as a lost
+    capture at a posterior spread of 0.5 frame): the velocity's `timing` term is that spread
+    times what one capture more there moves the velocity; a place before the window (which
+    moves every sample of the fit alike) adds nothing, and nothing in doubt gives 0."""
+    from types import SimpleNamespace
+
+    from pipeline.track import _decision_velocity
+    from pipeline.track.measure import lost_capture_rates
+
+    idx = np.arange(500)
+    t = idx / FPS
+    s = travel((idx + (idx >= 290)) / FPS)
+    m = SimpleNamespace(signals={"travel": s}, extra={"separation_jump": None, "stick_knots": (), "push_bend": None})
+    am = SimpleNamespace(arm=SimpleNamespace(esd=SimpleNamespace(compression=STROKE)))
+
+    def event(frame, u):
+        return tm.TimingEvent(frame, "gap", "lost", 1, 1.2, 0.3, False, u)
+
+    (effect,) = lost_capture_rates(t, s, STROKE, 0.1, np.array([290]))
+    assert abs(effect) > 0.003 * STROKE * OMEGA
+    timing = SimpleNamespace(events=[event(290, 0.5), event(150, 0.5)])
+    assert _decision_velocity(timing, t, m, idx, am, 0.1) == pytest.approx(0.5 * abs(effect))
+    assert _decision_velocity(SimpleNamespace(events=[event(290, 0.0)]), t, m, idx, am, 0.1) == 0.0
 
 
 def test_the_loss_account_is_a_poisson_mixture():

@@ -450,7 +450,7 @@ def test_synthetic_clip_measured(synthetic, tmp_path, attitudes):
     assert abs(m["angular_velocity_deg_s"]) < TARGETS["w_deg_s"]
     # the velocity's u is the root sum square of its budget, the shake's line included
     budget = m["ejection_velocity_mm_s_budget"]
-    assert set(budget) == {"fit", "codec", "window", "tension", "slow", "stick", "unconfirmed", "shake"}
+    assert set(budget) == {"fit", "codec", "window", "tension", "slow", "stick", "unconfirmed", "timing", "shake"}
     # the slow line is said in the record where it holds anything (and where it could not be read)
     assert ("velocity_slow_error" in [f.code for f in r.findings]) == (budget["slow"] > 0)
     # ... and the stick line where a stick is fitted as a kink
