@@ -71,7 +71,9 @@ class CameraFileEffect:
                 f"mm on the table, {100 * self.scale:.3f} % of the velocity, up to {math.degrees(worst):.4f} deg on "
                 "the joint changes" + ("" if self.spin is None else f", {math.degrees(self.spin):.4f} deg/s on the spin")
                 + ("" if self.flight_scale is None else f", {100 * self.flight_scale:.3f} % of the stable velocity")
-                + " (in their uncertainties)")
+                + " (in their uncertainties)"
+                + ("; not carried to the spin and the stable velocity: the arm is not seen in flight"
+                   if self.spin is None else ""))
         unseen = [k for k, u in self.joints.items() if not math.isfinite(u)] + (
             ["the velocity"] if not math.isfinite(self.scale) else []) + (
             ["the spin"] if self.spin is not None and not math.isfinite(self.spin) else []) + (

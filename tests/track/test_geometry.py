@@ -464,7 +464,8 @@ def test_a_camera_file_without_uncertainty_says_so(tmp_path):
 
 def test_what_the_camera_file_s_uncertainty_cannot_reach_is_said(tmp_path):
     """The base unseen in the frame after separation: the velocity's and the joints' terms
-    cannot be carried (NaN, left out of their uncertainties) and the finding says so."""
+    cannot be carried (NaN, left out of their uncertainties) and the finding says so; without
+    the flight's frames, so it does for the spin and the stable velocity."""
     from dataclasses import replace as _replace
 
     from pipeline.track import camera_error as ce
@@ -478,3 +479,5 @@ def test_what_the_camera_file_s_uncertainty_cannot_reach_is_said(tmp_path):
                               {"rest": 0, "before": 0, "after": 1, "separation": 1}, np.array([0, 1]))
     assert math.isnan(e.scale) and math.isnan(e.joints[2]) and e.position > 0
     assert "not carried to 2, the velocity: the arm was not seen whole" in e.message()
+    # (no flight among the moments: the spin and the stable velocity are said to be left out)
+    assert e.spin is None and e.flight_scale is None and "the arm is not seen in flight" in e.message()
