@@ -305,13 +305,15 @@ def track(source: FrameSource, clip: Clip, *, progress: bool = True) -> TrackRes
     # ... and those inside the velocity's fit window, which would bend the travel it fits
     half = m.extra["velocity_window"]
     late = tm.blind_frames(timing, t_r - t[0] - half, t_r - t[0] + half)
-    effects = ms.lost_capture_rates(t, m.signals["travel"], am.arm.esd.compression, half, capture[late],
-                                    m.extra["separation_jump"], m.extra["stick_knots"], m.extra.get("push_bend"))
-    blind_v, u_blind_v = tm.unconfirmed_velocity(late, effects, m.characteristics.ejection_velocity)
+    # ... and the places the decision examined, whose own spread (an undecided lost capture
+    # taken as the likelier reading, say) moves the velocity as a capture more or less there
+    examined = tm.examined(timing, len(capture))
+    rates = ms.lost_capture_rates(t, m.signals["travel"], am.arm.esd.compression, half,
+                                  capture[np.concatenate([late, [e.frame for e in examined]]).astype(int)],
+                                  m.extra["separation_jump"], m.extra["stick_knots"], m.extra.get("push_bend"))
+    blind_v, u_blind_v = tm.unconfirmed_velocity(late, rates[:len(late)], m.characteristics.ejection_velocity)
     findings += blind_v
-    # ... and the decision's own spread at the places it examined there (an undecided lost
-    # capture taken as the likelier reading, say): what a capture more or less moves the velocity
-    u_decision_v = _decision_velocity(timing, t, m, capture, am, half)
+    u_decision_v = tm.decision_velocity(examined, rates[len(late):])
     # the camera shake taken the other way, where the footage could not say which is right
     u_shake = 0.0
     if pp.shake is not None:
@@ -402,23 +404,6 @@ def _camera_file_effect(tracks, layout, camera, groups, m, pp, gp, capture, t, h
     spread = seen[np.unique(np.linspace(0, len(seen) - 1, min(samples, len(seen))).round().astype(int))]
     return ce.camera_file_effect(tracks.corners, tracks.ids, layout, camera, groups, m.joints, frames, spread,
                                  pp.excluded, spin_s if spin_s > 0 and frames["end"] > frames["flight"] else None)
-
-
-def _decision_velocity(timing, t, m, capture, am, half) -> float:
-    """Standard uncertainty (m/s) of the ejection velocity from the timing decision's spread at
-    the places it examined inside the velocity's fit window: each place's ``u_frames`` (the
-    posterior's spread of its shift, frames) times what one capture more before it moves the
-    velocity (:func:`measure.lost_capture_rates`), root-sum-squared (0 where none is in doubt)."""
-    from pipeline.track import measure as ms
-
-    events = [e for e in timing.events if e.u_frames > 0 and 0 <= e.frame < len(capture)]
-    if not events:
-        return 0.0
-    effects = ms.lost_capture_rates(t, m.signals["travel"], am.arm.esd.compression, half,
-                                    capture[[e.frame for e in events]], m.extra["separation_jump"],
-                                    m.extra["stick_knots"], m.extra.get("push_bend"))
-    spread = np.array([e.u_frames for e in events]) * effects
-    return float(np.sqrt(np.sum(spread[np.isfinite(spread)] ** 2)))
 
 
 def _shake_rate_change(pp, layout, groups, gp, capture, repeated, t, m, am, half) -> float:

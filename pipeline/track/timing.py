@@ -50,7 +50,7 @@ from pipeline.common import Finding
 from pipeline.errors import InputError
 
 __all__ = ["TimingEvent", "FrameTiming", "decide", "infer", "from_records", "read_frame_times", "unconfirmed",
-           "unconfirmed_velocity", "blind_frames", "loss_rms", "prior_inserted", "inserted_shown_below",
+           "unconfirmed_velocity", "blind_frames", "examined", "decision_velocity", "loss_rms", "prior_inserted", "inserted_shown_below",
            "lost_shown_below", "null_scale", "FRAME_TIMES_COLUMNS"]
 
 FRAME_TIMES_COLUMNS = ("frame", "capture_index", "time_s")
@@ -824,6 +824,21 @@ def unconfirmed_velocity(frames: np.ndarray, effects: np.ndarray, v: float) -> t
                     f"{RECORDER_LOSS * 1e3:g} lost per thousand frames its uncertainty allows for that "
                     f"({u * 1e3:.2f} mm/s)", "info", (int(shown[0]), int(shown[-1])), float(len(inside)),
                     "frames")], u
+
+
+def examined(timing: FrameTiming, n_frames: int) -> list[TimingEvent]:
+    """The places the decision examined whose choice is in some doubt (``u_frames`` > 0) among
+    the ``n_frames`` decoded frames."""
+    return [e for e in timing.events if e.u_frames > 0 and 0 <= e.frame < n_frames]
+
+
+def decision_velocity(events: list[TimingEvent], effects: np.ndarray) -> float:
+    """Standard uncertainty (m/s) of the ejection velocity from the decision's spread at the
+    examined places ``events``: each one's ``u_frames`` (its shift's posterior spread, frames)
+    times ``effects`` (n,) m/s, what one capture more before it moves the velocity (0 outside
+    the fit's window), root-sum-squared."""
+    spread = np.array([e.u_frames for e in events], float) * np.asarray(effects, float)
+    return float(np.sqrt(np.sum(spread[np.isfinite(spread)] ** 2)))
 
 
 def _span(frames: list[int]) -> tuple[int, int] | None:

@@ -264,26 +264,25 @@ def test_an_undecided_step_in_the_velocity_window_is_in_its_uncertainty():
     """A place the decision could not settle inside the velocity's fit window (taken as a lost
     capture at a posterior spread of 0.5 frame): the velocity's `timing` term is that spread
     times what one capture more there moves the velocity; a place before the window (which
-    moves every sample of the fit alike) adds nothing, and nothing in doubt gives 0."""
+    moves every sample of the fit alike) adds nothing, and a place in no doubt is not examined."""
     from types import SimpleNamespace
 
-    from pipeline.track import _decision_velocity
     from pipeline.track.measure import lost_capture_rates
 
     idx = np.arange(500)
     t = idx / FPS
     s = travel((idx + (idx >= 290)) / FPS)
-    m = SimpleNamespace(signals={"travel": s}, extra={"separation_jump": None, "stick_knots": (), "push_bend": None})
-    am = SimpleNamespace(arm=SimpleNamespace(esd=SimpleNamespace(compression=STROKE)))
 
     def event(frame, u):
         return tm.TimingEvent(frame, "gap", "lost", 1, 1.2, 0.3, False, u)
 
-    (effect,) = lost_capture_rates(t, s, STROKE, 0.1, np.array([290]))
-    assert abs(effect) > 0.003 * STROKE * OMEGA
-    timing = SimpleNamespace(events=[event(290, 0.5), event(150, 0.5)])
-    assert _decision_velocity(timing, t, m, idx, am, 0.1) == pytest.approx(0.5 * abs(effect))
-    assert _decision_velocity(SimpleNamespace(events=[event(290, 0.0)]), t, m, idx, am, 0.1) == 0.0
+    timing = SimpleNamespace(events=[event(290, 0.5), event(150, 0.5), event(300, 0.0), event(600, 0.5)])
+    places = tm.examined(timing, len(idx))
+    assert [e.frame for e in places] == [290, 150]
+    effects = lost_capture_rates(t, s, STROKE, 0.1, np.array([e.frame for e in places]))
+    assert abs(effects[0]) > 0.003 * STROKE * OMEGA and effects[1] == 0.0
+    assert tm.decision_velocity(places, effects) == pytest.approx(0.5 * abs(effects[0]))
+    assert tm.decision_velocity([], np.zeros(0)) == 0.0
 
 
 def test_the_loss_account_is_a_poisson_mixture():
