@@ -498,7 +498,8 @@ def infer(s: np.ndarray, change: np.ndarray | None, fps: float, lossy: bool = Fa
     p_inserted = np.array([prior_inserted(lossy, r) for r in _still_rates(repeat, key, speed)])
     shift, decisions = _decide_events(s, use, found, onset, key, p_inserted)
     # the null tests on the time base as decided, so a true lost capture does not bend them
-    scale = null_scale(s, use, shift, onset, found, key)
+    moved = [(c, k) for c, k in found if k == "repeat" or decisions[c][0] != 0]
+    scale = null_scale(s, use, shift, onset, found, key, moved)
     if scale > 1.0:
         shift, decisions = _decide_events(s, use, found, onset, key, p_inserted, scale)
     found = _relocate(shift, decisions, found, s, use, repeat | held, onset, key)
@@ -551,26 +552,41 @@ def _still_rates(repeat: np.ndarray, key: np.ndarray | None, speed: np.ndarray |
     return out
 
 
-def null_scale(s: np.ndarray, use: np.ndarray, shift: np.ndarray, onset: int, found, key=None) -> float:
+def null_scale(s: np.ndarray, use: np.ndarray, shift: np.ndarray, onset: int, found, key=None,
+               moved=None) -> float:
     """The factor (>= 1) for the step test's uncertainty: the robust spread of step /
     uncertainty (median |ratio| / 0.674) of the step tests every :data:`NULL_EVERY` frames from
-    the motion's ``onset`` on the time base ``shift``, away (:data:`NULL_CLEAR` frames) from the
-    examined places ``found``; 1 from fewer than :data:`NULL_MIN` tests."""
+    the motion's ``onset`` on the time base ``shift``, at usable frames away (:data:`NULL_CLEAR`
+    frames) from the examined places ``found``; 1 from fewer than :data:`NULL_MIN` tests.
+    Where fewer are left, and ``moved`` is given (the places where the time base was moved,
+    and repeats), away from those alone: on footage so noisy that a third of the frames step a
+    third further than their neighbours, the places examined are mostly the noise itself, and
+    keeping clear of each left fewer than NULL_MIN tests on all 96 H.264 clips of the geometry
+    bench, whose scale was then 1 (session 23: one took a lost capture it does not have)."""
     F = len(s)
     x = np.arange(F) + np.cumsum(shift)
-    clear = np.ones(F, bool)
-    for c, _ in found:
-        clear[max(0, c - NULL_CLEAR):c + NULL_CLEAR + 1] = False
-    z = []
+
+    def clear_of(places) -> np.ndarray:
+        clear = np.ones(F, bool)
+        for c, _ in places:
+            clear[max(0, c - NULL_CLEAR):c + NULL_CLEAR + 1] = False
+        return clear
+
+    at, z = [], []
     for e in range(onset, F, NULL_EVERY):
-        if not (clear[e] and use[e]):
+        if not use[e]:
             continue
         step, unc = _step_test(x, s, use, e, max(onset, e - STEP_WINDOW), min(F, e + STEP_WINDOW + 1), key)
         if math.isfinite(step) and math.isfinite(unc) and unc > 0:
+            at.append(e)
             z.append(step / unc)
-    if len(z) < NULL_MIN:
+    at, z = np.array(at, int), np.array(z)
+    pick = clear_of(found)[at] if len(at) else np.zeros(0, bool)
+    if pick.sum() < NULL_MIN and moved is not None and len(at):
+        pick = clear_of(moved)[at]
+    if pick.sum() < NULL_MIN:
         return 1.0
-    return max(1.0, float(np.median(np.abs(z))) / 0.6745)
+    return max(1.0, float(np.median(np.abs(z[pick]))) / 0.6745)
 
 
 def _blind(s, use, shift, onset, key=None, scale: float = 1.0) -> np.ndarray:

@@ -533,6 +533,21 @@ def test_a_wander_correlated_over_a_few_frames_takes_no_lost_capture():
         assert ft.lost == 1 and abs(int(np.flatnonzero(np.diff(ft.capture) == 2)[0]) - 179) <= 1, seed
 
 
+def test_the_step_test_is_scaled_where_noise_makes_every_third_frame_a_place_to_examine():
+    """Travel as noisy as a sparse rig's through H.264 at crf 23 (white 100 um a frame, over a
+    wander of 150 um): a third of the frames step a third further than their neighbours and
+    are examined. The null tests once kept three frames clear of every such place, found
+    fewer than NULL_MIN, and left the scale at 1: seed 3 took two lost captures (7 of 40
+    seeds one or more; now 1 of 40, undecided, at a scale of 1.0-1.9, median 1.3)."""
+    captures = np.arange(600)
+    for seed in range(6):
+        s, change = wandering_clip(captures, seed, wander=150e-6, white=100e-6)
+        ft = tm.infer(s, change, FPS)
+        assert sum(e.kind == "gap" for e in ft.events) > 150, seed
+        assert "uncertainty x" in ft.evidence, seed
+        assert ft.lost == 0, seed
+
+
 def test_the_step_test_s_scale_stays_near_one_on_white_noise():
     """Without correlation the statistic's spread is a unit normal's (1.0-1.2 measured on five
     pushes); with the AR(1) wander above, 1.2-2.3 (median 1.4 over 40)."""
