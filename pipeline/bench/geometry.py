@@ -62,7 +62,8 @@ harder rig with ``sparse`` on the same attitude 1 clips, :data:`SEEDS` of them
 (:data:`LOSSLESS_SEEDS` written lossless, :data:`H264_SEEDS` through H.264; one clip's
 velocity or joint-change error is one draw of the tracker's noise, so a ratio of two single
 draws says little): the ratio of the rms over the seeds of each error (position sys and rms,
-velocity, every joint's change; the separation instant's is shown beside them) and of the mean
+velocity, every joint's change; the separation instant's is shown beside them; the velocity's
+and the joint changes' with the 90 % interval of the ratio that the draws leave) and of the mean
 stated uncertainty of velocity and joint changes. Each writer's verdict line also gives the
 velocity's rms over its clips beside the mean of their fits' own noise (the budget's ``fit``
 line): with eight draws, a worst error near twice that noise is the footage's, not a bias. The
@@ -541,6 +542,16 @@ def _rms(values) -> float:
     return float(np.sqrt(np.mean(v**2))) if len(v) else math.nan
 
 
+def _ratio_interval(ratio: float, n: int, level: float = 0.90) -> tuple[float, float]:
+    """The ``level`` interval of the true ratio of two rms errors from a measured ``ratio``,
+    each rms over ``n`` independent zero-mean normal draws (the squared ratio over the true
+    one is then F(n, n) distributed)."""
+    from scipy.stats import f
+
+    lo, hi = f.ppf([(1 - level) / 2, (1 + level) / 2], n, n)
+    return ratio / math.sqrt(hi), ratio / math.sqrt(lo)
+
+
 def _cost(rows: list[Row], rig_: str, coding: str) -> str | None:
     """The verdict line of one effect's cost: its rig against ``sparse`` on the clips both
     have (attitude, seed; camera model) written the same way (``coding``, :attr:`Case.coding`):
@@ -558,6 +569,10 @@ def _cost(rows: list[Row], rig_: str, coding: str) -> str | None:
                "separation instant": lambda r: [r.t_frames]}
     ratios = {k: _rms(x for c in both for x in f(worse[c])) / _rms(x for c in both for x in f(base[c]))
               for k, f in figures.items()}
+    # a ratio of two rms over n draws each is a draw itself: the velocity's and the joint
+    # changes' (zero-mean errors) get the 90 % interval of the ratio behind them
+    spread = {k: _ratio_interval(ratios[k], len(both) * len(figures[k](base[both[0]])))
+              for k in ("velocity", "joint changes")}
     # the errors of a few clips are a few draws: the velocity fit's noise (its residuals'
     # scatter over ~200 frames per clip) says what the effect costs the velocity in the mean;
     # the stated totals (shown) also hold the change with the window, itself one noisy draw
@@ -572,7 +587,8 @@ def _cost(rows: list[Row], rig_: str, coding: str) -> str | None:
     within = all(v <= TARGETS["realism_factor"] for k, v in ratios.items() if k != "separation instant")
     shown = [k for k in ratios if k != "separation instant"]
     return (f"{rig_} / sparse ({coding}, {len(both)} clips, camera model): errors (rms) "
-            + ", ".join(f"{k} x{ratios[k]:.2f}" for k in shown)
+            + ", ".join(f"{k} x{ratios[k]:.2f}" + (f" (90 % {spread[k][0]:.2f}-{spread[k][1]:.2f})" if k in spread else "")
+                        for k in shown)
             + f" (target x{TARGETS['realism_factor']}: " + ("ok" if within else "MISSED")
             + "); stated (mean, shown) " + ", ".join(f"{k} x{v:.2f}" for k, v in shown_only.items())
             + f"; separation instant x{ratios['separation instant']:.2f} (shown)")

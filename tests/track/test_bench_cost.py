@@ -117,3 +117,23 @@ def test_clips_through_a_calibrated_camera_are_judged_against_the_stated_positio
     (cov,) = [x for x in lines if x.startswith("camera calibrated from a board clip and located")]
     assert "velocity 2/2" in cov  # 1e-3 against u 6e-4
     assert "calibrated" in _mappings(Case("sparse", "attitude1", 41, "ffv1"))
+
+
+def test_the_cost_s_interval_covers_the_true_ratio_nine_times_in_ten():
+    """The velocity's cost is a ratio of two rms over a few draws each: its 90 % interval
+    (F(n, n) on the squared ratio) holds the true ratio in 90 % of simulated benches."""
+    import numpy as np
+
+    from pipeline.bench.geometry import _ratio_interval
+
+    rng = np.random.default_rng(3)
+    n, true, hits, trials = 16, 1.3, 0, 4000
+    for _ in range(trials):
+        ratio = np.sqrt(np.mean((true * rng.normal(size=n)) ** 2) / np.mean(rng.normal(size=n) ** 2))
+        lo, hi = _ratio_interval(ratio, n)
+        hits += lo <= true <= hi
+    assert abs(hits / trials - 0.90) < 0.015
+    base = [_row("sparse", s, 1e-3 * (-1) ** s, 6e-4, 5e-4) for s in range(16)]
+    worse = [_row("defocus", s, 1.55e-3 * (-1) ** s, 6e-4, 5e-4) for s in range(16)]
+    line = _cost(base + worse, "defocus", "ffv1")
+    assert "velocity x1.55 (90 % 1.01-2.37)" in line and "target x1.5: MISSED" in line
