@@ -86,7 +86,7 @@ import numpy as np
 
 from pipeline.common import DEG, MM
 
-__all__ = ["CACHE", "CAMERAS", "Case", "H264_SEEDS", "HEIGHTS_MM", "LOCATED_SEEDS", "LOSSLESS_SEEDS", "SEEDS", "SPARSE_REFERENCES_MM", "TARGETS",
+__all__ = ["CACHE", "CAMERAS", "CRF18_COST_SEEDS", "Case", "H264_SEEDS", "HEIGHTS_MM", "LOCATED_SEEDS", "LOSSLESS_SEEDS", "SEEDS", "SPARSE_REFERENCES_MM", "TARGETS",
            "bench", "default_cases", "realism_of", "tilted_camera", "write_layout", "write_rig"]
 
 CACHE = Path(tempfile.gettempdir()) / "pipeline-geometry-bench"
@@ -118,6 +118,10 @@ LOSSLESS_SEEDS = SEEDS + (58, 59, 60, 61, 62, 63, 64, 65)
 #: eight crf-18 draws fell below their own noise, rms 0.068 % against 0.11); an rms over n draws
 #: is uncertain by about 1/sqrt(2n), a ratio of two by 1/sqrt(n): 35 % at eight, 25 % at sixteen.
 H264_SEEDS = LOSSLESS_SEEDS
+#: ... and sixteen more for ``sparse`` and ``defocus`` at crf 18, where defocus's cost on sixteen
+#: could be told neither over nor under x1.5 (x1.55, 90 % 1.02-2.37); on thirty-two it reads
+#: x1.67 (1.24-2.24), a cost over x1 for certain (session 23).
+CRF18_COST_SEEDS = H264_SEEDS + tuple(range(66, 82))
 #: Cameras besides the bench's own ("tilt": the rig camera tilted 2.2 deg), as (intrinsics fx,
 #: fy, cx, cy px; distortion k1, k2, p1, p2, k3; size px; tilt deg; height of the centre m;
 #: turn about the optical axis deg). The centre stays over the rig camera's (x, z).
@@ -198,7 +202,8 @@ def default_cases() -> list[Case]:
     each single effect with attitude 1 and every seed of :data:`SEEDS`; sparse and each single
     effect once more written lossless (FFV1, :data:`LOSSLESS_SEEDS`), which tells an effect's
     own cost from what it does to a lossy codec; sparse, harsh and defocus through H.264 at its
-    default quality and at crf 18 (:data:`H264_SEEDS`); ``sparse`` through each of
+    default quality and at crf 18 (:data:`H264_SEEDS`; sparse and defocus at crf 18
+    :data:`CRF18_COST_SEEDS`); ``sparse`` through each of
     :data:`CAMERAS` (:data:`CAMERA_SEEDS` lossless, the first also through MPEG-4) and
     ``heights`` through the short lens."""
     first = [Case(r, a, s) for r in ("sparse", "heights", "harsh")
@@ -207,6 +212,7 @@ def default_cases() -> list[Case]:
     lossless = [Case(r, "attitude1", s, "ffv1") for r in ("sparse",) + SINGLE for s in LOSSLESS_SEEDS]
     h264 = [Case(r, "attitude1", s, "h264", q) for q in (None, 18.0) for r in ("sparse", "harsh", "defocus")
             for s in H264_SEEDS]
+    h264 += [Case(r, "attitude1", s, "h264", 18.0) for r in ("sparse", "defocus") for s in CRF18_COST_SEEDS]
     cameras = [Case("sparse", "attitude1", s, w, None, c) for c in CAMERAS
                for s, w in [(s, "ffv1") for s in CAMERA_SEEDS] + [(CAMERA_SEEDS[0], "mp4v")]]
     cameras.append(Case("heights", "attitude1", CAMERA_SEEDS[0], "ffv1", None, "low"))
