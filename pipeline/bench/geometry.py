@@ -561,7 +561,8 @@ def _ratio_interval(ratio: float, n: int, level: float = 0.90) -> tuple[float, f
 def _cost(rows: list[Row], rig_: str, coding: str) -> str | None:
     """The verdict line of one effect's cost: its rig against ``sparse`` on the clips both
     have (attitude, seed; camera model) written the same way (``coding``, :attr:`Case.coding`):
-    the ratios of the rms errors and of the mean stated uncertainties."""
+    the ratios of the rms errors (the velocity's and the joint changes' with their 90 %
+    interval, :func:`_ratio_interval`) and of the mean stated uncertainties."""
     def clips(r_):
         return {(r.case.attitude, r.case.seed): r for r in rows if r.case.rig == r_ and r.case.coding == coding
                 and r.mapping == "camera model" and r.case.camera == "tilt"}
@@ -576,7 +577,8 @@ def _cost(rows: list[Row], rig_: str, coding: str) -> str | None:
     ratios = {k: _rms(x for c in both for x in f(worse[c])) / _rms(x for c in both for x in f(base[c]))
               for k, f in figures.items()}
     # a ratio of two rms over n draws each is a draw itself: the velocity's and the joint
-    # changes' (zero-mean errors) get the 90 % interval of the ratio behind them
+    # changes' (zero-mean errors; a clip's three joints counted as three draws) get the 90 %
+    # interval of the ratio behind them
     spread = {k: _ratio_interval(ratios[k], len(both) * len(figures[k](base[both[0]])))
               for k in ("velocity", "joint changes")}
     # the errors of a few clips are a few draws: the velocity fit's noise (its residuals'

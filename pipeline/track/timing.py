@@ -67,8 +67,8 @@ STEP_DEGREE = 4
 #: synthetic push fooled the test 30 ms in on 2 of 40 clips either way: see NULL_EVERY.
 STEP_MIN_BEFORE = 12
 #: The step test's uncertainty is scaled by the scatter of its own statistic (step over its
-#: uncertainty) at frames with nothing to examine, tested every NULL_EVERY frames through the
-#: motion: on a white scatter of the travel that ratio is a unit normal (std 1.04 on synthetic
+#: uncertainty) at frames with nothing to examine (on noisy footage: nothing decided, see
+#: :func:`null_scale`), tested every NULL_EVERY frames through the motion: on a white scatter of the travel that ratio is a unit normal (std 1.04 on synthetic
 #: pushes), but a wander of the shake estimate correlated over a few frames moves a local
 #: contrast like the step more than the fit's residuals say (std 1.5 at AR(1) 0.8, 1.7 at 0.9:
 #: the polynomial takes up part of the wander, and the residuals' correlation with it), and a
