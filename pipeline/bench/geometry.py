@@ -120,7 +120,7 @@ LOSSLESS_SEEDS = SEEDS + (58, 59, 60, 61, 62, 63, 64, 65)
 H264_SEEDS = LOSSLESS_SEEDS
 #: ... and sixteen more for ``sparse`` and ``defocus`` at crf 18, where defocus's cost on sixteen
 #: could be told neither over nor under x1.5 (x1.55, 90 % 1.02-2.37); on thirty-two it reads
-#: x1.67 (1.24-2.24), a cost over x1 for certain (session 23).
+#: x1.67 (1.24-2.24), a cost over x1 at the 90 % level (session 23).
 CRF18_COST_SEEDS = H264_SEEDS + tuple(range(66, 82))
 #: Cameras besides the bench's own ("tilt": the rig camera tilted 2.2 deg), as (intrinsics fx,
 #: fy, cx, cy px; distortion k1, k2, p1, p2, k3; size px; tilt deg; height of the centre m;
