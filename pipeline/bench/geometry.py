@@ -86,8 +86,8 @@ import numpy as np
 
 from pipeline.common import DEG, MM
 
-__all__ = ["CACHE", "CAMERAS", "CRF18_COST_SEEDS", "Case", "H264_SEEDS", "HEIGHTS_MM", "LOCATED_SEEDS", "LOSSLESS_SEEDS", "SEEDS", "SPARSE_REFERENCES_MM", "TARGETS",
-           "bench", "default_cases", "realism_of", "tilted_camera", "write_layout", "write_rig"]
+__all__ = ["CACHE", "CAMERAS", "CRF18_COST_SEEDS", "Case", "H264_SEEDS", "HEIGHTS_MM", "LOCATED_SEEDS",
+           "LOSSLESS_SEEDS", "SEEDS", "SPARSE_REFERENCES_MM", "TARGETS", "bench", "default_cases", "realism_of", "tilted_camera", "write_layout", "write_rig"]
 
 CACHE = Path(tempfile.gettempdir()) / "pipeline-geometry-bench"
 

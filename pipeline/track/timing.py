@@ -50,8 +50,8 @@ from pipeline.common import Finding
 from pipeline.errors import InputError
 
 __all__ = ["TimingEvent", "FrameTiming", "decide", "infer", "from_records", "read_frame_times", "unconfirmed",
-           "unconfirmed_velocity", "blind_frames", "examined", "decision_velocity", "loss_rms", "prior_inserted", "inserted_shown_below",
-           "lost_shown_below", "null_scale", "FRAME_TIMES_COLUMNS"]
+           "unconfirmed_velocity", "blind_frames", "examined", "decision_velocity", "loss_rms", "prior_inserted",
+           "inserted_shown_below", "lost_shown_below", "null_scale", "FRAME_TIMES_COLUMNS"]
 
 FRAME_TIMES_COLUMNS = ("frame", "capture_index", "time_s")
 #: Half-window (frames) of the local fit that tests a step in the time base.
@@ -68,8 +68,8 @@ STEP_DEGREE = 4
 STEP_MIN_BEFORE = 12
 #: The step test's uncertainty is scaled by the scatter of its own statistic (step over its
 #: uncertainty) at frames with nothing to examine (on noisy footage: nothing decided, see
-#: :func:`null_scale`), tested every NULL_EVERY frames through the motion: on a white scatter of the travel that ratio is a unit normal (std 1.04 on synthetic
-#: pushes), but a wander of the shake estimate correlated over a few frames moves a local
+#: :func:`null_scale`), tested every NULL_EVERY frames through the motion: on a white scatter
+#: of the travel that ratio is a unit normal (std 1.04 on synthetic pushes), but a wander of the shake estimate correlated over a few frames moves a local
 #: contrast like the step more than the fit's residuals say (std 1.5 at AR(1) 0.8, 1.7 at 0.9:
 #: the polynomial takes up part of the wander, and the residuals' correlation with it), and a
 #: false lost capture 30 ms into the push read 1.02 +- 0.19 frames. The scale is the ratio's
@@ -581,8 +581,8 @@ def null_scale(s: np.ndarray, use: np.ndarray, shift: np.ndarray, onset: int, fo
             at.append(e)
             z.append(step / unc)
     at, z = np.array(at, int), np.array(z)
-    pick = clear_of(found)[at] if len(at) else np.zeros(0, bool)
-    if pick.sum() < NULL_MIN and moved is not None and len(at):
+    pick = clear_of(found)[at]
+    if pick.sum() < NULL_MIN and moved is not None:
         pick = clear_of(moved)[at]
     if pick.sum() < NULL_MIN:
         return 1.0
